@@ -1,0 +1,29 @@
+"""Dynamics backends behind one protocol (``protocol.Dynamics``): true models here, learned models later."""
+
+from __future__ import annotations
+
+import torch
+
+from ..tasks import Task
+from .protocol import Dynamics, Rollout, StartStates
+
+TRUE_BACKENDS: tuple[str, ...] = ("mujoco-warp", "mujoco-c")
+
+
+def default_true_backend(device: torch.device | str) -> str:
+    """mujoco-warp on the GPU; C MuJoCo's rollout on the CPU (it is the faster CPU path)."""
+    return "mujoco-warp" if torch.device(device).type == "cuda" else "mujoco-c"
+
+
+def make_true_dynamics(backend: str, task: Task, plan_dt: float, device: torch.device | str) -> Dynamics:
+    """The true-model backend ``backend`` (one of ``TRUE_BACKENDS``) for ``task`` at step ``plan_dt``."""
+    if backend == "mujoco-c":
+        from .mujoco_c import MujocoCRollout
+        return MujocoCRollout(task, plan_dt, device)
+    if backend == "mujoco-warp":
+        from .mujoco_warp import MujocoWarp
+        return MujocoWarp(task, plan_dt, device)
+    raise ValueError(f"unknown backend {backend!r}; known: {', '.join(TRUE_BACKENDS)}")
+
+
+__all__ = ["Dynamics", "Rollout", "StartStates", "TRUE_BACKENDS", "default_true_backend", "make_true_dynamics"]

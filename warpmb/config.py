@@ -1,0 +1,109 @@
+"""Planner configuration and the paper's per-task MPC settings (appendix table), in one place."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+EXECUTE_MODES = ("argmax", "mean")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """CEM-MPC settings. Times are in seconds; every field is validated on construction."""
+
+    horizon: float
+    """Planning horizon [s]."""
+    plan_dt: float
+    """Time step of the planned action sequence and of the dynamics model [s]."""
+    cp_dt: float
+    """Spacing of the control points [s]; actions are linearly interpolated between them."""
+    n_particles: int = 200
+    """Sampled action sequences per environment and iteration."""
+    n_iterations: int = 1
+    """CEM iterations per planning step."""
+    n_elites: int = 20
+    """Elites that set the next mean and std (used when n_iterations > 1 or execute='mean')."""
+    sigma: float = 0.5
+    """Std of the exploration noise, in action units."""
+    beta: float = 2.0
+    """Colored-noise exponent: 0 is white noise, larger is smoother (iCEM)."""
+    execute: str = "argmax"
+    """'argmax': execute the best sampled sequence; 'mean': execute the elite mean."""
+    replan_interval: float = 0.01
+    """Time between replans [s]; the plan is shifted by this much before the next one."""
+    momentum: float = 0.0
+    """Weight of the old mean/std in the CEM update (0 = replace by the elite statistics)."""
+    std_floor: float = 0.01
+    """Lower bound of the sampling std after an update."""
+    include_mean: bool = True
+    """Evaluate the (shifted) current mean as one of the particles, without noise."""
+
+    def __post_init__(self) -> None:
+        _positive(self, "horizon", "plan_dt", "cp_dt", "replan_interval")
+        _positive_int(self, "n_particles", "n_iterations", "n_elites")
+        if self.plan_dt > self.horizon:
+            raise ValueError(f"plan_dt={self.plan_dt} must be <= horizon={self.horizon}")
+        if self.n_elites > self.n_particles:
+            raise ValueError(f"n_elites={self.n_elites} must be in [1, n_particles={self.n_particles}]")
+        if not (math.isfinite(self.sigma) and self.sigma >= 0):
+            raise ValueError(f"sigma={self.sigma} must be >= 0")
+        if not (math.isfinite(self.beta) and self.beta >= 0):
+            raise ValueError(f"beta={self.beta} must be >= 0")
+        if self.execute not in EXECUTE_MODES:
+            raise ValueError(f"execute={self.execute!r} must be one of {EXECUTE_MODES}")
+        if not 0 <= self.momentum < 1:
+            raise ValueError(f"momentum={self.momentum} must be in [0, 1)")
+        if self.std_floor < 0:
+            raise ValueError(f"std_floor={self.std_floor} must be >= 0")
+
+    @property
+    def n_steps(self) -> int:
+        """Planned steps over the horizon."""
+        return max(1, math.ceil(self.horizon / self.plan_dt - 1e-9))
+
+    @property
+    def n_control_points(self) -> int:
+        return max(1, math.ceil(self.horizon / self.cp_dt - 1e-9))
+
+    def replace(self, **changes) -> "PlannerConfig":
+        """A copy with ``changes`` applied (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+def _positive(cfg, *names: str) -> None:
+    for n in names:
+        v = getattr(cfg, n)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{n}={v} must be a finite number > 0")
+
+
+def _positive_int(cfg, *names: str) -> None:
+    for n in names:
+        v = getattr(cfg, n)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ValueError(f"{n}={v} must be an integer >= 1")
+
+
+# The paper's MPC table (appendix; deterministic-model time step as the planning step). The elite
+# count only matters for execute="mean" or several iterations: max(particles / 10, 2) as MuJoCo MPC.
+_PAPER_MPC: dict[str, PlannerConfig] = {
+    "cartpole": PlannerConfig(horizon=1.25, plan_dt=0.01, cp_dt=1 / 50, n_particles=200, n_elites=20,
+                              sigma=0.5, beta=2.0, replan_interval=0.01),
+    "finger": PlannerConfig(horizon=0.25, plan_dt=0.01, cp_dt=1 / 75, n_particles=500, n_elites=50,
+                            sigma=1.0, beta=3.0, replan_interval=0.01),
+    "ball_in_cup": PlannerConfig(horizon=0.75, plan_dt=0.04, cp_dt=1 / 25, n_particles=200, n_elites=20,
+                                 sigma=0.5, beta=3.0, replan_interval=0.01),
+    "walker": PlannerConfig(horizon=0.5, plan_dt=0.01, cp_dt=1 / 20, n_particles=200, n_elites=20,
+                            sigma=1.0, beta=2.0, replan_interval=0.01),
+    "humanoid": PlannerConfig(horizon=0.5, plan_dt=0.02, cp_dt=1 / 50, n_particles=500, n_elites=50,
+                              sigma=0.75, beta=1.5, replan_interval=0.02),
+}
+
+
+def paper_planner(domain: str) -> PlannerConfig:
+    """The paper's MPC settings for a dm_control domain (cartpole, finger, ball_in_cup, walker, humanoid)."""
+    if domain not in _PAPER_MPC:
+        raise ValueError(f"no paper MPC settings for domain {domain!r}; known: {', '.join(_PAPER_MPC)}")
+    return _PAPER_MPC[domain]

@@ -1,0 +1,217 @@
+"""Runs MPC episodes in the real simulator and writes ``summary.json`` and ``episode_<i>.npz``.
+
+    python -m warpmb.evaluate --task walker-walk --model true --episodes 5 --out runs/walker
+
+Episodes run in batches of ``--envs`` environments that the agent plans for in one call. Finished
+batches are written atomically; running the same command again resumes after the last one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from . import storage
+from .agent import MPCAgent, step_physics
+from .backends import TRUE_BACKENDS, default_true_backend, make_true_dynamics
+from .config import EXECUTE_MODES, PlannerConfig, paper_planner
+from .devices import device_name, resolve_device
+from .tasks import TASK_NAMES, Task, get_task
+
+
+@dataclass
+class Episode:
+    """One finished episode. Arrays: actions (K, act_dim), observations (K + 1, obs_dim), rewards (K,)."""
+
+    index: int
+    qpos0: np.ndarray
+    qvel0: np.ndarray
+    actions: np.ndarray
+    observations: np.ndarray
+    rewards: np.ndarray
+    dmc_rewards: np.ndarray
+    control_dt: float
+
+    @property
+    def normalized_reward(self) -> float:
+        """Sum of per-step rewards scaled so that an episode's maximum is 1000."""
+        return float(1000.0 * self.rewards.sum() / len(self.rewards))
+
+    @property
+    def dmc_return(self) -> float:
+        """dm_control's own task return (its reward read at its control step)."""
+        return float(self.dmc_rewards.sum())
+
+
+def episode_seed(seed: int, index: int) -> np.random.RandomState:
+    """The reset distribution's random state of episode ``index`` of a run seeded with ``seed``."""
+    return np.random.RandomState([seed, index])
+
+
+def run_batch(task: Task, agent: MPCAgent, indices: list[int], seed: int, max_steps: int,
+              progress: bool = True) -> list[Episode]:
+    """Runs episodes ``indices`` side by side, the agent planning for all of them at once."""
+    envs = [task.make_env(episode_seed(seed, i)) for i in indices]
+    for e in envs:
+        e.reset()
+    agent.reset()
+    n_sub = task.substeps(task.control_dt, "control_dt")
+    dm_sub = round(envs[0].control_timestep() / task.physics_dt)
+    b = len(envs)
+    qpos0 = np.stack([e.physics.data.qpos.copy() for e in envs])
+    qvel0 = np.stack([e.physics.data.qvel.copy() for e in envs])
+    obs = [np.stack([task.observe_physics(e) for e in envs])]
+    acts, rews, dmc = [], [], np.zeros((max_steps, b))
+    physics_step = [0] * b
+    bar = tqdm(range(max_steps), desc=f"{task.name} episodes {indices[0]}-{indices[-1]}", disable=not progress,
+               unit="step", mininterval=2.0, file=sys.stderr)
+    for k in bar:
+        a = agent.act(envs, task.control_dt)
+        for j, env in enumerate(envs):
+            physics_step[j], dmc[k, j] = step_physics(env, a[j], n_sub, dm_sub, physics_step[j], task)
+        o = np.stack([task.observe_physics(e) for e in envs])
+        r = task.reward(torch.as_tensor(o), torch.as_tensor(a)).numpy()
+        obs.append(o)
+        acts.append(a)
+        rews.append(r)
+        if k % 50 == 0:
+            bar.set_postfix(reward=f"{1000 * np.mean(rews):.0f}")
+    acts, rews, obs = np.stack(acts, 1), np.stack(rews, 1), np.stack(obs, 1)
+    return [Episode(i, qpos0[j], qvel0[j], acts[j], obs[j], rews[j], dmc[:, j], task.control_dt)
+            for j, i in enumerate(indices)]
+
+
+def _episode_path(out: Path, i: int) -> Path:
+    return out / f"episode_{i}.npz"
+
+
+def _load_episode(path: Path, expect_hash: str) -> Episode | None:
+    """A finished episode written by a run with the same settings, else None."""
+    try:
+        with np.load(path) as z:
+            if str(z["settings_hash"]) != expect_hash:
+                return None
+            return Episode(int(z["index"]), z["qpos0"], z["qvel0"], z["actions"], z["observations"],
+                           z["rewards"], z["dmc_rewards"], float(z["control_dt"]))
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed: int, max_steps: int | None,
+             device: torch.device, backend: str, out: Path, progress: bool = True) -> dict:
+    """Runs (or resumes) the episodes and writes the summary; returns it."""
+    max_steps = task.episode_steps if max_steps is None else max_steps
+    settings = dict(task=task.name, model="true", backend=backend, seed=seed, max_steps=max_steps,
+                    control_dt=task.control_dt, planner=dataclasses.asdict(cfg))
+    h = storage.settings_hash(settings)
+    out.mkdir(parents=True, exist_ok=True)
+    done = {i: ep for i in range(episodes) if (ep := _load_episode(_episode_path(out, i), h)) is not None}
+    if done:
+        print(f"warpmb: resuming: {len(done)} of {episodes} episodes already in {out}", file=sys.stderr)
+    todo = [i for i in range(episodes) if i not in done]
+    dynamics = make_true_dynamics(backend, task, cfg.plan_dt, device) if todo else None
+    wall = 0.0
+    for start in range(0, len(todo), n_envs):
+        idx = todo[start:start + n_envs]
+        agent = MPCAgent(task, cfg, dynamics, len(idx), device, seed=seed * 100003 + idx[0])
+        t0 = time.perf_counter()
+        batch = run_batch(task, agent, idx, seed, max_steps, progress)
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        dt = time.perf_counter() - t0
+        wall += dt
+        for ep in batch:
+            storage.save_npz(_episode_path(out, ep.index), settings_hash=h, index=ep.index, qpos0=ep.qpos0,
+                             qvel0=ep.qvel0, actions=ep.actions, observations=ep.observations, rewards=ep.rewards,
+                             dmc_rewards=ep.dmc_rewards, control_dt=ep.control_dt, wall_s=dt)
+            done[ep.index] = ep
+        print(f"warpmb: episodes {idx}: normalized reward "
+              f"{', '.join(f'{ep.normalized_reward:.1f}' for ep in batch)} ({dt:.1f} s)", file=sys.stderr)
+    eps = [done[i] for i in range(episodes)]
+    norm = np.array([e.normalized_reward for e in eps])
+    summary = dict(
+        settings, settings_hash=h, device=str(device), device_name=device_name(device), n_envs=n_envs,
+        episodes=[dict(index=e.index, normalized_reward=e.normalized_reward, dmc_return=e.dmc_return,
+                       steps=len(e.rewards)) for e in eps],
+        normalized_reward_mean=float(norm.mean()), normalized_reward_p20=float(np.percentile(norm, 20)),
+        normalized_reward_p80=float(np.percentile(norm, 80)),
+        dmc_return_mean=float(np.mean([e.dmc_return for e in eps])),
+        wall_time_s=wall, versions=storage.versions(), date=time.strftime("%Y-%m-%d"))
+    storage.write_json(out / "summary.json", summary)
+    return summary
+
+
+def planner_from_args(task: Task, args: argparse.Namespace) -> PlannerConfig:
+    """The paper's planner for the task with the command line's overrides."""
+    changes = {k: v for k, v in dict(n_particles=args.particles, horizon=args.horizon, n_iterations=args.iterations,
+                                     execute=args.execute, replan_interval=args.replan_interval,
+                                     sigma=args.sigma, beta=args.beta).items() if v is not None}
+    cfg = paper_planner(task.domain)
+    if "n_particles" in changes:
+        changes.setdefault("n_elites", max(2, min(cfg.n_elites, changes["n_particles"] // 10)))
+    return cfg.replace(**changes)
+
+
+def add_planner_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("planner overrides (defaults: the paper's MPC table for the task)")
+    g.add_argument("--particles", type=int, help="action sequences per planning step")
+    g.add_argument("--horizon", type=float, help="planning horizon [s]")
+    g.add_argument("--iterations", type=int, help="CEM iterations")
+    g.add_argument("--execute", choices=EXECUTE_MODES, help="execute the best sample or the elite mean")
+    g.add_argument("--replan-interval", type=float, help="seconds between replans")
+    g.add_argument("--sigma", type=float, help="exploration noise std")
+    g.add_argument("--beta", type=float, help="colored-noise exponent")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m warpmb.evaluate", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", required=True, help=f"one of: {', '.join(TASK_NAMES)}")
+    p.add_argument("--model", default="true", help="'true' plans with the simulator")
+    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--envs", type=int, default=None, help="episodes run side by side (default: all on CUDA, 1 on CPU)")
+    p.add_argument("--max-steps", type=int, default=None, help="executed actions per episode (default: full episode)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: the GPU if present)")
+    p.add_argument("--backend", default=None, help=f"true-model backend: {', '.join(TRUE_BACKENDS)}")
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--no-progress", action="store_true")
+    add_planner_args(p)
+    args = p.parse_args(argv)
+    try:
+        task = get_task(args.task)
+        if args.model != "true":
+            raise ValueError(f"--model {args.model!r}: only 'true' is available until learned-model "
+                             "checkpoints land (the datasets-and-models issue)")
+        for name in ("episodes", "envs", "max_steps"):
+            v = getattr(args, name)
+            if v is not None and v < 1:
+                raise ValueError(f"--{name.replace('_', '-')} {v} must be >= 1")
+        if args.seed < 0:
+            raise ValueError(f"--seed {args.seed} must be >= 0")
+        device = resolve_device(args.device)
+        backend = args.backend or default_true_backend(device)
+        if backend not in TRUE_BACKENDS:
+            raise ValueError(f"--backend {backend!r} is not known; allowed: {', '.join(TRUE_BACKENDS)}")
+        cfg = planner_from_args(task, args)
+        n_envs = args.envs or (args.episodes if device.type == "cuda" else 1)
+    except ValueError as e:
+        p.error(str(e))
+    summary = evaluate(task, cfg, episodes=args.episodes, n_envs=n_envs, seed=args.seed, max_steps=args.max_steps,
+                       device=device, backend=backend, out=args.out, progress=not args.no_progress)
+    print(json.dumps({k: summary[k] for k in ("task", "normalized_reward_mean", "dmc_return_mean", "wall_time_s",
+                                                "device_name")}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
