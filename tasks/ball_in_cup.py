@@ -31,7 +31,7 @@ class BallInCupCatch(Task):
     def observation(self, qpos, qvel, sensordata):
         return torch.cat([qpos[..., 0:4], qvel[..., 0:4]], dim=-1)
 
-    def reward(self, obs, act):
+    def _reward(self, obs, act):
         dx = obs[..., 0] - obs[..., 2]
         dz = obs[..., 1] + _TARGET_OFFSET_Z - obs[..., 3]
         dist = torch.sqrt(dx * dx + dz * dz)

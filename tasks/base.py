@@ -149,11 +149,18 @@ class Task:
     def reward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """Dense reward in [0, 1] after applying ``act`` and observing ``obs``.
 
+        On physically possible observations it is ``_reward``; the clamp only bounds what a
+        learned model's off-manifold prediction (e.g. a cosine above 1) could earn.
+
         Args:
           obs: (..., obs_dim), act: (..., act_dim).
         Returns:
           (...,).
         """
+        return self._reward(obs, act).clamp(0.0, 1.0)
+
+    def _reward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        """The task's reward formula (subclasses)."""
         raise NotImplementedError
 
     def dm_reward(self, env: control.Environment) -> float:

@@ -25,7 +25,7 @@ class CartpoleSwingup(Task):
         angle = qpos[..., 1:2]
         return torch.cat([qpos[..., 0:1], torch.cos(angle), torch.sin(angle), qvel[..., 0:2]], dim=-1)
 
-    def reward(self, obs, act):
+    def _reward(self, obs, act):
         upright = (obs[..., 1] + 1.0) / 2.0
         centered = (1.0 + tolerance(obs[..., 0], margin=_CART_MARGIN)) / 2.0
         small_control = tolerance(act[..., 0], margin=1.0, value_at_margin=0.0, sigmoid="quadratic")

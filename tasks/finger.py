@@ -37,6 +37,6 @@ class FingerSpin(Task):
         return torch.cat([s["proximal"], s["distal"], tip, s["proximal_velocity"], s["distal_velocity"],
                           s["hinge_velocity"], torch.log1p(s["touchtop"]), torch.log1p(s["touchbottom"])], dim=-1)
 
-    def reward(self, obs, act):
+    def _reward(self, obs, act):
         return tolerance(obs[..., 6], bounds=(-float("inf"), -_SPIN_VELOCITY), margin=_SPIN_VELOCITY,
                          sigmoid="linear", value_at_margin=0.0)

@@ -44,7 +44,7 @@ class HumanoidStand(Task):
             qvel,
         ], dim=-1)
 
-    def reward(self, obs, act):
+    def _reward(self, obs, act):
         head_height, upright = obs[..., 21], obs[..., 36]
         standing = tolerance(head_height, bounds=(_STAND_HEIGHT, float("inf")), margin=_STAND_HEIGHT / 4)
         upright = tolerance(upright, bounds=(0.9, float("inf")), sigmoid="linear", margin=1.9, value_at_margin=0.0)

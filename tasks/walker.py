@@ -46,7 +46,7 @@ class _Walker(Task):
         parts.append(sensordata[..., self.sensor_index("torso_subtreelinvel")][..., 0:1])
         return torch.cat(parts, dim=-1)
 
-    def reward(self, obs, act):
+    def _reward(self, obs, act):
         height, upright, speed = obs[..., 14], obs[..., 0], obs[..., 24]
         standing = tolerance(height, bounds=(_STAND_HEIGHT, float("inf")), margin=_STAND_HEIGHT / 2)
         stand_reward = (3.0 * standing + (1.0 + upright) / 2.0) / 4.0

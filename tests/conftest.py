@@ -11,7 +11,7 @@ import warp as wp  # noqa: E402
 
 wp.config.kernel_cache_dir = os.environ.get(
     "WARP_CACHE_PATH", str(pathlib.Path(__file__).resolve().parents[1] / ".warp_cache"))
-wp.config.quiet = True
+wp.config.log_level = wp.LOG_WARNING
 
 HAS_CUDA = torch.cuda.is_available()
 

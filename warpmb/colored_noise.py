@@ -1,7 +1,7 @@
 """Colored (power-law) Gaussian noise, as iCEM samples it (Pinneri et al. 2020, "colorednoise").
 
 The power spectral density falls as ``f ** -beta``: ``beta = 0`` is white noise, larger is smoother.
-Each sequence has zero mean and unit variance in expectation.
+Every entry has zero mean and unit variance.
 """
 
 from __future__ import annotations
@@ -31,9 +31,14 @@ def colored_noise(shape: tuple[int, ...], beta: float, *, generator: torch.Gener
     f = torch.fft.rfftfreq(n, dtype=torch.float64)
     f[0] = 1.0 / n  # the DC term gets the amplitude of the lowest frequency
     s = f ** (-beta / 2.0)
-    w = s[1:].clone()
-    w[-1] *= (1 + n % 2) / 2.0  # the Nyquist term counts once for even n
-    norm = 2.0 * math.sqrt(float((w**2).sum())) / n
+    # Exact unit variance: irfft weighs the DC and (even n) Nyquist terms once and the others twice.
+    # (The colorednoise package's normaliser leaves the DC term out, which overshoots the variance
+    # by up to ~20% for the short control-point sequences used here.)
+    coef = torch.full_like(s, 4.0)
+    coef[0] = 2.0
+    if n % 2 == 0:
+        coef[-1] = 2.0
+    norm = math.sqrt(float((coef * s**2).sum())) / n
     spec = (*shape[:-1], f.numel())
     sr = torch.randn(spec, generator=generator, device=device, dtype=torch.float64) * s.to(device)
     si = torch.randn(spec, generator=generator, device=device, dtype=torch.float64) * s.to(device)

@@ -18,7 +18,7 @@ from .true_model import TrueModelBase, state_offsets
 
 def _warp():
     import warp as wp
-    wp.config.quiet = True
+    wp.config.log_level = wp.LOG_WARNING  # no per-module load messages
     return wp
 
 
