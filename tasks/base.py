@@ -55,6 +55,7 @@ class Task:
     control_dt: float = 0.01  #: period of one executed action in the real environment [s]
     obs_fields: tuple[tuple[str, int], ...]  #: (name, size) in the order of the flat observation
     extra_sensors: tuple[Sensor, ...] = ()  #: sensors added to read the observation off a rollout
+    warp_sizes: tuple[int | None, int | None] = (None, None)  #: mujoco-warp (nconmax, njmax) per world
 
     # ----------------------------------------------------------------------------------------- model
     @functools.cached_property

@@ -27,7 +27,7 @@ class MujocoWarp(TrueModelBase):
 
     Args:
       nconmax: contacts allocated per world; njmax: constraint rows per world (mujoco-warp 4 sizes
-        both per world).
+        both per world). Default: the task's ``warp_sizes``, else mujoco-warp's own guess.
     """
 
     name = "mujoco-warp"
@@ -40,7 +40,8 @@ class MujocoWarp(TrueModelBase):
         self._wp, self._mjw = wp, mjw
         self.wp_device = wp.get_device(str(self.device) if self.device.type == "cuda" else "cpu")
         self.model = task.model
-        self.nconmax, self.njmax = nconmax, njmax
+        self.nconmax = nconmax or task.warp_sizes[0]
+        self.njmax = njmax or task.warp_sizes[1]
         self._qpos_adr, self._qvel_adr = state_offsets(self.model)
         with wp.ScopedDevice(self.wp_device):
             self.m = mjw.put_model(self.model)
