@@ -109,11 +109,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help=f"tasks {', '.join(QUICK_TASKS)}, B = 1 and 4, "
                    "50 particles, 5 repeats")
     p.add_argument("--tasks", nargs="+", default=None, help=f"default: all of {', '.join(TASK_NAMES)}")
-    p.add_argument("--envs", nargs="+", type=int, default=None, help="batch sizes B (default 1 16 64)")
+    p.add_argument("--envs", nargs="+", type=int, default=None,
+                   help="batch sizes B (default: 1 16 64 on CUDA, 1 4 on the CPU)")
     p.add_argument("--impls", nargs="+", default=None,
                    help=f"true-model backends to time, of {', '.join(TRUE_BACKENDS)} (default: those that "
                         "suit the device)")
-    p.add_argument("--repeats", type=int, default=None, help="timed planning steps (default 20)")
+    p.add_argument("--repeats", type=int, default=None, help="timed planning steps (default: 20 on CUDA, 5 on the CPU)")
     p.add_argument("--particles", type=int, default=None, help="override the paper's particle count")
     p.add_argument("--out", type=Path, default=Path("runs/bench"))
     args = p.parse_args(argv)
@@ -122,8 +123,9 @@ def main(argv: list[str] | None = None) -> int:
         tasks = args.tasks or (list(QUICK_TASKS) if args.quick else list(TASK_NAMES))
         for t in tasks:
             get_task(t)
-        envs = args.envs or ([1, 4] if args.quick else [1, 16, 64])
-        repeats = args.repeats or (5 if args.quick else 20)
+        gpu = device.type == "cuda"
+        envs = args.envs or ([1, 16, 64] if gpu and not args.quick else [1, 4])
+        repeats = args.repeats or (20 if gpu and not args.quick else 5)
         particles = args.particles or (50 if args.quick else None)
         impls = args.impls or (["mujoco-warp", "mujoco-c"] if device.type == "cuda" else ["mujoco-c"])
         for name, vals in (("--envs", envs), ("--repeats", [repeats]), ("--particles", [particles or 1])):

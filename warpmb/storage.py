@@ -17,12 +17,14 @@ _PACKAGES = ("warpmb", "warp-lang", "mujoco", "mujoco-warp", "dm-control", "torc
 
 def versions() -> dict[str, str]:
     """Installed versions of the packages a result depends on."""
+    from . import __version__
+
     out = {}
     for p in _PACKAGES:
         try:
             out[p] = metadata.version(p)
         except metadata.PackageNotFoundError:
-            out[p] = "not installed"
+            out[p] = __version__ if p == "warpmb" else "not installed"  # warpmb may run from a source tree
     return out
 
 

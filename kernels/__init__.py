@@ -1,0 +1,1 @@
+"""Warp kernels of warpmb, imported as warpmb.kernels (pyproject maps this folder)."""

@@ -1,0 +1,698 @@
+"""One step of an MLP dynamics ensemble in Warp: the kernel twin of warpmb.ensemble.EnsembleMLP.
+
+The network weights are Warp views that alias the torch parameters (wp.from_torch, zero-copy), so a
+training step that updates the parameters in place is seen by the next launch without a copy.
+
+Two paths compute the same step:
+- ensemble_step / ensemble_forward (the baseline and the fallback): one launch per layer, one
+  thread per (member, row, output unit); layer widths are read from the array shapes at run time,
+  so every network shape shares one compiled module.
+- ensemble_step_tiled: one tiled launch for the whole network, weights streamed through shared
+  memory in row chunks; one compiled module per network shape, guarded by check_tiled (a
+  ValueError before compiling when the block's shared memory would not fit the device).
+
+    x' = x + dt * f(x, u)                              deterministic head
+    x' = x + dt * (mu(x, u) + sigma(x, u) * xi)        Gaussian head, xi ~ N(0, 1)
+
+Shapes: E members, N rows per member, obs_dim D, act_dim A, hidden widths H_l.
+
+Launches go to the current Warp stream of params.device; on CUDA, wrap calls in
+wp.ScopedStream(wp.stream_from_torch()) so they order with torch's work on the same tensors.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import TYPE_CHECKING
+
+import warp as wp
+
+if TYPE_CHECKING:
+    from warpmb.ensemble import EnsembleMLP
+
+wp.set_module_options({"enable_backward": False})
+
+ACTIVATION_CODES: dict[str, int] = {"swish": 0, "relu": 1, "elu": 2}
+"""Run-time activation codes of the kernels, by the names warpmb.ensemble.ACTIVATIONS uses."""
+
+
+@wp.func
+def _activate(x: float, activation: int) -> float:
+    if activation == 0:  # swish: x * sigmoid(x)
+        return x / (1.0 + wp.exp(-x))
+    if activation == 1:  # relu
+        return wp.max(x, 0.0)
+    if x > 0.0:  # elu, alpha = 1
+        return x
+    return wp.exp(x) - 1.0
+
+
+@wp.func
+def _softplus(x: float) -> float:
+    # log(1 + exp(x)) without overflow.
+    return wp.max(x, 0.0) + wp.log(1.0 + wp.exp(-wp.abs(x)))
+
+
+@wp.func
+def _linear_unit(
+    hidden: wp.array3d(dtype=float),
+    weight: wp.array3d(dtype=float),
+    bias: wp.array2d(dtype=float),
+    e: int,
+    n: int,
+    j: int,
+) -> float:
+    acc = float(bias[e, j])
+    for i in range(hidden.shape[2]):
+        acc += hidden[e, n, i] * weight[e, i, j]
+    return acc
+
+
+@wp.func
+def _head_unit(
+    hidden: wp.array3d(dtype=float),
+    weight: wp.array3d(dtype=float),
+    bias: wp.array2d(dtype=float),
+    out_mean: wp.array(dtype=float),
+    out_std: wp.array(dtype=float),
+    gaussian: int,
+    s_min: float,
+    s_max: float,
+    e: int,
+    n: int,
+    j: int,
+) -> wp.vec2:
+    """De-normalized (mean, std) of output j; std is 0 for the deterministic head."""
+    mean = _linear_unit(hidden, weight, bias, e, n, j) * out_std[j] + out_mean[j]
+    std = float(0.0)
+    if gaussian != 0:
+        raw = _linear_unit(hidden, weight, bias, e, n, out_mean.shape[0] + j)
+        upper = s_max - _softplus(s_max - raw)
+        std = (s_min + _softplus(upper - s_min)) * out_std[j]
+    return wp.vec2(mean, std)
+
+
+@wp.kernel
+def _input_layer(
+    # In:
+    obs_in: wp.array3d(dtype=float),
+    act_in: wp.array3d(dtype=float),
+    in_mean_in: wp.array(dtype=float),
+    in_std_in: wp.array(dtype=float),
+    weight_in: wp.array3d(dtype=float),
+    bias_in: wp.array2d(dtype=float),
+    activation: int,
+    # Out:
+    hidden_out: wp.array3d(dtype=float),
+):
+    """First layer on the normalized concatenation (obs, act); launch dim (E, N, H_0)."""
+    e, n, j = wp.tid()
+    obs_dim = obs_in.shape[2]
+    acc = float(bias_in[e, j])
+    for i in range(obs_dim):
+        acc += (obs_in[e, n, i] - in_mean_in[i]) / in_std_in[i] * weight_in[e, i, j]
+    for i in range(act_in.shape[2]):
+        k = obs_dim + i
+        acc += (act_in[e, n, i] - in_mean_in[k]) / in_std_in[k] * weight_in[e, k, j]
+    hidden_out[e, n, j] = _activate(acc, activation)
+
+
+@wp.kernel
+def _hidden_layer(
+    # In:
+    hidden_in: wp.array3d(dtype=float),
+    weight_in: wp.array3d(dtype=float),
+    bias_in: wp.array2d(dtype=float),
+    activation: int,
+    # Out:
+    hidden_out: wp.array3d(dtype=float),
+):
+    """Hidden layer l >= 1; launch dim (E, N, H_l)."""
+    e, n, j = wp.tid()
+    hidden_out[e, n, j] = _activate(_linear_unit(hidden_in, weight_in, bias_in, e, n, j), activation)
+
+
+@wp.kernel
+def _head_forward(
+    # In:
+    hidden_in: wp.array3d(dtype=float),
+    weight_in: wp.array3d(dtype=float),
+    bias_in: wp.array2d(dtype=float),
+    out_mean_in: wp.array(dtype=float),
+    out_std_in: wp.array(dtype=float),
+    gaussian: int,
+    s_min: float,
+    s_max: float,
+    # Out:
+    mean_out: wp.array3d(dtype=float),
+    std_out: wp.array3d(dtype=float),
+):
+    """Linear output layer and de-normalization; launch dim (E, N, D)."""
+    e, n, j = wp.tid()
+    ms = _head_unit(hidden_in, weight_in, bias_in, out_mean_in, out_std_in, gaussian, s_min, s_max, e, n, j)
+    mean_out[e, n, j] = ms[0]
+    if gaussian != 0:
+        std_out[e, n, j] = ms[1]
+
+
+@wp.kernel
+def _head_step(
+    # In:
+    hidden_in: wp.array3d(dtype=float),
+    weight_in: wp.array3d(dtype=float),
+    bias_in: wp.array2d(dtype=float),
+    out_mean_in: wp.array(dtype=float),
+    out_std_in: wp.array(dtype=float),
+    obs_in: wp.array3d(dtype=float),
+    xi_in: wp.array3d(dtype=float),
+    seed_in: wp.array(dtype=wp.int32),
+    gaussian: int,
+    draw_noise: int,
+    dt: float,
+    s_min: float,
+    s_max: float,
+    # Out:
+    next_obs_out: wp.array3d(dtype=float),
+):
+    """Output layer and Euler step; launch dim (E, N, D). xi from xi_in, or drawn when draw_noise."""
+    e, n, j = wp.tid()
+    ms = _head_unit(hidden_in, weight_in, bias_in, out_mean_in, out_std_in, gaussian, s_min, s_max, e, n, j)
+    f = ms[0]
+    if gaussian != 0:
+        xi = float(0.0)
+        if draw_noise != 0:
+            state = wp.rand_init(seed_in[0], (e * obs_in.shape[1] + n) * obs_in.shape[2] + j)
+            xi = wp.randn(state)
+        else:
+            xi = xi_in[e, n, j]
+        f = f + ms[1] * xi
+    next_obs_out[e, n, j] = obs_in[e, n, j] + dt * f
+
+
+@dataclasses.dataclass(frozen=True)
+class EnsembleMLPParams:
+    """Warp views of an ensemble's parameters and the constants of its step.
+
+    Attributes:
+        weights: per layer, (E, in_l, out_l) float32; the last layer has D (deterministic) or 2 D
+            (Gaussian: mean units then raw-std units) outputs.
+        biases: per layer, (E, out_l) float32.
+        in_mean, in_std: (D + A,) input normalization.
+        out_mean, out_std: (D,) output de-normalization.
+        activation: code from ACTIVATION_CODES.
+        gaussian: whether the head is Gaussian.
+        dt: model time step [s].
+        s_min, s_max: std bounds of the Gaussian head, normalized units.
+    """
+
+    weights: tuple[wp.array, ...]
+    biases: tuple[wp.array, ...]
+    in_mean: wp.array
+    in_std: wp.array
+    out_mean: wp.array
+    out_std: wp.array
+    activation: int
+    gaussian: bool
+    dt: float
+    s_min: float
+    s_max: float
+
+    @property
+    def ensemble_size(self) -> int:
+        return self.weights[0].shape[0]
+
+    @property
+    def obs_dim(self) -> int:
+        return self.out_mean.shape[0]
+
+    @property
+    def act_dim(self) -> int:
+        return self.in_mean.shape[0] - self.obs_dim
+
+    @property
+    def hidden_widths(self) -> tuple[int, ...]:
+        return tuple(w.shape[2] for w in self.weights[:-1])
+
+    @property
+    def device(self) -> wp.Device:
+        return self.weights[0].device
+
+
+def params_from_torch(model: EnsembleMLP) -> EnsembleMLPParams:
+    """Zero-copy Warp views of a warpmb.ensemble.EnsembleMLP's parameters and buffers.
+
+    The views alias the tensors' storage: in-place updates (optimizer steps, set_normalization) are
+    seen by later launches; rebinding a tensor (param.data = ...) or moving the model to another
+    device is not, so call this again after either.
+    """
+    import torch  # noqa: PLC0415  (only this helper needs torch)
+
+    tensors = [*model.weights, *model.biases, model.in_mean, model.in_std, model.out_mean, model.out_std]
+    for t in tensors:
+        if t.dtype != torch.float32 or not t.is_contiguous():
+            raise ValueError(f"model tensors must be contiguous float32, got {t.dtype} contiguous={t.is_contiguous()}")
+    return EnsembleMLPParams(
+        weights=tuple(wp.from_torch(w.detach()) for w in model.weights),
+        biases=tuple(wp.from_torch(b.detach()) for b in model.biases),
+        in_mean=wp.from_torch(model.in_mean.detach()),
+        in_std=wp.from_torch(model.in_std.detach()),
+        out_mean=wp.from_torch(model.out_mean.detach()),
+        out_std=wp.from_torch(model.out_std.detach()),
+        activation=ACTIVATION_CODES[model.activation],
+        gaussian=model.head == "gaussian",
+        dt=float(model.dt),
+        s_min=float(model.s_min),
+        s_max=float(model.s_max),
+    )
+
+
+def allocate_scratch(params: EnsembleMLPParams, n_rows: int) -> tuple[wp.array, ...]:
+    """Hidden activation buffers for N = n_rows rows per member: one (E, N, H_l) array per hidden layer."""
+    if n_rows < 1:
+        raise ValueError(f"n_rows must be >= 1, got {n_rows}")
+    return tuple(
+        wp.empty((params.ensemble_size, n_rows, h), dtype=wp.float32, device=params.device)
+        for h in params.hidden_widths
+    )
+
+
+def _check3(name: str, arr: wp.array, shape: tuple[int, int, int]) -> None:
+    if arr.ndim != 3 or tuple(arr.shape) != shape or arr.dtype != wp.float32:
+        raise ValueError(f"{name} must be a float32 array of shape {shape}, got {arr.dtype} {tuple(arr.shape)}")
+
+
+def _hidden_forward(
+    params: EnsembleMLPParams, obs: wp.array, act: wp.array, scratch: tuple[wp.array, ...] | None
+) -> wp.array:
+    """Launch the hidden layers; return the last hidden activation (E, N, H_last)."""
+    e = params.ensemble_size
+    n = obs.shape[1] if obs.ndim == 3 else -1
+    _check3("obs", obs, (e, n, params.obs_dim))
+    _check3("act", act, (e, n, params.act_dim))
+    if scratch is None:
+        scratch = allocate_scratch(params, n)
+    if len(scratch) != len(params.hidden_widths):
+        n_hidden = len(params.hidden_widths)
+        raise ValueError(f"scratch must hold one array per hidden layer ({n_hidden}), got {len(scratch)}")
+    for layer, h in enumerate(params.hidden_widths):
+        _check3(f"scratch[{layer}]", scratch[layer], (e, n, h))
+    device = params.device
+    wp.launch(
+        _input_layer,
+        dim=(e, n, params.hidden_widths[0]),
+        inputs=[obs, act, params.in_mean, params.in_std, params.weights[0], params.biases[0], params.activation],
+        outputs=[scratch[0]],
+        device=device,
+    )
+    for layer in range(1, len(params.hidden_widths)):
+        wp.launch(
+            _hidden_layer,
+            dim=(e, n, params.hidden_widths[layer]),
+            inputs=[scratch[layer - 1], params.weights[layer], params.biases[layer], params.activation],
+            outputs=[scratch[layer]],
+            device=device,
+        )
+    return scratch[-1]
+
+
+def ensemble_forward(
+    params: EnsembleMLPParams,
+    obs: wp.array,
+    act: wp.array,
+    mean_out: wp.array,
+    std_out: wp.array | None = None,
+    scratch: tuple[wp.array, ...] | None = None,
+) -> None:
+    """De-normalized derivative prediction of every member, as EnsembleMLP.forward.
+
+    Args:
+        params: the ensemble (params_from_torch).
+        obs: (E, N, D) observations.
+        act: (E, N, A) actions.
+        mean_out: (E, N, D) written with f(x, u) (deterministic) or mu(x, u) (Gaussian).
+        std_out: (E, N, D) written with sigma(x, u); required for the Gaussian head, must be None
+            for the deterministic head.
+        scratch: hidden buffers from allocate_scratch(params, N); allocated per call when None.
+    """
+    if params.gaussian != (std_out is not None):
+        raise ValueError("std_out is required for the Gaussian head and must be None for the deterministic head")
+    hidden = _hidden_forward(params, obs, act, scratch)
+    shape = (params.ensemble_size, obs.shape[1], params.obs_dim)
+    _check3("mean_out", mean_out, shape)
+    if std_out is not None:
+        _check3("std_out", std_out, shape)
+    wp.launch(
+        _head_forward,
+        dim=shape,
+        inputs=[
+            hidden,
+            params.weights[-1],
+            params.biases[-1],
+            params.out_mean,
+            params.out_std,
+            int(params.gaussian),
+            params.s_min,
+            params.s_max,
+        ],
+        outputs=[mean_out, std_out],
+        device=params.device,
+    )
+
+
+def ensemble_step(
+    params: EnsembleMLPParams,
+    obs: wp.array,
+    act: wp.array,
+    next_obs_out: wp.array,
+    xi: wp.array | None = None,
+    seed: int | wp.array | None = None,
+    scratch: tuple[wp.array, ...] | None = None,
+) -> None:
+    """One explicit Euler step of every member, as EnsembleMLP.step.
+
+    Args:
+        params: the ensemble (params_from_torch).
+        obs: (E, N, D) observations.
+        act: (E, N, A) actions.
+        next_obs_out: (E, N, D) written with x + dt * f, or x + dt * (mu + sigma * xi). It may be
+            obs itself (thread (e, n, j) reads obs[e, n, j] only, before writing it).
+        xi: (E, N, D) standard normal noise of the Gaussian head. Give either xi or seed for the
+            Gaussian head; neither for the deterministic head.
+        seed: when xi is None, draw xi in the kernel from wp.rand_init(seed, linear index). An int,
+            or a (1,) int32 device array (update it in place between replays of a captured graph).
+        scratch: hidden buffers from allocate_scratch(params, N); allocated per call when None.
+    """
+    if not params.gaussian and (xi is not None or seed is not None):
+        raise ValueError("xi and seed must be None for the deterministic head")
+    if params.gaussian and (xi is None) == (seed is None):
+        raise ValueError("the Gaussian head needs exactly one of xi or seed")
+    hidden = _hidden_forward(params, obs, act, scratch)
+    shape = (params.ensemble_size, obs.shape[1], params.obs_dim)
+    _check3("next_obs_out", next_obs_out, shape)
+    if xi is not None:
+        _check3("xi", xi, shape)
+    seed_arr = None
+    if seed is not None:
+        if isinstance(seed, wp.array):
+            if seed.shape != (1,) or seed.dtype != wp.int32:
+                raise ValueError(f"seed array must be int32 of shape (1,), got {seed.dtype} {seed.shape}")
+            seed_arr = seed
+        else:
+            seed_arr = wp.array([int(seed)], dtype=wp.int32, device=params.device)
+    wp.launch(
+        _head_step,
+        dim=shape,
+        inputs=[
+            hidden,
+            params.weights[-1],
+            params.biases[-1],
+            params.out_mean,
+            params.out_std,
+            obs,
+            xi,
+            seed_arr,
+            int(params.gaussian),
+            int(seed_arr is not None),
+            params.dt,
+            params.s_min,
+            params.s_max,
+        ],
+        outputs=[next_obs_out],
+        device=params.device,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Tiled variant: one block owns `rows` rows of one member and runs the whole network on them in
+# shared memory, streaming every weight matrix through one (chunk, H) shared tile. Tile shapes are
+# compile-time constants in Warp, so each (obs_dim, act_dim, hidden width, depth, head, rows,
+# chunk) is its own compiled module (built on first use, then cached); the activation, dt and the
+# std bounds stay run-time arguments. ensemble_step above is the fallback for any shape this path
+# rejects.
+# ----------------------------------------------------------------------------------------------
+
+TILE_ALIGN_BYTES = 16
+"""Warp rounds every shared tile up to this many bytes (tile_alignment in warp/native/tile.h)."""
+
+CPU_SHARED_ARENA_BYTES = 256 * 1024
+"""Warp's fixed CPU shared-memory arena (WP_MAX_CPU_SHARED); overflowing it aborts the process."""
+
+
+@wp.func
+def _normalize(x: float, mean: float, std: float) -> float:
+    return (x - mean) / std
+
+
+@wp.func
+def _det_update(x: float, mu: float, out_std: float, out_mean: float, dt: float) -> float:
+    return x + dt * (mu * out_std + out_mean)
+
+
+@wp.func
+def _gauss_update(x: float, mu: float, raw: float, out_std: float, out_mean: float, xi: float, c: wp.vec3) -> float:
+    # c = (dt, s_min, s_max)
+    upper = c[2] - _softplus(c[2] - raw)
+    sigma = c[1] + _softplus(upper - c[1])
+    return x + c[0] * ((mu * out_std + out_mean) + sigma * out_std * xi)
+
+
+def _round_up(value: int, multiple: int) -> int:
+    return (value + multiple - 1) // multiple * multiple
+
+
+def _tile_bytes(*shape: int) -> int:
+    n = 4  # float32
+    for s in shape:
+        n *= s
+    return _round_up(n, TILE_ALIGN_BYTES)
+
+
+def tiled_shared_bytes(params: EnsembleMLPParams, rows: int = 16, chunk: int = 16) -> int:
+    """Shared memory one block of ensemble_step_tiled reserves, in bytes.
+
+    Warp reserves shared memory for every shared tile expression of a kernel, live or not, so this
+    is the sum over the kernel's shared tiles, each rounded up to 16 bytes: the padded input
+    (rows, P) with P = in_dim rounded up to chunk; acc, h_a, h_b (rows, H); the weight chunk
+    (chunk, H); the head accumulator (rows, O) and weight chunk (chunk, O) with O = D or 2 D;
+    and the broadcast sources (normalization vectors and one bias per layer). Register tiles are
+    not counted. Matches Warp 1.19's own count byte for byte (tests/test_kernel_ensemble_mlp.py).
+    """
+    d, a = params.obs_dim, params.act_dim
+    h = params.hidden_widths[0]
+    out = params.weights[-1].shape[2]
+    total = _tile_bytes(rows, _round_up(d + a, chunk))
+    total += 3 * _tile_bytes(rows, h) + _tile_bytes(chunk, h)
+    total += _tile_bytes(rows, out) + _tile_bytes(chunk, out)
+    total += 2 * _tile_bytes(d) + 2 * _tile_bytes(a)  # in_mean, in_std (obs and act parts)
+    total += len(params.hidden_widths) * _tile_bytes(h) + _tile_bytes(out)  # biases
+    total += 2 * _tile_bytes(d)  # out_mean, out_std
+    return total
+
+
+def shared_limit_bytes(device: wp.Device) -> int:
+    """Shared memory a block may use: the CUDA opt-in maximum, or Warp's CPU arena."""
+    return device.max_shared_memory_per_block if device.is_cuda else CPU_SHARED_ARENA_BYTES
+
+
+def check_tiled(params: EnsembleMLPParams, rows: int = 16, chunk: int = 16) -> None:
+    """Raise ValueError when ensemble_step_tiled cannot run this network; use ensemble_step then."""
+    widths = params.hidden_widths
+    if len(set(widths)) != 1:
+        raise ValueError(f"the tiled path needs equal hidden widths, got {widths}")
+    if not 2 <= len(widths) <= 4:
+        raise ValueError(f"the tiled path needs 2 to 4 hidden layers, got {len(widths)}")
+    if rows < 1 or chunk < 1:
+        raise ValueError(f"rows and chunk must be >= 1, got rows={rows}, chunk={chunk}")
+    if widths[0] % chunk != 0:
+        raise ValueError(f"chunk must divide the hidden width {widths[0]}, got chunk={chunk}")
+    need = tiled_shared_bytes(params, rows, chunk)
+    limit = shared_limit_bytes(params.device)
+    if need > limit:
+        raise ValueError(
+            f"ensemble_step_tiled needs {need} bytes of shared memory per block (rows={rows}, chunk={chunk}, "
+            f"hidden {widths}), above the {limit} bytes of {params.device}; lower rows or chunk, or use ensemble_step"
+        )
+
+
+_TILED_KERNELS: dict[tuple, wp.Kernel] = {}
+
+
+def _tiled_kernel(d: int, a: int, h: int, depth: int, gaussian: bool, rows: int, chunk: int) -> wp.Kernel:
+    key = (d, a, h, depth, gaussian, rows, chunk)
+    if key in _TILED_KERNELS:
+        return _TILED_KERNELS[key]
+    in_pad = _round_up(d + a, chunk)
+    out = 2 * d if gaussian else d
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def _tiled_step(
+        # In:
+        obs_in: wp.array3d(dtype=float),
+        act_in: wp.array3d(dtype=float),
+        in_mean_in: wp.array(dtype=float),
+        in_std_in: wp.array(dtype=float),
+        w0_in: wp.array3d(dtype=float),
+        b0_in: wp.array2d(dtype=float),
+        w1_in: wp.array3d(dtype=float),
+        b1_in: wp.array2d(dtype=float),
+        w2_in: wp.array3d(dtype=float),
+        b2_in: wp.array2d(dtype=float),
+        w3_in: wp.array3d(dtype=float),
+        b3_in: wp.array2d(dtype=float),
+        w_head_in: wp.array3d(dtype=float),
+        b_head_in: wp.array2d(dtype=float),
+        out_mean_in: wp.array(dtype=float),
+        out_std_in: wp.array(dtype=float),
+        xi_in: wp.array3d(dtype=float),
+        activation: int,
+        consts: wp.vec3,  # (dt, s_min, s_max)
+        n_in_chunks: int,  # run-time loop counts keep Warp from unrolling (and duplicating) tiles
+        n_h_chunks: int,
+        # Out:
+        next_obs_out: wp.array3d(dtype=float),
+    ):
+        """Launch dim (E, ceil(N / rows)), tiled; w2/w3 are read only when depth >= 3 / 4."""
+        e, blk = wp.tid()
+        r0 = blk * rows
+        obs = wp.tile_load(obs_in[e], shape=(rows, d), offset=(r0, 0))  # rows past N read as 0
+        act = wp.tile_load(act_in[e], shape=(rows, a), offset=(r0, 0))
+        m_obs = wp.tile_broadcast(wp.tile_load(in_mean_in, shape=d, offset=0), shape=(rows, d))
+        s_obs = wp.tile_broadcast(wp.tile_load(in_std_in, shape=d, offset=0), shape=(rows, d))
+        m_act = wp.tile_broadcast(wp.tile_load(in_mean_in, shape=a, offset=d), shape=(rows, a))
+        s_act = wp.tile_broadcast(wp.tile_load(in_std_in, shape=a, offset=d), shape=(rows, a))
+        x = wp.tile_zeros(shape=(rows, in_pad), dtype=float, storage="shared")  # zero padding
+        wp.tile_assign(x, wp.tile_map(_normalize, obs, m_obs, s_obs), offset=(0, 0))
+        wp.tile_assign(x, wp.tile_map(_normalize, act, m_act, s_act), offset=(0, d))
+
+        acc = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")
+        w_chunk = wp.tile_zeros(shape=(chunk, h), dtype=float, storage="shared")
+        h_a = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")
+        h_b = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")
+
+        # Layer 0: x -> h_a. Weight rows past in_dim read as 0 and meet the zero padding of x.
+        wp.tile_assign(acc, wp.tile_broadcast(wp.tile_load(b0_in[e], shape=h), shape=(rows, h)))
+        for c in range(n_in_chunks):
+            wp.tile_assign(w_chunk, wp.tile_load(w0_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
+            wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
+        wp.tile_assign(h_a, wp.tile_map(_activate, acc, activation))
+
+        # Layer 1: h_a -> h_b.
+        wp.tile_assign(acc, wp.tile_broadcast(wp.tile_load(b1_in[e], shape=h), shape=(rows, h)))
+        for c in range(n_h_chunks):
+            wp.tile_assign(w_chunk, wp.tile_load(w1_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
+            wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
+        wp.tile_assign(h_b, wp.tile_map(_activate, acc, activation))
+
+        if wp.static(depth >= 3):  # layer 2: h_b -> h_a
+            wp.tile_assign(acc, wp.tile_broadcast(wp.tile_load(b2_in[e], shape=h), shape=(rows, h)))
+            for c in range(n_h_chunks):
+                wp.tile_assign(w_chunk, wp.tile_load(w2_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
+                wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
+            wp.tile_assign(h_a, wp.tile_map(_activate, acc, activation))
+        if wp.static(depth >= 4):  # layer 3: h_a -> h_b
+            wp.tile_assign(acc, wp.tile_broadcast(wp.tile_load(b3_in[e], shape=h), shape=(rows, h)))
+            for c in range(n_h_chunks):
+                wp.tile_assign(w_chunk, wp.tile_load(w3_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
+                wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
+            wp.tile_assign(h_b, wp.tile_map(_activate, acc, activation))
+
+        # Head: the last hidden activation is h_b for even depth, h_a for odd depth.
+        acc_head = wp.tile_zeros(shape=(rows, out), dtype=float, storage="shared")
+        w_head = wp.tile_zeros(shape=(chunk, out), dtype=float, storage="shared")
+        wp.tile_assign(acc_head, wp.tile_broadcast(wp.tile_load(b_head_in[e], shape=out), shape=(rows, out)))
+        for c in range(n_h_chunks):
+            wp.tile_assign(w_head, wp.tile_load(w_head_in[e], shape=(chunk, out), offset=(c * chunk, 0)))
+            if wp.static(depth % 2 == 0):
+                wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
+            else:
+                wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
+
+        o_mean = wp.tile_broadcast(wp.tile_load(out_mean_in, shape=d), shape=(rows, d))
+        o_std = wp.tile_broadcast(wp.tile_load(out_std_in, shape=d), shape=(rows, d))
+        mu = wp.tile_view(acc_head, offset=(0, 0), shape=(rows, d))
+        if wp.static(gaussian):
+            raw = wp.tile_view(acc_head, offset=(0, d), shape=(rows, d))
+            xi = wp.tile_load(xi_in[e], shape=(rows, d), offset=(r0, 0))
+            nxt = wp.tile_map(_gauss_update, obs, mu, raw, o_std, o_mean, xi, consts)
+            wp.tile_store(next_obs_out[e], nxt, offset=(r0, 0))  # rows past N are not stored
+        else:
+            nxt = wp.tile_map(_det_update, obs, mu, o_std, o_mean, consts[0])
+            wp.tile_store(next_obs_out[e], nxt, offset=(r0, 0))
+
+    _TILED_KERNELS[key] = _tiled_step
+    return _tiled_step
+
+
+def ensemble_step_tiled(
+    params: EnsembleMLPParams,
+    obs: wp.array,
+    act: wp.array,
+    next_obs_out: wp.array,
+    xi: wp.array | None = None,
+    rows: int = 16,
+    chunk: int = 16,
+    block_dim: int = 128,
+) -> None:
+    """ensemble_step as one tiled launch: each block runs the whole network on rows rows of a member.
+
+    Needs equal hidden widths divisible by chunk and tiled_shared_bytes(params, rows, chunk) within
+    shared_limit_bytes(device); check_tiled raises ValueError otherwise, before anything is
+    compiled or launched, and ensemble_step is the fallback. The Gaussian head needs xi (no
+    in-kernel noise on this path). Each new network shape compiles a new module on first use.
+
+    Args:
+        params: the ensemble (params_from_torch).
+        obs: (E, N, D) observations.
+        act: (E, N, A) actions.
+        next_obs_out: (E, N, D) written with the next observations; must not alias obs.
+        xi: (E, N, D) standard normal noise, required for the Gaussian head, None otherwise.
+        rows: rows of one member per block (a compile-time tile size).
+        chunk: weight rows streamed per matmul (a compile-time tile size).
+        block_dim: threads per block on CUDA (Warp uses 1 on the CPU).
+    """
+    check_tiled(params, rows, chunk)
+    if params.gaussian != (xi is not None):
+        raise ValueError("xi is required for the Gaussian head and must be None for the deterministic head")
+    e = params.ensemble_size
+    n = obs.shape[1] if obs.ndim == 3 else -1
+    shape = (e, n, params.obs_dim)
+    _check3("obs", obs, shape)
+    _check3("act", act, (e, n, params.act_dim))
+    _check3("next_obs_out", next_obs_out, shape)
+    if xi is not None:
+        _check3("xi", xi, shape)
+    h = params.hidden_widths[0]
+    depth = len(params.hidden_widths)
+    kernel = _tiled_kernel(params.obs_dim, params.act_dim, h, depth, params.gaussian, rows, chunk)
+    hidden_w = list(params.weights[1:-1]) + [params.weights[0]] * (3 - (depth - 1))  # unread fillers
+    hidden_b = list(params.biases[1:-1]) + [params.biases[0]] * (3 - (depth - 1))
+    wp.launch_tiled(
+        kernel,
+        dim=(e, (n + rows - 1) // rows),
+        inputs=[
+            obs,
+            act,
+            params.in_mean,
+            params.in_std,
+            params.weights[0],
+            params.biases[0],
+            hidden_w[0],
+            hidden_b[0],
+            hidden_w[1],
+            hidden_b[1],
+            hidden_w[2],
+            hidden_b[2],
+            params.weights[-1],
+            params.biases[-1],
+            params.out_mean,
+            params.out_std,
+            xi,
+            params.activation,
+            wp.vec3(params.dt, params.s_min, params.s_max),
+            _round_up(params.obs_dim + params.act_dim, chunk) // chunk,
+            h // chunk,
+        ],
+        outputs=[next_obs_out],
+        block_dim=block_dim,
+        device=params.device,
+    )

@@ -1,0 +1,96 @@
+"""Entry points with tiny budgets: evaluate (incl. resume and usage errors), bench, device choice."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from warpmb import bench, evaluate
+from warpmb.devices import resolve_device
+
+TINY = ["--particles", "8", "--horizon", "0.1", "--no-progress"]
+
+
+def test_evaluate_writes_summary_and_episodes_and_resumes(tmp_path, capsys):
+    out = tmp_path / "ev"
+    args = ["--task", "cartpole-swingup", "--model", "true", "--episodes", "3", "--envs", "2", "--max-steps", "6",
+            "--seed", "3", "--device", "cpu", "--backend", "mujoco-c", "--out", str(out), *TINY]
+    assert evaluate.main(args) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert [e["index"] for e in s["episodes"]] == [0, 1, 2]
+    assert s["device"] == "cpu" and s["backend"] == "mujoco-c" and s["planner"]["n_particles"] == 8
+    assert s["wall_time_s"] > 0 and "mujoco" in s["versions"]
+    with np.load(out / "episode_1.npz") as z:
+        assert z["actions"].shape == (6, 1) and z["observations"].shape == (7, 5) and z["rewards"].shape == (6,)
+        assert float(z["control_dt"]) == 0.01 and z["qpos0"].shape == (2,) and z["qvel0"].shape == (2,)
+        np.testing.assert_allclose(s["episodes"][1]["normalized_reward"], 1000 * z["rewards"].mean())
+        np.testing.assert_allclose(s["episodes"][1]["dmc_return"], z["dmc_rewards"].sum())
+        # the recorded initial state is dm_control's reset for this seed and episode
+        env = evaluate.get_task("cartpole-swingup").make_env(evaluate.episode_seed(3, 1))
+        env.reset()
+        np.testing.assert_array_equal(z["qpos0"], env.physics.data.qpos)
+    capsys.readouterr()
+    (out / "episode_2.npz").unlink()  # as if killed before the last batch was written
+    mtime = (out / "episode_0.npz").stat().st_mtime_ns
+    assert evaluate.main(args) == 0
+    assert "resuming: 2 of 3 episodes" in capsys.readouterr().err
+    assert (out / "episode_0.npz").stat().st_mtime_ns == mtime  # finished episodes are not redone
+    s2 = json.loads((out / "summary.json").read_text())
+    assert s2["episodes"][:2] == s["episodes"][:2]
+    assert s2["episodes"][2] == s["episodes"][2]  # same seed, same episode
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--task", "cartpole-balance"], "unknown task 'cartpole-balance'; known tasks: cartpole-swingup"),
+    (["--task", "walker-walk", "--particles", "0"], "n_particles=0 must be an integer >= 1"),
+    (["--task", "walker-walk", "--horizon", "0"], "horizon=0.0 must be a finite number > 0"),
+    (["--task", "walker-walk", "--beta", "-1"], "beta=-1.0 must be >= 0"),
+    (["--task", "walker-walk", "--episodes", "0"], "--episodes 0 must be >= 1"),
+    (["--task", "walker-walk", "--backend", "brax"], "--backend 'brax' is not known"),
+    (["--task", "walker-walk", "--device", "tpu"], "--device 'tpu' is not valid; allowed: cpu, cuda, cuda:N"),
+    (["--task", "walker-walk", "--model", "ckpt.pt"], "--model 'ckpt.pt'"),
+])
+def test_evaluate_usage_errors_exit_2_with_a_clear_message(tmp_path, capsys, argv, message):
+    with pytest.raises(SystemExit) as e:
+        evaluate.main([*argv, "--device", "cpu", "--out", str(tmp_path)] if "--device" not in argv
+                      else [*argv, "--out", str(tmp_path)])
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the no-CUDA message")
+def test_cuda_without_cuda_is_a_clear_error(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        evaluate.main(["--task", "walker-walk", "--device", "cuda", "--out", str(tmp_path)])
+    assert e.value.code == 2
+    assert "CUDA is not available on this machine" in capsys.readouterr().err
+
+
+def test_default_device_is_announced(capsys):
+    dev = resolve_device(None)
+    assert dev.type == ("cuda" if torch.cuda.is_available() else "cpu")
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"using device {dev}" in err
+
+
+def test_bench_writes_records_and_a_table(tmp_path):
+    out = tmp_path / "b"
+    assert bench.main(["--device", "cpu", "--tasks", "cartpole-swingup", "--envs", "1", "2", "--repeats", "2",
+                       "--particles", "8", "--out", str(out)]) == 0
+    data = json.loads((out / "bench.json").read_text())
+    assert data["matmul_peak_tflops"] > 0
+    recs = data["records"]
+    assert [(r["task"], r["impl"], r["n_envs"]) for r in recs] == [
+        ("cartpole-swingup", "true/mujoco-c", 1), ("cartpole-swingup", "true/mujoco-c", 2)]
+    for r in recs:
+        assert r["latency_ms"] > 0 and r["steps_per_s"] == pytest.approx(r["n_envs"] * 1e3 / r["latency_ms"])
+        assert {"task", "impl", "device", "n_envs", "latency_ms", "steps_per_s", "flop_per_s"} <= set(r)
+    md = (out / "bench.md").read_text()
+    assert "| cartpole-swingup | true/mujoco-c |" in md and data["device_name"] in md
+
+
+def test_bench_refuses_unknown_tasks(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        bench.main(["--device", "cpu", "--tasks", "pendulum", "--out", str(tmp_path)])
+    assert e.value.code == 2 and "known tasks" in capsys.readouterr().err
