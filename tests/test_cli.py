@@ -82,15 +82,32 @@ def test_bench_writes_records_and_a_table(tmp_path):
     assert data["matmul_peak_tflops"] > 0
     recs = data["records"]
     assert [(r["task"], r["impl"], r["n_envs"]) for r in recs] == [
-        ("cartpole-swingup", "true/mujoco-c", 1), ("cartpole-swingup", "true/mujoco-c", 2)]
+        ("cartpole-swingup", "true/mujoco-c", 1), ("cartpole-swingup", "true/mujoco-c", 2),
+        ("cartpole-swingup", "learned/torch-eager", 1), ("cartpole-swingup", "learned/torch-eager", 2)]
     for r in recs:
         assert r["latency_ms"] > 0 and r["steps_per_s"] == pytest.approx(r["n_envs"] * 1e3 / r["latency_ms"])
         assert {"task", "impl", "device", "n_envs", "latency_ms", "steps_per_s", "flop_per_s"} <= set(r)
+    learned = recs[3]
+    # 5 members x 2 envs x 8 particles x 125 steps x the 6-128-128-5 MLP, per measured second
+    flops = 5 * 2 * 8 * 125 * 2 * (6 * 128 + 128 * 128 + 128 * 5)
+    assert learned["flop_per_s"] == pytest.approx(flops / (learned["latency_ms"] / 1e3))
     md = (out / "bench.md").read_text()
     assert "| cartpole-swingup | true/mujoco-c |" in md and data["device_name"] in md
 
 
-def test_bench_refuses_unknown_tasks(tmp_path, capsys):
+@pytest.mark.parametrize("argv,message", [
+    (["--tasks", "pendulum"], "known tasks"),
+    (["--impls", "jax"], "--impls 'jax' is not known"),
+    (["--envs", "0"], "--envs [0] must be >= 1"),
+])
+def test_bench_usage_errors(tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit) as e:
-        bench.main(["--device", "cpu", "--tasks", "pendulum", "--out", str(tmp_path)])
-    assert e.value.code == 2 and "known tasks" in capsys.readouterr().err
+        bench.main(["--device", "cpu", *argv, "--out", str(tmp_path)])
+    assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the CPU refusal")
+def test_bench_refuses_cuda_graphs_on_the_cpu(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        bench.main(["--device", "cpu", "--impls", "learned/torch-graph", "--out", str(tmp_path)])
+    assert "needs CUDA" in capsys.readouterr().err

@@ -202,8 +202,8 @@ def test_constructor_rejects_bad_arguments():
     cases = [
         (dict(hidden_layers=1), "hidden_layers"),
         (dict(hidden_layers=5), "hidden_layers"),
-        (dict(hidden_units=64), "hidden_units"),
-        (dict(hidden_units=1024), "hidden_units"),
+        (dict(hidden_units=4), "hidden_units"),
+        (dict(hidden_units=4096), "hidden_units"),
         (dict(activation="tanh"), "activation"),
         (dict(head="mixture"), "head"),
         (dict(dt=0.0), "dt"),

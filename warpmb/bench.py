@@ -6,7 +6,9 @@
 For each task's paper configuration (particles, horizon, control points) it times the planning
 step (sampling, rollout, elite update) of B environments at once: the median latency over
 ``--repeats`` steps after warm-up, and throughput as planning steps per second (B / latency).
-Implementations: the true model in mujoco-warp and in C MuJoCo's threaded rollout. Results go to
+Implementations: the true model in mujoco-warp and in C MuJoCo's threaded rollout; the paper's
+deterministic 5-member network per task (randomly initialised: timing does not depend on the
+weights) in torch, eager or with the horizon under a CUDA graph. Results go to
 ``OUT/bench.json`` (one record per measurement) and ``OUT/bench.md`` (a table with the device,
 versions and date); the device's measured fp32 matmul peak is recorded beside them.
 """
@@ -25,13 +27,23 @@ from tqdm import tqdm
 
 from . import storage
 from .agent import MPCAgent
-from .backends import TRUE_BACKENDS, make_true_dynamics
-from .config import paper_planner
+from .backends import TRUE_BACKENDS, Dynamics, make_true_dynamics
+from .backends.learned import TorchEnsembleDynamics
+from .config import paper_model, paper_planner
+from .ensemble import EnsembleMLP
 from .devices import device_name, resolve_device
 from .evaluate import episode_seed
 from .tasks import TASK_NAMES, get_task
 
 QUICK_TASKS = ("cartpole-swingup", "walker-walk")
+LEARNED_IMPLS = ("learned/torch-eager", "learned/torch-graph")
+IMPLS = tuple(f"true/{b}" for b in TRUE_BACKENDS) + LEARNED_IMPLS
+CUDA_ONLY = ("learned/torch-graph",)
+
+
+def default_impls(device: torch.device) -> list[str]:
+    """Every implementation on CUDA; on the CPU the ones that run well there."""
+    return list(IMPLS) if device.type == "cuda" else ["true/mujoco-c", "learned/torch-eager"]
 
 
 def _sync(device: torch.device) -> None:
@@ -59,15 +71,39 @@ def matmul_peak_flops(device: torch.device, n: int | None = None, repeats: int =
         torch.backends.cuda.matmul.allow_tf32 = prev
 
 
-def time_planning_step(task_name: str, backend: str, n_envs: int, device: torch.device, repeats: int,
+def paper_ensemble(task_name: str, device: torch.device, seed: int = 0) -> EnsembleMLP:
+    """The paper's deterministic 5-member network for the task, randomly initialised (for timing)."""
+    task = get_task(task_name)
+    m = paper_model(task.domain, "det")
+    torch.manual_seed(seed)
+    return EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=m.ensemble_size, hidden_layers=m.hidden_layers,
+                       hidden_units=m.hidden_units, activation=m.activation, head=m.head, dt=m.dt).to(device)
+
+
+def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device) -> tuple[Dynamics, torch.device]:
+    """The dynamics of implementation ``impl`` (one of ``IMPLS``) and the device it runs on."""
+    task = get_task(task_name)
+    if impl.startswith("true/"):
+        backend = impl.removeprefix("true/")
+        dev = device if backend == "mujoco-warp" else torch.device("cpu")
+        return make_true_dynamics(backend, task, plan_dt, dev), dev
+    model = paper_ensemble(task_name, device)
+    if impl in ("learned/torch-eager", "learned/torch-graph"):
+        return TorchEnsembleDynamics(model, task, cuda_graph=impl == "learned/torch-graph"), device
+    raise ValueError(f"unknown implementation {impl!r}; known: {', '.join(IMPLS)}")
+
+
+def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.device, repeats: int,
                        warmup: int = 2, particles: int | None = None) -> dict:
-    """Times ``repeats`` planning steps of the true-model agent for ``n_envs`` environments."""
+    """Times ``repeats`` planning steps of ``impl`` for ``n_envs`` environments (paper MPC settings)."""
     task = get_task(task_name)
     cfg = paper_planner(task.domain)
+    learned = impl.startswith("learned/")
+    if learned:  # plan at the learned model's time step, over the same horizon
+        cfg = cfg.replace(plan_dt=paper_model(task.domain, "det").dt)
     if particles:
         cfg = cfg.replace(n_particles=particles, n_elites=max(2, min(cfg.n_elites, particles // 10)))
-    dyn_device = device if backend == "mujoco-warp" else torch.device("cpu")
-    dynamics = make_true_dynamics(backend, task, cfg.plan_dt, dyn_device)
+    dynamics, dyn_device = make_impl(impl, task_name, cfg.plan_dt, device)
     agent = MPCAgent(task, cfg, dynamics, n_envs, dyn_device)
     envs = [task.make_env(episode_seed(0, i)) for i in range(n_envs)]
     for e in envs:
@@ -83,22 +119,33 @@ def time_planning_step(task_name: str, backend: str, n_envs: int, device: torch.
         _sync(dyn_device)
         times.append(time.perf_counter() - t0)
     lat = statistics.median(times)
-    physics_steps = n_envs * cfg.n_particles * cfg.n_steps * task.substeps(cfg.plan_dt)
-    return dict(task=task_name, impl=f"true/{backend}", device=str(dyn_device), device_name=device_name(dyn_device),
+    rows = n_envs * cfg.n_particles * cfg.n_steps  # (environment, particle, step) triples per plan
+    if learned:
+        m = paper_model(task.domain, "det")
+        flops = rows * m.ensemble_size * m.flops_per_row_step(task.obs_dim, task.act_dim)
+        extra = dict(flop_per_s=flops / lat, physics_steps_per_s=None, precision="fp32")
+    else:
+        extra = dict(flop_per_s=None, physics_steps_per_s=rows * task.substeps(cfg.plan_dt) / lat,
+                     precision="fp32" if impl == "true/mujoco-warp" else "fp64")
+    return dict(task=task_name, impl=impl, device=str(dyn_device), device_name=device_name(dyn_device),
                 n_envs=n_envs, n_particles=cfg.n_particles, horizon_steps=cfg.n_steps, repeats=repeats,
                 latency_ms=1e3 * lat, latency_p90_ms=1e3 * float(np.percentile(times, 90)),
-                steps_per_s=n_envs / lat, physics_steps_per_s=physics_steps / lat, flop_per_s=None)
+                steps_per_s=n_envs / lat, **extra)
 
 
 def to_markdown(records: list[dict], header: dict) -> str:
     lines = [f"# warpmb bench: {header['device_name']} ({header['date']})", "",
              f"fp32 matmul peak (measured, TF32 off): {header['matmul_peak_tflops']:.1f} TFLOP/s  ",
              "versions: " + ", ".join(f"{k} {v}" for k, v in header["versions"].items()), "",
-             "| task | impl | device | B | particles | latency [ms] | planning steps/s | physics steps/s |",
-             "|---|---|---|---:|---:|---:|---:|---:|"]
+             "| task | impl | device | B | particles | latency [ms] | planning steps/s | physics steps/s | "
+             "TFLOP/s (% of peak) |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+    peak = header["matmul_peak_tflops"]
     for r in records:
+        phys = f"{r['physics_steps_per_s']:.3g}" if r["physics_steps_per_s"] else "-"
+        fl = f"{r['flop_per_s'] / 1e12:.3g} ({100 * r['flop_per_s'] / 1e12 / peak:.0f}%)" if r["flop_per_s"] else "-"
         lines.append(f"| {r['task']} | {r['impl']} | {r['device_name']} | {r['n_envs']} | {r['n_particles']} | "
-                     f"{r['latency_ms']:.2f} | {r['steps_per_s']:.1f} | {r['physics_steps_per_s']:.3g} |")
+                     f"{r['latency_ms']:.2f} | {r['steps_per_s']:.1f} | {phys} | {fl} |")
     return "\n".join(lines) + "\n"
 
 
@@ -112,8 +159,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--envs", nargs="+", type=int, default=None,
                    help="batch sizes B (default: 1 16 64 on CUDA, 1 4 on the CPU)")
     p.add_argument("--impls", nargs="+", default=None,
-                   help=f"true-model backends to time, of {', '.join(TRUE_BACKENDS)} (default: those that "
-                        "suit the device)")
+                   help=f"implementations to time, of {', '.join(IMPLS)} (default: all on CUDA; "
+                        "true/mujoco-c and learned/torch-eager on the CPU)")
     p.add_argument("--repeats", type=int, default=None, help="timed planning steps (default: 20 on CUDA, 5 on the CPU)")
     p.add_argument("--particles", type=int, default=None, help="override the paper's particle count")
     p.add_argument("--out", type=Path, default=Path("runs/bench"))
@@ -127,15 +174,19 @@ def main(argv: list[str] | None = None) -> int:
         envs = args.envs or ([1, 16, 64] if gpu and not args.quick else [1, 4])
         repeats = args.repeats or (20 if gpu and not args.quick else 5)
         particles = args.particles or (50 if args.quick else None)
-        impls = args.impls or (["mujoco-warp", "mujoco-c"] if device.type == "cuda" else ["mujoco-c"])
+        impls = args.impls or default_impls(device)
         for name, vals in (("--envs", envs), ("--repeats", [repeats]), ("--particles", [particles or 1])):
             if min(vals) < 1:
                 raise ValueError(f"{name} {vals} must be >= 1")
         for i in impls:
-            if i not in TRUE_BACKENDS:
-                raise ValueError(f"--impls {i!r} is not known; allowed: {', '.join(TRUE_BACKENDS)}")
+            if i not in IMPLS:
+                raise ValueError(f"--impls {i!r} is not known; allowed: {', '.join(IMPLS)}")
+            if i in CUDA_ONLY and device.type != "cuda":
+                raise ValueError(f"--impls {i} needs CUDA; this run is on {device}")
     except ValueError as e:
         p.error(str(e))
+    torch.backends.cuda.matmul.allow_tf32 = False  # fp32 everywhere: the comparison is at equal precision
+    torch.backends.cudnn.allow_tf32 = False
     header = dict(device=str(device), device_name=device_name(device), date=time.strftime("%Y-%m-%d"),
                   versions=storage.versions(), matmul_peak_tflops=matmul_peak_flops(device) / 1e12)
     print(f"warpmb bench on {header['device_name']}: fp32 matmul peak {header['matmul_peak_tflops']:.1f} TFLOP/s",
@@ -145,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     for t, impl, b in tqdm(jobs, desc="bench", unit="config", file=sys.stderr):
         r = time_planning_step(t, impl, b, device, repeats, particles=particles)
         records.append(r)
-        tqdm.write(f"{t:18s} {r['impl']:18s} B={b:3d}  {r['latency_ms']:9.2f} ms  {r['steps_per_s']:8.1f} plans/s",
+        tqdm.write(f"{t:18s} {r['impl']:20s} B={b:3d}  {r['latency_ms']:9.2f} ms  {r['steps_per_s']:8.1f} plans/s",
                    file=sys.stderr)
         storage.write_json(args.out / "bench.json", dict(header, records=records))  # partial results survive
     md = to_markdown(records, header)

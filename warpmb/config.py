@@ -107,3 +107,64 @@ def paper_planner(domain: str) -> PlannerConfig:
     if domain not in _PAPER_MPC:
         raise ValueError(f"no paper MPC settings for domain {domain!r}; known: {', '.join(_PAPER_MPC)}")
     return _PAPER_MPC[domain]
+
+
+MODEL_TYPES = ("det", "stoch")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """A learned dynamics model and how the paper trained it (appendix hyperparameter table)."""
+
+    head: str
+    """'deterministic' or 'gaussian'."""
+    hidden_layers: int
+    hidden_units: int
+    activation: str
+    """'swish', 'relu' or 'elu'."""
+    dt: float
+    """Model time step [s]."""
+    learning_rate: float
+    batch_size: int
+    multistep_horizon: int
+    """Steps of the multi-step loss (1 = the 1-step loss)."""
+    ensemble_size: int = 5
+    input_noise: float = 0.0
+    """lambda of the input noise lambda * L_D * omega."""
+
+    def replace(self, **changes) -> "ModelConfig":
+        return dataclasses.replace(self, **changes)
+
+    def flops_per_row_step(self, obs_dim: int, act_dim: int) -> int:
+        """Multiply-adds x 2 of one member's forward pass for one (observation, action) row."""
+        out = obs_dim * (2 if self.head == "gaussian" else 1)
+        widths = [obs_dim + act_dim] + [self.hidden_units] * self.hidden_layers + [out]
+        return 2 * sum(a * b for a, b in zip(widths[:-1], widths[1:]))
+
+
+def _m(head, layers, units, act, dt, lr, batch, horizon, noise) -> ModelConfig:
+    return ModelConfig(head=head, hidden_layers=layers, hidden_units=units, activation=act, dt=dt,
+                       learning_rate=lr, batch_size=batch, multistep_horizon=horizon, input_noise=noise)
+
+
+_PAPER_MODEL: dict[tuple[str, str], ModelConfig] = {
+    ("cartpole", "det"): _m("deterministic", 2, 128, "swish", 0.01, 5e-4, 256, 20, 0.0),
+    ("cartpole", "stoch"): _m("gaussian", 3, 256, "relu", 0.01, 1e-4, 64, 1, 1e-3),
+    ("finger", "det"): _m("deterministic", 4, 512, "swish", 0.01, 5e-4, 512, 5, 1e-2),
+    ("finger", "stoch"): _m("gaussian", 2, 512, "elu", 0.01, 5e-4, 512, 1, 1e-3),
+    ("ball_in_cup", "det"): _m("deterministic", 2, 512, "relu", 0.04, 5e-4, 128, 3, 5e-3),
+    ("ball_in_cup", "stoch"): _m("gaussian", 3, 512, "swish", 0.04, 5e-4, 128, 1, 5e-2),
+    ("walker", "det"): _m("deterministic", 3, 256, "swish", 0.01, 5e-4, 512, 5, 0.0),
+    ("walker", "stoch"): _m("gaussian", 3, 512, "elu", 0.025, 1e-4, 128, 1, 5e-2),
+    ("humanoid", "det"): _m("deterministic", 3, 512, "elu", 0.02, 1e-4, 256, 5, 1e-3),
+    ("humanoid", "stoch"): _m("gaussian", 4, 512, "elu", 0.025, 1e-4, 128, 1, 1e-3),
+}
+
+
+def paper_model(domain: str, kind: str = "det") -> ModelConfig:
+    """The paper's model and training settings for a domain; ``kind`` is 'det' or 'stoch'."""
+    if kind not in MODEL_TYPES:
+        raise ValueError(f"model type {kind!r} is not known; allowed: {', '.join(MODEL_TYPES)}")
+    if (domain, kind) not in _PAPER_MODEL:
+        raise ValueError(f"no paper model settings for domain {domain!r}; known: {', '.join(_PAPER_MPC)}")
+    return _PAPER_MODEL[(domain, kind)]

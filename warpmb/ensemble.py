@@ -28,8 +28,9 @@ HEADS: tuple[str, ...] = ("deterministic", "gaussian")
 HIDDEN_LAYERS_RANGE: tuple[int, int] = (2, 4)
 """Inclusive range of the number of hidden layers (the paper's networks are 2x128 ... 4x512)."""
 
-HIDDEN_UNITS_RANGE: tuple[int, int] = (128, 512)
-"""Inclusive range of the width of every hidden layer."""
+HIDDEN_UNITS_RANGE: tuple[int, int] = (8, 2048)
+"""Inclusive range of the width of every hidden layer (the paper uses 128-512; small nets for tests,
+wide ones for the fixed-compute ablation)."""
 
 
 def _activate(x: torch.Tensor, name: str) -> torch.Tensor:

@@ -34,11 +34,15 @@ class Rollout:
 
     Attributes:
       rewards: (B, P, T) float32 reward of each step (``task.reward(obs_after_step, action)``).
-      obs: (B, P, T, obs_dim) float32 observation after each step, or None if not requested.
+      obs: (B, P, T, obs_dim) float32 observation after each step (the members' mean for an
+        ensemble), or None if not requested.
+      member_returns: (E, B, P) return of every sequence under each ensemble member (learned
+        ensembles; for disagreement and reward discrepancy), else None.
     """
 
     rewards: torch.Tensor
     obs: torch.Tensor | None = None
+    member_returns: torch.Tensor | None = None
 
 
 @runtime_checkable

@@ -1,0 +1,108 @@
+"""The torch learned-model backend: members held fixed per sequence, averaged; random member mode."""
+
+import numpy as np
+import pytest
+import torch
+
+from warpmb.backends.learned import TorchEnsembleDynamics
+from warpmb.backends.protocol import StartStates
+from warpmb.config import paper_model
+from warpmb.ensemble import EnsembleMLP
+from warpmb.planner import CEMPlanner
+from warpmb.config import paper_planner
+from warpmb.tasks import get_task
+
+
+def _model(task, e, head="deterministic", units=16, seed=0):
+    torch.manual_seed(seed)
+    return EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=e, hidden_layers=2, hidden_units=units,
+                       activation="swish", head=head, dt=0.01)
+
+
+def _start(task, b, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return StartStates(obs=torch.randn(b, task.obs_dim, generator=g), physics=np.zeros((b, 1)),
+                       warmstart=np.zeros((b, 1)))
+
+
+def _single(model, i):
+    """Member i of ``model`` as a one-member ensemble."""
+    m = EnsembleMLP(model.obs_dim, model.act_dim, ensemble_size=1, hidden_layers=model.hidden_layers,
+                    hidden_units=model.hidden_units, activation=model.activation, head=model.head, dt=model.dt)
+    with torch.no_grad():
+        for dst, src in zip(m.weights, model.weights):
+            dst.copy_(src[i:i + 1])
+        for dst, src in zip(m.biases, model.biases):
+            dst.copy_(src[i:i + 1])
+    return m
+
+
+def test_fixed_members_average_the_single_member_rollouts():
+    task = get_task("walker-walk")
+    model = _model(task, 3)
+    start = _start(task, 2)
+    acts = torch.rand(2, 4, 6, task.act_dim) * 2 - 1
+    out = TorchEnsembleDynamics(model, task).rollout(start, acts, need_obs=True)
+    singles = [TorchEnsembleDynamics(_single(model, i), task).rollout(start, acts, need_obs=True) for i in range(3)]
+    torch.testing.assert_close(out.rewards, torch.stack([s.rewards for s in singles]).mean(0), atol=1e-6, rtol=0)
+    torch.testing.assert_close(out.obs, torch.stack([s.obs for s in singles]).mean(0), atol=1e-6, rtol=0)
+    torch.testing.assert_close(out.member_returns, torch.stack([s.rewards.sum(-1) for s in singles]),
+                               atol=1e-5, rtol=0)
+    # a step by hand for member 1: x1 = x0 + dt * f(x0, a0)
+    x0 = start.obs[1]
+    a0 = acts[1, 2, 0]
+    f, _ = _single(model, 1)(x0[None, None], a0[None, None])
+    x1 = x0 + 0.01 * f[0, 0]
+    torch.testing.assert_close(singles[1].obs[1, 2, 0], x1, atol=1e-6, rtol=0)
+    torch.testing.assert_close(singles[1].rewards[1, 2, 0], task.reward(x1, a0), atol=1e-6, rtol=0)
+
+
+def test_random_member_mode_returns_one_members_rewards():
+    task = get_task("cartpole-swingup")
+    model = _model(task, 4)
+    start = _start(task, 3)
+    acts = torch.rand(3, 5, 4, 1) * 2 - 1
+    out = TorchEnsembleDynamics(model, task, member_mode="random", seed=1).rollout(start, acts)
+    per_member = out.member_returns  # (E, B, P)
+    ret = out.rewards.sum(-1)
+    match = (per_member - ret[None]).abs().min(0).values
+    assert float(match.max()) < 1e-5
+
+
+def test_gaussian_head_is_seeded_and_stochastic():
+    task = get_task("cartpole-swingup")
+    model = _model(task, 2, head="gaussian")
+    start = _start(task, 1)
+    acts = torch.zeros(1, 3, 5, 1)
+    a = TorchEnsembleDynamics(model, task, seed=3).rollout(start, acts, need_obs=True).obs
+    b = TorchEnsembleDynamics(model, task, seed=3).rollout(start, acts, need_obs=True).obs
+    torch.testing.assert_close(a, b, rtol=0, atol=0)
+    assert float((a[0, 0] - a[0, 1]).abs().max()) > 0  # same actions, different noise per sequence
+
+
+def test_planner_runs_on_a_learned_model_and_reports_divergence():
+    task = get_task("cartpole-swingup")
+    model = _model(task, 2)
+    with torch.no_grad():
+        model.weights[-1][0].fill_(float("nan"))  # member 0 diverges: every averaged return is NaN
+    cfg = paper_planner("cartpole").replace(n_particles=16, n_elites=4, horizon=0.1)
+    planner = CEMPlanner(cfg, *task.action_bounds, n_envs=2)
+    res = planner.plan(TorchEnsembleDynamics(model, task), _start(task, 2))
+    assert res.n_diverged == 2 * 16
+
+
+def test_mismatched_model_and_bad_member_mode_are_refused():
+    task = get_task("walker-walk")
+    with pytest.raises(ValueError, match="task cartpole-swingup has obs 5"):
+        TorchEnsembleDynamics(_model(task, 1), get_task("cartpole-swingup"))
+    with pytest.raises(ValueError, match="member_mode='each'"):
+        TorchEnsembleDynamics(_model(task, 1), task, member_mode="each")
+
+
+def test_paper_model_table():
+    m = paper_model("walker", "det")
+    assert (m.hidden_layers, m.hidden_units, m.activation, m.dt, m.multistep_horizon) == (3, 256, "swish", 0.01, 5)
+    # walker MLP 31-256-256-256-25
+    assert m.flops_per_row_step(25, 6) == 2 * (31 * 256 + 256 * 256 * 2 + 256 * 25)
+    with pytest.raises(ValueError, match="allowed: det, stoch"):
+        paper_model("walker", "bayes")
