@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from warpmb.agent import step_physics
+from warpmb.episodes import step_physics
 from warpmb.backends.protocol import StartStates
 from warpmb.backends.true_model import get_start_state
 from warpmb.tasks import Task

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from warpmb.agent import MPCAgent, step_physics
+from warpmb.agent import MPCAgent
+from warpmb.episodes import step_physics
 from warpmb.backends.protocol import Rollout
 from warpmb.colored_noise import colored_noise
 from warpmb.config import PlannerConfig, paper_planner

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from warpmb.agent import step_physics
+from warpmb.episodes import step_physics
 from warpmb.backends.mujoco_c import MujocoCRollout
 from warpmb.tasks import TASK_NAMES, get_task
 

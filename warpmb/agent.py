@@ -78,20 +78,4 @@ class MPCAgent:
         return self.last_plan.actions[:, k].cpu().numpy().astype(np.float64)
 
 
-def step_physics(env, action: np.ndarray, n_substeps: int, dm_substeps: int, physics_step: int, task: Task) -> tuple[int, float]:
-    """Applies ``action`` for ``n_substeps`` physics steps of a dm_control env, as dm_control does.
-
-    Returns:
-      (physics steps taken so far, sum of dm_control's task reward read at its control step).
-    """
-    env.physics.set_control(action)
-    dm_reward = 0.0
-    for _ in range(n_substeps):
-        env.physics.step()
-        physics_step += 1
-        if physics_step % dm_substeps == 0:
-            dm_reward += task.dm_reward(env)
-    return physics_step, dm_reward
-
-
-__all__ = ["MPCAgent", "step_physics"]
+__all__ = ["MPCAgent"]

@@ -18,13 +18,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from . import storage
-from .agent import MPCAgent, step_physics
+from .agent import MPCAgent
 from .backends import TRUE_BACKENDS, default_true_backend, make_true_dynamics
 from .config import EXECUTE_MODES, PlannerConfig, paper_planner
 from .devices import device_name, resolve_device
+from .episodes import run_episodes
 from .tasks import TASK_NAMES, Task, get_task
 
 
@@ -64,30 +64,10 @@ def run_batch(task: Task, agent: MPCAgent, indices: list[int], seed: int, max_st
     for e in envs:
         e.reset()
     agent.reset()
-    n_sub = task.substeps(task.control_dt, "control_dt")
-    dm_sub = round(envs[0].control_timestep() / task.physics_dt)
-    b = len(envs)
-    qpos0 = np.stack([e.physics.data.qpos.copy() for e in envs])
-    qvel0 = np.stack([e.physics.data.qvel.copy() for e in envs])
-    obs = [np.stack([task.observe_physics(e) for e in envs])]
-    acts, rews, dmc = [], [], np.zeros((max_steps, b))
-    physics_step = [0] * b
-    bar = tqdm(range(max_steps), desc=f"{task.name} episodes {indices[0]}-{indices[-1]}", disable=not progress,
-               unit="step", mininterval=2.0, file=sys.stderr)
-    for k in bar:
-        a = agent.act(envs, task.control_dt)
-        for j, env in enumerate(envs):
-            physics_step[j], dmc[k, j] = step_physics(env, a[j], n_sub, dm_sub, physics_step[j], task)
-        o = np.stack([task.observe_physics(e) for e in envs])
-        r = task.reward(torch.as_tensor(o), torch.as_tensor(a)).numpy()
-        obs.append(o)
-        acts.append(a)
-        rews.append(r)
-        if k % 50 == 0:
-            bar.set_postfix(reward=f"{1000 * np.mean(rews):.0f}")
-    acts, rews, obs = np.stack(acts, 1), np.stack(rews, 1), np.stack(obs, 1)
-    return [Episode(i, qpos0[j], qvel0[j], acts[j], obs[j], rews[j], dmc[:, j], task.control_dt)
-            for j, i in enumerate(indices)]
+    tr = run_episodes(task, envs, lambda es: agent.act(es, task.control_dt), max_steps, progress=progress,
+                      desc=f"{task.name} episodes {indices[0]}-{indices[-1]}")
+    return [Episode(i, tr.qpos[j, 0], tr.qvel[j, 0], tr.actions[j], tr.obs[j], tr.rewards[j], tr.dmc_rewards[j],
+                    task.control_dt) for j, i in enumerate(indices)]
 
 
 def _episode_path(out: Path, i: int) -> Path:
