@@ -53,6 +53,7 @@ class Task:
     xml_file: str  #: the domain's MJCF file inside dm_control/suite
     time_limit: float  #: episode length [s], dm_control's time limit
     control_dt: float = 0.01  #: period of one executed action in the real environment [s]
+    base_dt: float = 0.01  #: time step at which datasets are recorded [s] (divides control_dt)
     obs_fields: tuple[tuple[str, int], ...]  #: (name, size) in the order of the flat observation
     extra_sensors: tuple[Sensor, ...] = ()  #: sensors added to read the observation off a rollout
     warp_sizes: tuple[int | None, int | None] = (None, None)  #: mujoco-warp (nconmax, njmax) per world

@@ -32,6 +32,7 @@ class HumanoidStand(Task):
     obs_fields = (("joint_angles", 21), ("head_height", 1), ("extremities", 12), ("torso_vertical", 3),
                   ("com_velocity", 3), ("velocity", 27))
     extra_sensors = _SENSORS
+    base_dt = 0.005  # [s] the physics step
     warp_sizes = (64, 256)  # a fallen humanoid touches the floor with many bodies at once
 
     def observation(self, qpos, qvel, sensordata):

@@ -31,6 +31,7 @@ class _Walker(Task):
     time_limit = 25.0
     obs_fields = (("orientations", 14), ("height", 1), ("velocity", 9), ("horizontal_velocity", 1))
     extra_sensors = _SENSORS
+    base_dt = 0.005  # [s] fine enough for the time-step ablation's 1/200 s
     warp_sizes = (32, 128)
     move_speed: float
 

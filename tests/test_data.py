@@ -1,0 +1,106 @@
+"""Datasets: collection round trip, the split, statistics, and refusal of bad files."""
+
+import json
+
+import numpy as np
+import pytest
+
+from warpmb import collect
+from warpmb.data import Dataset, Episodes, split_indices, subsample
+
+
+@pytest.fixture(scope="module")
+def dataset_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ds")
+    assert collect.main(["--task", "walker-walk", "--out", str(out), "--episodes", "10", "--levels", "0,4",
+                         "--max-steps", "4", "--envs", "3", "--device", "cpu", "--no-progress"]) == 0
+    return out
+
+
+def test_collection_round_trip(dataset_dir):
+    ds = Dataset.load(dataset_dir, task="walker-walk")
+    assert ds.task == "walker-walk" and ds.base_dt == 0.005 and sorted(ds.levels) == [0, 4]
+    ep = ds.levels[4]
+    # 4 control steps of 0.01 s recorded every 0.005 s
+    assert ep.obs.shape == (5, 9, 25) and ep.actions.shape == (5, 8, 6) and ep.qpos.shape == (5, 9, 9)
+    np.testing.assert_array_equal(ep.actions[:, 0], ep.actions[:, 1])  # an action is held for a control step
+    meta = json.loads((dataset_dir / "meta.json").read_text())
+    assert meta["level_ids"] == [0, 4] and meta["levels"]["4"]["n_episodes"] == 5
+    np.testing.assert_allclose(meta["levels"]["0"]["returns"], ds.levels[0].returns(), rtol=1e-5)
+    assert "mujoco" in meta["levels"]["0"]["versions"]
+    # the recorded state reproduces the recorded observation
+    from warpmb.tasks import get_task
+    task = get_task("walker-walk")
+    env = task.make_env(0)
+    env.reset()
+    env.physics.data.qpos[:] = ep.qpos[2, 5]
+    env.physics.data.qvel[:] = ep.qvel[2, 5]
+    env.physics.forward()
+    np.testing.assert_allclose(task.observe_physics(env)[:15], ep.obs[2, 5, :15], atol=1e-5)
+
+
+def test_collect_resumes_finished_levels(dataset_dir, capsys):
+    mtime = (dataset_dir / "level_0.npz").stat().st_mtime_ns
+    assert collect.main(["--task", "walker-walk", "--out", str(dataset_dir), "--episodes", "10", "--levels", "0,4",
+                         "--max-steps", "4", "--envs", "3", "--device", "cpu", "--no-progress"]) == 0
+    assert "already collected" in capsys.readouterr().err
+    assert (dataset_dir / "level_0.npz").stat().st_mtime_ns == mtime
+
+
+def test_split_is_disjoint_by_episode_and_deterministic():
+    for n in (5, 100):
+        tr, te = split_indices(n, 3, "train"), split_indices(n, 3, "test")
+        assert len(te) == round(0.2 * n) and not set(tr) & set(te) and sorted([*tr, *te]) == list(range(n))
+        np.testing.assert_array_equal(te, split_indices(n, 3, "test"))
+
+
+def test_stats_and_subsample(dataset_dir):
+    ds = Dataset.load(dataset_dir)
+    st = ds.stats(0.01)
+    train = subsample(ds.split("train"), ds.base_dt, 0.01)
+    assert train.obs.shape[1] == 5  # 8 base steps of 0.005 s -> 4 model steps of 0.01 s
+    obs = train.obs.reshape(-1, 25).astype(np.float64)
+    np.testing.assert_allclose(st.obs_mean, obs.mean(0), rtol=1e-5, atol=1e-6)
+    cov = st.obs_chol.astype(np.float64) @ st.obs_chol.T
+    np.testing.assert_allclose(cov, np.cov(obs, rowvar=False), atol=1e-4)
+    with pytest.raises(ValueError, match="multiple of the dataset's base step 0.005"):
+        ds.stats(0.0075)
+
+
+def test_corrupt_truncated_and_foreign_files_are_refused(dataset_dir, tmp_path):
+    import shutil
+    bad = tmp_path / "bad"
+    shutil.copytree(dataset_dir, bad)
+    with pytest.raises(ValueError, match="holds task 'walker-walk', not 'cartpole-swingup'"):
+        Dataset.load(bad, task="cartpole-swingup")
+    data = (bad / "level_4.npz").read_bytes()
+    (bad / "level_4.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="level_4.npz is corrupt or truncated"):
+        Dataset.load(bad)
+    (bad / "level_4.npz").unlink()
+    with pytest.raises(ValueError, match="missing"):
+        Dataset.load(bad)
+    (bad / "meta.json").write_text("{not json")
+    with pytest.raises(ValueError, match="meta.json is corrupt"):
+        Dataset.load(bad)
+
+
+def test_episodes_concat_and_select():
+    e = Episodes(np.zeros((2, 3, 4)), np.zeros((2, 2, 1)), np.ones((2, 2)), np.zeros((2, 3, 2)), np.zeros((2, 3, 2)))
+    both = Episodes.concat([e, e.select([1])])
+    assert both.n_episodes == 3 and both.n_steps == 2
+    np.testing.assert_allclose(both.returns(), 1000.0)
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--levels", "0,7"], "each of [0, 1, 2, 3, 4] at most once"),
+    (["--episodes", "7"], "--episodes 7 must be a positive multiple of the 5 levels"),
+    (["--task", "pendulum"], "unknown task 'pendulum'"),
+])
+def test_collect_usage_errors(tmp_path, capsys, argv, message):
+    base = {"--task": "cartpole-swingup", "--out": str(tmp_path), "--device": "cpu"}
+    for k, v in zip(argv[::2], argv[1::2]):
+        base[k] = v
+    with pytest.raises(SystemExit) as e:
+        collect.main([x for kv in base.items() for x in kv])
+    assert e.value.code == 2 and message in capsys.readouterr().err
