@@ -110,6 +110,10 @@ def test_planner_moves_toward_the_best_actions_and_skips_diverged_sequences(exec
     assert res.actions.shape == (3, cfg.n_steps, 1)
     assert res.n_diverged == 3 * cfg.n_iterations
     assert torch.isfinite(res.expected_return).all()
+    assert res.expected_rewards.shape == (3, cfg.n_steps)
+    if execute == "argmax":  # the chosen plan's predicted rewards are those of its actions
+        torch.testing.assert_close(res.expected_rewards, -((res.actions[..., 0] - 0.6) ** 2))
+        torch.testing.assert_close(res.expected_return, res.expected_rewards.sum(-1))
     assert float((res.actions - 0.6).abs().mean()) < 0.2
     assert (res.actions.abs() <= 1.0).all()
 

@@ -47,12 +47,14 @@ class PlanResult:
       actions: (B, T, act_dim) the per-step actions of the chosen plan.
       control_points: (B, n_cp, act_dim) the chosen plan's control points.
       expected_return: (B,) the predicted return of the chosen plan (argmax) or the elites' mean return.
+      expected_rewards: (B, T) the predicted per-step rewards of the best sampled sequence.
       n_diverged: sequences whose predicted return was not finite (excluded from selection).
     """
 
     actions: torch.Tensor
     control_points: torch.Tensor
     expected_return: torch.Tensor
+    expected_rewards: torch.Tensor
     n_diverged: int
 
 
@@ -124,11 +126,13 @@ class CEMPlanner:
         envs = torch.arange(self.n_envs, device=self.device)
         best_cp = mean.clone()
         best_ret = torch.full((self.n_envs,), -torch.inf, device=self.device)
+        best_rewards = torch.full((self.n_envs, cfg.n_steps), torch.nan, device=self.device)
         n_diverged = 0
         elite_ret = best_ret
         for _ in range(cfg.n_iterations):
             cps = self.sample(mean, std)
-            returns = dynamics.rollout(start, self.to_actions(cps)).rewards.sum(-1)  # (B, P)
+            rewards = dynamics.rollout(start, self.to_actions(cps)).rewards  # (B, P, T)
+            returns = rewards.sum(-1)
             finite = torch.isfinite(returns)
             n_diverged += int((~finite).sum())
             returns = torch.where(finite, returns, torch.full_like(returns, -torch.inf))
@@ -136,6 +140,7 @@ class CEMPlanner:
             elites = cps[envs[:, None], top_idx]  # (B, K, n_cp, A)
             improved = top_ret[:, 0] > best_ret
             best_cp[improved] = elites[improved, 0]
+            best_rewards[improved] = rewards[envs, top_idx[:, 0]][improved]
             best_ret = torch.where(improved, top_ret[:, 0], best_ret)
             elite_ret = top_ret.mean(1)
             a = cfg.momentum
@@ -146,4 +151,4 @@ class CEMPlanner:
         else:
             chosen, expected = mean, elite_ret
         self.mean = chosen.clone()
-        return PlanResult(self.to_actions(chosen), chosen, expected, n_diverged)
+        return PlanResult(self.to_actions(chosen), chosen, expected, best_rewards, n_diverged)
