@@ -12,6 +12,7 @@ import warp as wp  # noqa: E402
 wp.config.kernel_cache_dir = os.environ.get(
     "WARP_CACHE_PATH", str(pathlib.Path(__file__).resolve().parents[1] / ".warp_cache"))
 wp.config.log_level = wp.LOG_WARNING
+wp.init()  # wp.from_torch needs an initialised runtime
 
 HAS_CUDA = torch.cuda.is_available()
 

@@ -12,27 +12,13 @@ Tolerances (fp32):
 
 from __future__ import annotations
 
-import os
-import pathlib
-import sys
 
 import numpy as np
 import pytest
 import torch
 import warp as wp
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-if wp.config.kernel_cache_dir is None and "WARP_CACHE_PATH" not in os.environ:
-    # wp.init() fills kernel_cache_dir, so None means Warp is not initialised yet: use a repo-local cache.
-    wp.config.kernel_cache_dir = str(ROOT / ".warp_cache")
-wp.init()
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-try:
-    from warpmb.kernels import cem
-except ImportError:
-    from kernels import cem
+from warpmb.kernels import cem  # conftest.py sets the kernel cache and initialises Warp
 
 DEVICE = "cpu"
 INTERP_TOL = 1e-6

@@ -11,26 +11,12 @@ tolerance is tight enough to see a wrong activation. The tiled path uses the sam
 from __future__ import annotations
 
 import dataclasses
-import os
-import pathlib
-import sys
 
 import pytest
 import torch
 import warp as wp
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-if wp.config.kernel_cache_dir is None and "WARP_CACHE_PATH" not in os.environ:
-    # wp.init() fills kernel_cache_dir, so None means Warp is not initialised yet: use a repo-local cache.
-    wp.config.kernel_cache_dir = str(ROOT / ".warp_cache")
-wp.init()
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-try:
-    from warpmb.kernels import ensemble_mlp
-except ImportError:
-    from kernels import ensemble_mlp
+from warpmb.kernels import ensemble_mlp  # conftest.py sets the kernel cache and initialises Warp
 from warpmb.ensemble import ACTIVATIONS, EnsembleMLP
 
 DEVICE = "cpu"
