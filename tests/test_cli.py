@@ -21,6 +21,9 @@ def test_evaluate_writes_summary_and_episodes_and_resumes(tmp_path, capsys):
     assert [e["index"] for e in s["episodes"]] == [0, 1, 2]
     assert s["device"] == "cpu" and s["backend"] == "mujoco-c" and s["planner"]["n_particles"] == 8
     assert s["wall_time_s"] > 0 and "mujoco" in s["versions"]
+    # with the true model and plan_dt == control_dt the planner's predicted first-step reward is the
+    # reward then observed (float32 observations against float64 ones)
+    assert s["reward_discrepancy_abs_mean"] < 1e-5 and s["n_diverged"] == 0
     with np.load(out / "episode_1.npz") as z:
         assert z["actions"].shape == (6, 1) and z["observations"].shape == (7, 5) and z["rewards"].shape == (6,)
         assert float(z["control_dt"]) == 0.01 and z["qpos0"].shape == (2,) and z["qvel0"].shape == (2,)

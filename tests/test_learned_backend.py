@@ -88,7 +88,7 @@ def test_planner_runs_on_a_learned_model_and_reports_divergence():
     cfg = paper_planner("cartpole").replace(n_particles=16, n_elites=4, horizon=0.1)
     planner = CEMPlanner(cfg, *task.action_bounds, n_envs=2)
     res = planner.plan(TorchEnsembleDynamics(model, task), _start(task, 2))
-    assert res.n_diverged == 2 * 16
+    assert res.n_diverged.tolist() == [16, 16]
 
 
 def test_mismatched_model_and_bad_member_mode_are_refused():

@@ -108,7 +108,7 @@ def test_planner_moves_toward_the_best_actions_and_skips_diverged_sequences(exec
     start = type("S", (), {"n_envs": 3})()
     res = planner.plan(dyn, start)
     assert res.actions.shape == (3, cfg.n_steps, 1)
-    assert res.n_diverged == 3 * cfg.n_iterations
+    assert res.n_diverged.tolist() == [cfg.n_iterations] * 3
     assert torch.isfinite(res.expected_return).all()
     assert res.expected_rewards.shape == (3, cfg.n_steps)
     if execute == "argmax":  # the chosen plan's predicted rewards are those of its actions

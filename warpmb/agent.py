@@ -55,6 +55,7 @@ class MPCAgent:
         self.last_plan = None
         self._since_plan = 0.0
         self.n_plans = 0
+        self.n_diverged = np.zeros(self.n_envs, dtype=np.int64)  # (B,) non-finite predicted returns so far
 
     def start_states(self, envs: Sequence) -> StartStates:
         """The planning start states of dm_control environments (one per batch entry)."""
@@ -73,6 +74,7 @@ class MPCAgent:
             self.last_plan = self.planner.plan(self.dynamics, self.start_states(envs))
             self._since_plan = 0.0
             self.n_plans += 1
+            self.n_diverged += self.last_plan.n_diverged.cpu().numpy()
         k = min(int(self._since_plan / self.cfg.plan_dt + _EPS), self.cfg.n_steps - 1)
         self._since_plan += dt
         return self.last_plan.actions[:, k].cpu().numpy().astype(np.float64)

@@ -21,7 +21,7 @@ import torch
 
 from . import storage
 from .agent import MPCAgent
-from .backends import TRUE_BACKENDS, default_true_backend, make_true_dynamics
+from .backends import LEARNED_IMPLS, TRUE_BACKENDS, default_true_backend, make_learned_dynamics, make_true_dynamics
 from .config import EXECUTE_MODES, PlannerConfig, paper_planner
 from .devices import device_name, resolve_device
 from .episodes import run_episodes
@@ -40,6 +40,10 @@ class Episode:
     rewards: np.ndarray
     dmc_rewards: np.ndarray
     control_dt: float
+    reward_discrepancy: np.ndarray
+    """(n_plans,) predicted minus observed reward of each plan's first planned step (see run_batch)."""
+    n_diverged: int = 0
+    """Predicted sequences with a non-finite return (counted, never replaced)."""
 
     @property
     def normalized_reward(self) -> float:
@@ -59,15 +63,34 @@ def episode_seed(seed: int, index: int) -> np.random.RandomState:
 
 def run_batch(task: Task, agent: MPCAgent, indices: list[int], seed: int, max_steps: int,
               progress: bool = True) -> list[Episode]:
-    """Runs episodes ``indices`` side by side, the agent planning for all of them at once."""
+    """Runs episodes ``indices`` side by side, the agent planning for all of them at once.
+
+    Reward discrepancy: at every replan the planner predicts the reward after the chosen plan's first
+    planned step (``plan_dt`` seconds ahead); it is compared with the reward observed ``plan_dt``
+    later in the real environment (exactly the planned action when plan_dt == control_dt).
+    """
     envs = [task.make_env(episode_seed(seed, i)) for i in indices]
     for e in envs:
         e.reset()
     agent.reset()
-    tr = run_episodes(task, envs, lambda es: agent.act(es, task.control_dt), max_steps, progress=progress,
+    predicted: list[tuple[int, np.ndarray]] = []  # (control step of the plan, (B,) predicted reward)
+    step = [0]
+
+    def policy(es):
+        n = agent.n_plans
+        a = agent.act(es, task.control_dt)
+        if agent.n_plans > n:
+            predicted.append((step[0], agent.last_plan.expected_rewards[:, 0].cpu().numpy()))
+        step[0] += 1
+        return a
+
+    tr = run_episodes(task, envs, policy, max_steps, progress=progress,
                       desc=f"{task.name} episodes {indices[0]}-{indices[-1]}")
+    ahead = max(1, round(agent.cfg.plan_dt / task.control_dt))
+    disc = np.array([p - tr.rewards[:, k + ahead - 1] for k, p in predicted if k + ahead - 1 < max_steps])
+    disc = disc.reshape(-1, len(envs))
     return [Episode(i, tr.qpos[j, 0], tr.qvel[j, 0], tr.actions[j], tr.obs[j], tr.rewards[j], tr.dmc_rewards[j],
-                    task.control_dt) for j, i in enumerate(indices)]
+                    task.control_dt, disc[:, j]) for j, i in enumerate(indices)]
 
 
 def _episode_path(out: Path, i: int) -> Path:
@@ -81,24 +104,72 @@ def _load_episode(path: Path, expect_hash: str) -> Episode | None:
             if str(z["settings_hash"]) != expect_hash:
                 return None
             return Episode(int(z["index"]), z["qpos0"], z["qvel0"], z["actions"], z["observations"],
-                           z["rewards"], z["dmc_rewards"], float(z["control_dt"]))
+                           z["rewards"], z["dmc_rewards"], float(z["control_dt"]), z["reward_discrepancy"],
+                           int(z["n_diverged"]))
     except (OSError, KeyError, ValueError):
         return None
 
 
+@dataclass(frozen=True)
+class ModelChoice:
+    """What the agent plans with: the true simulator, or a trained checkpoint."""
+
+    backend: str
+    """A true-model backend (TRUE_BACKENDS) or a learned-model implementation (LEARNED_IMPLS)."""
+    checkpoint: Path | None = None
+    """None plans with the true simulator."""
+    data: Path | None = None
+    """Dataset whose test split gives the checkpoint's multi-step MSE (default: the one it was trained on)."""
+
+    @property
+    def learned(self) -> bool:
+        return self.checkpoint is not None
+
+
+def _file_hash(path: Path) -> str:
+    import hashlib
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
+    """The checkpoint's multi-step MSE on its dataset's test split (if the dataset can be found)."""
+    from .data import Dataset
+    from .metrics import multistep_mse_detail
+    data = data or (Path(info["dataset"]["path"]) if isinstance(info.get("dataset"), dict)
+                    and info["dataset"].get("path") else None)
+    if data is None or not Path(data).exists():
+        print("warpmb: no dataset found for the multi-step MSE; pass --data DIR", file=sys.stderr)
+        return dict(mse=None)
+    ds = Dataset.load(data, task=task.name)
+    r = multistep_mse_detail(model, ds.split("test"), ds.base_dt, 0.5, info["obs_var"])
+    return dict(mse=r.mse, mse_nonfinite_rollouts=r.n_nonfinite, mse_data=str(data))
+
+
 def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed: int, max_steps: int | None,
-             device: torch.device, backend: str, out: Path, progress: bool = True) -> dict:
+             device: torch.device, model: ModelChoice, out: Path, progress: bool = True) -> dict:
     """Runs (or resumes) the episodes and writes the summary; returns it."""
     max_steps = task.episode_steps if max_steps is None else max_steps
-    settings = dict(task=task.name, model="true", backend=backend, seed=seed, max_steps=max_steps,
-                    control_dt=task.control_dt, planner=dataclasses.asdict(cfg))
+    settings = dict(task=task.name, model="true" if not model.learned else str(model.checkpoint),
+                    backend=model.backend, seed=seed, max_steps=max_steps, control_dt=task.control_dt,
+                    planner=dataclasses.asdict(cfg))
+    extra: dict = {}
+    net = info = None
+    if model.learned:
+        from .train import load_checkpoint
+        net, info = load_checkpoint(model.checkpoint, device)
+        if info["task"] != task.name:
+            raise ValueError(f"checkpoint {model.checkpoint} was trained for {info['task']!r}, not {task.name!r}")
+        settings["checkpoint_sha"] = _file_hash(model.checkpoint)
     h = storage.settings_hash(settings)
     out.mkdir(parents=True, exist_ok=True)
     done = {i: ep for i in range(episodes) if (ep := _load_episode(_episode_path(out, i), h)) is not None}
     if done:
         print(f"warpmb: resuming: {len(done)} of {episodes} episodes already in {out}", file=sys.stderr)
     todo = [i for i in range(episodes) if i not in done]
-    dynamics = make_true_dynamics(backend, task, cfg.plan_dt, device) if todo else None
+    dynamics = None
+    if todo:
+        dynamics = (make_learned_dynamics(net, task, model.backend, seed=seed) if model.learned
+                    else make_true_dynamics(model.backend, task, cfg.plan_dt, device))
     wall = 0.0
     for start in range(0, len(todo), n_envs):
         idx = todo[start:start + n_envs]
@@ -109,23 +180,32 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
             torch.cuda.synchronize(device)
         dt = time.perf_counter() - t0
         wall += dt
-        for ep in batch:
+        for j, ep in enumerate(batch):
+            ep.n_diverged = int(agent.n_diverged[j])
             storage.save_npz(_episode_path(out, ep.index), settings_hash=h, index=ep.index, qpos0=ep.qpos0,
                              qvel0=ep.qvel0, actions=ep.actions, observations=ep.observations, rewards=ep.rewards,
-                             dmc_rewards=ep.dmc_rewards, control_dt=ep.control_dt, wall_s=dt)
+                             dmc_rewards=ep.dmc_rewards, control_dt=ep.control_dt, wall_s=dt,
+                             reward_discrepancy=ep.reward_discrepancy, n_diverged=ep.n_diverged)
             done[ep.index] = ep
         print(f"warpmb: episodes {idx}: normalized reward "
               f"{', '.join(f'{ep.normalized_reward:.1f}' for ep in batch)} ({dt:.1f} s)", file=sys.stderr)
+    if model.learned:
+        extra = _learned_metrics(net, info, task, model.data)
     eps = [done[i] for i in range(episodes)]
     norm = np.array([e.normalized_reward for e in eps])
+    disc = np.concatenate([e.reward_discrepancy for e in eps])
     summary = dict(
         settings, settings_hash=h, device=str(device), device_name=device_name(device), n_envs=n_envs,
         episodes=[dict(index=e.index, normalized_reward=e.normalized_reward, dmc_return=e.dmc_return,
-                       steps=len(e.rewards)) for e in eps],
+                       steps=len(e.rewards), reward_discrepancy_mean=float(e.reward_discrepancy.mean())
+                       if len(e.reward_discrepancy) else None, n_diverged=e.n_diverged) for e in eps],
         normalized_reward_mean=float(norm.mean()), normalized_reward_p20=float(np.percentile(norm, 20)),
         normalized_reward_p80=float(np.percentile(norm, 80)),
         dmc_return_mean=float(np.mean([e.dmc_return for e in eps])),
-        wall_time_s=wall, versions=storage.versions(), date=time.strftime("%Y-%m-%d"))
+        reward_discrepancy_mean=float(disc.mean()) if disc.size else None,
+        reward_discrepancy_abs_mean=float(np.abs(disc).mean()) if disc.size else None,
+        n_diverged=int(sum(e.n_diverged for e in eps)),
+        wall_time_s=wall, versions=storage.versions(), date=time.strftime("%Y-%m-%d"), **extra)
     storage.write_json(out / "summary.json", summary)
     return summary
 
@@ -156,22 +236,26 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m warpmb.evaluate", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", required=True, help=f"one of: {', '.join(TASK_NAMES)}")
-    p.add_argument("--model", default="true", help="'true' plans with the simulator")
+    p.add_argument("--model", default="true", help="'true' plans with the simulator; a checkpoint path plans with "
+                   "that learned model (python -m warpmb.train)")
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--envs", type=int, default=None, help="episodes run side by side (default: all on CUDA, 1 on CPU)")
     p.add_argument("--max-steps", type=int, default=None, help="executed actions per episode (default: full episode)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: the GPU if present)")
-    p.add_argument("--backend", default=None, help=f"true-model backend: {', '.join(TRUE_BACKENDS)}")
+    p.add_argument("--backend", default=None, help=f"true model: {', '.join(TRUE_BACKENDS)}; learned model: "
+                   f"{', '.join(LEARNED_IMPLS)} (default: mujoco-warp / warp on CUDA, mujoco-c / torch on the CPU)")
+    p.add_argument("--data", type=Path, default=None, help="dataset for a checkpoint's multi-step MSE "
+                   "(default: the one it was trained on)")
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--no-progress", action="store_true")
     add_planner_args(p)
     args = p.parse_args(argv)
     try:
         task = get_task(args.task)
-        if args.model != "true":
-            raise ValueError(f"--model {args.model!r}: only 'true' is available until learned-model "
-                             "checkpoints land (the datasets-and-models issue)")
+        ckpt = None if args.model == "true" else Path(args.model)
+        if ckpt is not None and not ckpt.is_file():
+            raise ValueError(f"--model {args.model!r} is neither 'true' nor a checkpoint file")
         for name in ("episodes", "envs", "max_steps"):
             v = getattr(args, name)
             if v is not None and v < 1:
@@ -179,15 +263,23 @@ def main(argv: list[str] | None = None) -> int:
         if args.seed < 0:
             raise ValueError(f"--seed {args.seed} must be >= 0")
         device = resolve_device(args.device)
-        backend = args.backend or default_true_backend(device)
-        if backend not in TRUE_BACKENDS:
-            raise ValueError(f"--backend {backend!r} is not known; allowed: {', '.join(TRUE_BACKENDS)}")
+        allowed = LEARNED_IMPLS if ckpt else TRUE_BACKENDS
+        backend = args.backend or (("warp" if device.type == "cuda" else "torch") if ckpt
+                                   else default_true_backend(device))
+        if backend not in allowed:
+            raise ValueError(f"--backend {backend!r} is not known for this model; allowed: {', '.join(allowed)}")
+        if backend == "torch-graph" and device.type != "cuda":
+            raise ValueError("--backend torch-graph needs CUDA")
         cfg = planner_from_args(task, args)
+        if ckpt:
+            from .train import load_checkpoint
+            cfg = cfg.replace(plan_dt=float(load_checkpoint(ckpt, "cpu")[1]["dt"]))  # same CEM, the model's step
         n_envs = args.envs or (args.episodes if device.type == "cuda" else 1)
     except ValueError as e:
         p.error(str(e))
     summary = evaluate(task, cfg, episodes=args.episodes, n_envs=n_envs, seed=args.seed, max_steps=args.max_steps,
-                       device=device, backend=backend, out=args.out, progress=not args.no_progress)
+                       device=device, model=ModelChoice(backend, ckpt, args.data), out=args.out,
+                       progress=not args.no_progress)
     print(json.dumps({k: summary[k] for k in ("task", "normalized_reward_mean", "dmc_return_mean", "wall_time_s",
                                                 "device_name")}, indent=1))
     return 0

@@ -48,14 +48,15 @@ class PlanResult:
       control_points: (B, n_cp, act_dim) the chosen plan's control points.
       expected_return: (B,) the predicted return of the chosen plan (argmax) or the elites' mean return.
       expected_rewards: (B, T) the predicted per-step rewards of the best sampled sequence.
-      n_diverged: sequences whose predicted return was not finite (excluded from selection).
+      n_diverged: (B,) sequences per environment whose predicted return was not finite (excluded
+        from selection), over all iterations.
     """
 
     actions: torch.Tensor
     control_points: torch.Tensor
     expected_return: torch.Tensor
     expected_rewards: torch.Tensor
-    n_diverged: int
+    n_diverged: torch.Tensor
 
 
 class CEMPlanner:
@@ -127,14 +128,14 @@ class CEMPlanner:
         best_cp = mean.clone()
         best_ret = torch.full((self.n_envs,), -torch.inf, device=self.device)
         best_rewards = torch.full((self.n_envs, cfg.n_steps), torch.nan, device=self.device)
-        n_diverged = 0
+        n_diverged = torch.zeros(self.n_envs, dtype=torch.long, device=self.device)
         elite_ret = best_ret
         for _ in range(cfg.n_iterations):
             cps = self.sample(mean, std)
             rewards = dynamics.rollout(start, self.to_actions(cps)).rewards  # (B, P, T)
             returns = rewards.sum(-1)
             finite = torch.isfinite(returns)
-            n_diverged += int((~finite).sum())
+            n_diverged += (~finite).sum(1)
             returns = torch.where(finite, returns, torch.full_like(returns, -torch.inf))
             top_ret, top_idx = torch.topk(returns, cfg.n_elites, dim=1)  # (B, K)
             elites = cps[envs[:, None], top_idx]  # (B, K, n_cp, A)

@@ -26,4 +26,19 @@ def make_true_dynamics(backend: str, task: Task, plan_dt: float, device: torch.d
     raise ValueError(f"unknown backend {backend!r}; known: {', '.join(TRUE_BACKENDS)}")
 
 
-__all__ = ["Dynamics", "Rollout", "StartStates", "TRUE_BACKENDS", "default_true_backend", "make_true_dynamics"]
+LEARNED_IMPLS: tuple[str, ...] = ("warp", "torch", "torch-graph")
+
+
+def make_learned_dynamics(model, task: Task, impl: str = "warp", member_mode: str = "fixed", seed: int = 0) -> Dynamics:
+    """A learned ensemble behind the protocol: the fused Warp kernels, or torch (eager / CUDA graph)."""
+    if impl == "warp":
+        from .learned_warp import WarpEnsembleDynamics
+        return WarpEnsembleDynamics(model, task, member_mode=member_mode, seed=seed)
+    if impl in ("torch", "torch-graph"):
+        from .learned import TorchEnsembleDynamics
+        return TorchEnsembleDynamics(model, task, member_mode=member_mode, cuda_graph=impl == "torch-graph", seed=seed)
+    raise ValueError(f"unknown learned-model implementation {impl!r}; known: {', '.join(LEARNED_IMPLS)}")
+
+
+__all__ = ["Dynamics", "Rollout", "StartStates", "TRUE_BACKENDS", "LEARNED_IMPLS", "default_true_backend",
+           "make_true_dynamics", "make_learned_dynamics"]

@@ -1,0 +1,147 @@
+"""Model metrics: the multi-step MSE of open-loop predictions against recorded trajectories.
+
+The paper's MSE (Sec. 4.1, appendix): predicted vs observed trajectory of 0.5 s on the test split,
+normalised by the data set variance. Here, for a model with time step dt and T = ceil(0.5 s / dt)
+steps, every member e rolls out open loop from every start index t (or every ``stride``-th) of every
+episode with the recorded actions, x^_0 = x_t, x^_{k+1} = x^_k + dt * f_e(x^_k, u_{t+k}) (the
+Gaussian head's mean, no sampling), and
+
+    MSE_e   = 1/(S T D) sum_{starts} sum_{k=1..T} sum_d (x^_{k,d} - x_{t+k,d})^2 / var[d]
+    MSE     = 1/E sum_e MSE_e                      (the mean of the per-member MSEs)
+
+with S starts and var the per-dimension data variance (pass the train split's, e.g. a checkpoint's
+``info["obs_var"]``). The per-member mean is chosen (the paper does not say) because the planner
+rolls every sequence out with one member held fixed; the MSE of the ensemble-mean trajectory would
+score a prediction no rollout makes, and is lower whenever members disagree.
+
+Non-finite predictions are not hidden: a member that diverges makes its MSE (and the mean) inf or
+nan, and ``MultiStepMSE.n_nonfinite`` counts the rollouts that produced one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+STD_FLOOR = 1e-6
+"""Smallest std (and STD_FLOOR^2 the smallest variance) used to normalise a data dimension."""
+
+
+@dataclass
+class MultiStepMSE:
+    """The multi-step MSE and its parts (see the module docstring)."""
+
+    mse: float
+    """Mean over members of the per-member MSE; inf / nan when a prediction was not finite."""
+    per_step: np.ndarray
+    """(T,) normalised squared error at predicted step k = 1 ... T, mean over members, starts, dims."""
+    per_member: np.ndarray
+    """(E,) MSE of every member."""
+    n_rollouts: int
+    """E x S open-loop rollouts."""
+    n_nonfinite: int
+    """Rollouts with a non-finite prediction at some step."""
+    n_starts: int
+    horizon_steps: int
+    """T."""
+    dt: float
+    """Model time step [s]; the horizon covered is T * dt."""
+
+    @property
+    def diverged(self) -> bool:
+        return self.n_nonfinite > 0
+
+
+def horizon_steps(horizon_s: float, dt: float) -> int:
+    """T = ceil(horizon_s / dt) model steps (at least 1): 0.5 s at dt = 0.04 s is 13 steps (0.52 s)."""
+    if not (math.isfinite(horizon_s) and horizon_s > 0):
+        raise ValueError(f"horizon_s={horizon_s} must be a finite number > 0")
+    return max(1, math.ceil(horizon_s / dt - 1e-9))
+
+
+@torch.no_grad()
+def multistep_mse_detail(model, episodes, base_dt: float, horizon_s: float = 0.5, obs_var=None, *,
+                         stride: int = 1, chunk: int = 8192) -> MultiStepMSE:
+    """The multi-step MSE of ``model`` on ``episodes`` with its parts.
+
+    Args:
+      model: an EnsembleMLP (E members, time step model.dt, a multiple of base_dt).
+      episodes: warpmb.data.Episodes at the base step: obs (N, K+1, D), actions (N, K, A).
+      base_dt: seconds between consecutive observations of ``episodes``.
+      horizon_s: predicted time [s]; T = ceil(horizon_s / model.dt) steps.
+      obs_var: (D,) per-dimension variance to normalise by; None uses the variance of ``episodes``'
+        observations. Values below STD_FLOOR^2 are raised to it.
+      stride: use every stride-th start index of every episode.
+      chunk: start indices evaluated together (memory bound).
+
+    Raises:
+      ValueError: model.dt not a multiple of base_dt, episodes shorter than T model steps, bad shapes.
+    """
+    from .data import subsample
+
+    if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
+        raise ValueError(f"stride={stride!r} must be an integer >= 1")
+    dt = float(model.dt)
+    m = round(dt / base_dt)
+    if m < 1 or abs(m * base_dt - dt) > 1e-9 * max(1.0, dt):
+        raise ValueError(f"model time step {dt} s is not a multiple of the data's base step {base_dt} s")
+    n_steps = horizon_steps(horizon_s, dt)
+    eps = subsample(episodes, base_dt, dt) if m > 1 else episodes
+    obs, act = np.asarray(eps.obs), np.asarray(eps.actions)
+    n_ep, k = act.shape[:2]
+    if obs.shape[-1] != model.obs_dim or act.shape[-1] != model.act_dim:
+        raise ValueError(f"episodes have obs {obs.shape[-1]} / act {act.shape[-1]} dims, the model "
+                         f"{model.obs_dim} / {model.act_dim}")
+    if k < n_steps:
+        raise ValueError(f"a {horizon_s} s horizon is {n_steps} steps of {dt} s; the episodes have only {k}")
+    if obs_var is None:
+        obs_var = obs.reshape(-1, obs.shape[-1]).astype(np.float64).var(0)
+    obs_var = np.asarray(obs_var, dtype=np.float64)
+    if obs_var.shape != (model.obs_dim,):
+        raise ValueError(f"obs_var must have shape ({model.obs_dim},), got {obs_var.shape}")
+    if not np.isfinite(obs_var).all():
+        raise ValueError("obs_var has non-finite entries")
+    obs_var = np.maximum(obs_var, STD_FLOOR ** 2)
+
+    device = next(model.parameters()).device
+    e = model.ensemble_size
+    starts = np.arange(0, k - n_steps + 1, stride)
+    pairs = np.stack(np.meshgrid(np.arange(n_ep), starts, indexing="ij"), -1).reshape(-1, 2)  # (S, 2)
+    inv_var = torch.tensor(1.0 / obs_var, dtype=torch.float64, device=device)
+    obs_t = torch.tensor(obs, dtype=torch.float32, device=device)
+    act_t = torch.tensor(act, dtype=torch.float32, device=device)
+    sq = torch.zeros(e, n_steps, dtype=torch.float64, device=device)  # sums over starts and dims
+    nonfinite = 0
+    steps = torch.arange(n_steps + 1, device=device)
+    for lo in range(0, len(pairs), chunk):
+        p = torch.as_tensor(pairs[lo:lo + chunk], device=device)
+        t = p[:, 1:2] + steps  # (n, T+1)
+        true = obs_t[p[:, :1], t]  # (n, T+1, D)
+        a = act_t[p[:, :1], t[:, :-1]]  # (n, T, A)
+        x = true[:, 0].expand(e, -1, -1)
+        bad = torch.zeros(e, len(p), dtype=torch.bool, device=device)
+        for s in range(n_steps):
+            mean, _ = model(x, a[:, s].expand(e, -1, -1))
+            x = x + dt * mean
+            bad |= ~torch.isfinite(x).all(-1)
+            sq[:, s] += ((x.double() - true[:, s + 1].double()).square() * inv_var).sum(dim=(1, 2))
+        nonfinite += int(bad.sum())
+    denom = len(pairs) * model.obs_dim
+    per_member_step = (sq / denom).cpu().numpy()  # (E, T)
+    per_member = per_member_step.mean(1)
+    return MultiStepMSE(mse=float(per_member.mean()), per_step=per_member_step.mean(0), per_member=per_member,
+                        n_rollouts=e * len(pairs), n_nonfinite=nonfinite, n_starts=len(pairs),
+                        horizon_steps=n_steps, dt=dt)
+
+
+def multistep_mse(model, episodes, base_dt: float, horizon_s: float = 0.5, obs_var=None, *,
+                  stride: int = 1, return_curve: bool = False):
+    """The multi-step MSE (a float; inf or nan if a prediction diverged), see ``multistep_mse_detail``.
+
+    With ``return_curve`` returns (mse, per_step (T,) array).
+    """
+    r = multistep_mse_detail(model, episodes, base_dt, horizon_s, obs_var, stride=stride)
+    return (r.mse, r.per_step) if return_curve else r.mse
