@@ -82,7 +82,7 @@ class EnsembleMLP(nn.Module):
         act_dim: action width, >= 1.
         ensemble_size: number of members E, >= 1.
         hidden_layers: number of hidden layers, in HIDDEN_LAYERS_RANGE (2 to 4).
-        hidden_units: width of every hidden layer, in HIDDEN_UNITS_RANGE (128 to 512).
+        hidden_units: width of every hidden layer, in HIDDEN_UNITS_RANGE (8 to 2048).
         activation: one of ACTIVATIONS ("swish", "relu", "elu").
         head: one of HEADS ("deterministic", "gaussian").
         dt: model time step [s], > 0.

@@ -58,6 +58,12 @@ def write_text(path: Path, text: str) -> None:
     _atomic(path, lambda f: f.write(text.encode()))
 
 
+def save_torch(path: Path, obj: Any) -> None:
+    """``torch.save(obj)`` to ``path`` atomically."""
+    import torch
+    _atomic(path, lambda f: torch.save(obj, f))
+
+
 def save_npz(path: Path, **arrays: Any) -> None:
     """``np.savez_compressed`` to ``path`` atomically."""
     _atomic(path, lambda f: np.savez_compressed(f, **arrays))

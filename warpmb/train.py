@@ -303,11 +303,6 @@ def multistep_loss(model: EnsembleMLP, obs_w: torch.Tensor, act_w: torch.Tensor,
 # Checkpoints
 
 
-def save_torch_atomic(path: Path, obj: Any) -> None:
-    """torch.save ``obj`` to ``path`` atomically (temporary file, fsync, rename), as storage.write_json."""
-    storage._atomic(Path(path), lambda f: torch.save(obj, f))
-
-
 def losses_path(ckpt: Path) -> Path:
     """The loss-curve file next to a checkpoint: CKPT.losses.json."""
     ckpt = Path(ckpt)
@@ -513,7 +508,7 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
                         "n_train_episodes": int(n_ep), "steps_per_episode": int(k_steps)},
             "versions": storage.versions(), "device": str(device), "device_name": device_name(device),
         }
-        save_torch_atomic(out, ck)
+        storage.save_torch(out, ck)
         storage.write_json(losses_path(out), {"task": cfg.task, "model_type": cfg.model_type,
                                               "updates_done": n_done, "loss": "mean over members",
                                               "history": history})
@@ -545,8 +540,8 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
             bad_u = u + first + 1
             last = _last_good(out)
             kept = (f"the last good checkpoint {out} (update {last}) is kept" if last is not None
-                    else f"no checkpoint was written before it (first one due at update "
-                         f"{cfg.checkpoint_every}); {out} does not exist")
+                    else f"no checkpoint was written before it (the first was due at update "
+                         f"{min(cfg.checkpoint_every, cfg.updates)}); {out} does not exist")
             bar.close()
             raise TrainingDiverged(
                 f"training stopped: non-finite loss at update {bad_u} (per-member losses "

@@ -5,7 +5,8 @@ is rolled out from its environment's start observation with each ensemble member
 whole horizon ("fixed", the paper's setting), or with one member drawn per sequence ("random"); the
 task's reward is taken from the predicted observations and the per-step rewards are averaged over
 members. The whole horizon runs in one tiled Warp launch when the network's block fits the device's
-shared memory (every paper network does with the default tiles on an H100), else in the per-step
+shared memory (by kernels.rollout.rollout_shared_bytes every paper network does, with the
+default tiles, on an H100), else in the per-step
 fallback; the kernels read the torch parameters zero-copy and run on torch's current stream.
 
 Differences from the torch reference, by design:
@@ -15,6 +16,8 @@ Differences from the torch reference, by design:
 - A step whose predicted observation has a non-finite entry scores NaN, whatever the task's reward
   would make of it, so every diverged sequence has a NaN return (torch's finger reward maps a NaN
   hinge velocity to 0, for example).
+- Random mode rolls each sequence out with its drawn member only, so member_returns is None there
+  (the reference computes every member and picks one).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from ..kernels.rewards import check_task_arrays
 from ..kernels.rollout import MEMBER_MODES, PATHS, TileConfig, allocate_rollout_workspace, ensemble_rollout
 from ..tasks import Task
 from .protocol import Rollout, StartStates
+
 
 @dataclasses.dataclass
 class _Buffers:
