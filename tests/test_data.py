@@ -48,9 +48,9 @@ def test_collect_resumes_finished_levels(dataset_dir, capsys):
 
 
 def test_split_is_disjoint_by_episode_and_deterministic():
-    for n in (5, 100):
+    for n in (2, 5, 100):
         tr, te = split_indices(n, 3, "train"), split_indices(n, 3, "test")
-        assert len(te) == round(0.2 * n) and not set(tr) & set(te) and sorted([*tr, *te]) == list(range(n))
+        assert len(te) == max(1, round(0.2 * n)) and not set(tr) & set(te) and sorted([*tr, *te]) == list(range(n))
         np.testing.assert_array_equal(te, split_indices(n, 3, "test"))
 
 

@@ -8,7 +8,8 @@ step (sampling, rollout, elite update) of B environments at once: the median lat
 ``--repeats`` steps after warm-up, and throughput as planning steps per second (B / latency).
 Implementations: the true model in mujoco-warp and in C MuJoCo's threaded rollout; the paper's
 deterministic 5-member network per task (randomly initialised: timing does not depend on the
-weights) in torch, eager or with the horizon under a CUDA graph. Results go to
+weights) in the fused Warp kernels, and in torch, eager or with the horizon under a CUDA graph.
+Results go to
 ``OUT/bench.json`` (one record per measurement) and ``OUT/bench.md`` (a table with the device,
 versions and date); the device's measured fp32 matmul peak is recorded beside them.
 """
@@ -36,7 +37,7 @@ from .evaluate import episode_seed
 from .tasks import TASK_NAMES, get_task
 
 QUICK_TASKS = ("cartpole-swingup", "walker-walk")
-LEARNED_IMPLS = ("learned/torch-eager", "learned/torch-graph")
+LEARNED_IMPLS = ("learned/warp", "learned/torch-eager", "learned/torch-graph")
 IMPLS = tuple(f"true/{b}" for b in TRUE_BACKENDS) + LEARNED_IMPLS
 CUDA_ONLY = ("learned/torch-graph",)
 
@@ -88,6 +89,11 @@ def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device) -
         dev = device if backend == "mujoco-warp" else torch.device("cpu")
         return make_true_dynamics(backend, task, plan_dt, dev), dev
     model = paper_ensemble(task_name, device)
+    if impl == "learned/warp":
+        from .backends.learned_warp import WarpEnsembleDynamics
+        dyn = WarpEnsembleDynamics(model, task)
+        dyn.warm_up()  # compiles the network's kernels (minutes on a fresh GPU machine), outside the timing
+        return dyn, device
     if impl in ("learned/torch-eager", "learned/torch-graph"):
         return TorchEnsembleDynamics(model, task, cuda_graph=impl == "learned/torch-graph"), device
     raise ValueError(f"unknown implementation {impl!r}; known: {', '.join(IMPLS)}")

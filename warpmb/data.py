@@ -78,7 +78,7 @@ def split_indices(n: int, level: int, split: str) -> np.ndarray:
     if split == "all":
         return np.arange(n)
     perm = np.random.default_rng([20211, level]).permutation(n)
-    n_test = int(round(TEST_FRACTION * n)) if n > 1 else 0
+    n_test = max(1, int(round(TEST_FRACTION * n))) if n > 1 else 0  # every level of 2+ episodes is tested
     return np.sort(perm[:n_test] if split == "test" else perm[n_test:])
 
 

@@ -141,7 +141,11 @@ def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
         print("warpmb: no dataset found for the multi-step MSE; pass --data DIR", file=sys.stderr)
         return dict(mse=None)
     ds = Dataset.load(data, task=task.name)
-    r = multistep_mse_detail(model, ds.split("test"), ds.base_dt, 0.5, info["obs_var"])
+    try:
+        r = multistep_mse_detail(model, ds.split("test"), ds.base_dt, 0.5, info["obs_var"])
+    except ValueError as e:  # e.g. test episodes shorter than the 0.5 s horizon
+        print(f"warpmb: no multi-step MSE: {e}", file=sys.stderr)
+        return dict(mse=None, mse_error=str(e), mse_data=str(data))
     return dict(mse=r.mse, mse_nonfinite_rollouts=r.n_nonfinite, mse_data=str(data))
 
 
@@ -160,6 +164,7 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
         if info["task"] != task.name:
             raise ValueError(f"checkpoint {model.checkpoint} was trained for {info['task']!r}, not {task.name!r}")
         settings["checkpoint_sha"] = _file_hash(model.checkpoint)
+        extra = _learned_metrics(net, info, task, model.data)  # before the episodes: a bad --data fails early
     h = storage.settings_hash(settings)
     out.mkdir(parents=True, exist_ok=True)
     done = {i: ep for i in range(episodes) if (ep := _load_episode(_episode_path(out, i), h)) is not None}
@@ -189,8 +194,6 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
             done[ep.index] = ep
         print(f"warpmb: episodes {idx}: normalized reward "
               f"{', '.join(f'{ep.normalized_reward:.1f}' for ep in batch)} ({dt:.1f} s)", file=sys.stderr)
-    if model.learned:
-        extra = _learned_metrics(net, info, task, model.data)
     eps = [done[i] for i in range(episodes)]
     norm = np.array([e.normalized_reward for e in eps])
     disc = np.concatenate([e.reward_discrepancy for e in eps])

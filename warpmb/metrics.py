@@ -97,6 +97,8 @@ def multistep_mse_detail(model, episodes, base_dt: float, horizon_s: float = 0.5
                          f"{model.obs_dim} / {model.act_dim}")
     if k < n_steps:
         raise ValueError(f"a {horizon_s} s horizon is {n_steps} steps of {dt} s; the episodes have only {k}")
+    if n_ep == 0:
+        raise ValueError("no episodes to evaluate the multi-step MSE on (an empty test split?)")
     if obs_var is None:
         obs_var = obs.reshape(-1, obs.shape[-1]).astype(np.float64).var(0)
     obs_var = np.asarray(obs_var, dtype=np.float64)

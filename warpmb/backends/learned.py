@@ -50,7 +50,10 @@ class TorchEnsembleDynamics:
         for k in range(actions.shape[2]):
             a = actions[:, :, k]
             x = self.model.step(x, a, generator=generator)
-            rewards.append(self.task.reward(x, a))
+            r = self.task.reward(x, a)
+            # a step whose prediction is not finite scores NaN (as the Warp kernels do), even where the
+            # reward would not read the bad entry: divergence is counted, never hidden
+            rewards.append(torch.where(torch.isfinite(x).all(-1), r, torch.full_like(r, torch.nan)))
             if need_obs:
                 traj.append(x)
         return torch.stack(rewards, -1), (torch.stack(traj, 2) if need_obs else None)

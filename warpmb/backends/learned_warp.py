@@ -31,7 +31,14 @@ import warp as wp
 from ..ensemble import EnsembleMLP
 from ..kernels.ensemble_mlp import params_from_torch
 from ..kernels.rewards import check_task_arrays
-from ..kernels.rollout import MEMBER_MODES, PATHS, TileConfig, allocate_rollout_workspace, ensemble_rollout
+from ..kernels.rollout import (
+    MEMBER_MODES,
+    PATHS,
+    TileConfig,
+    allocate_rollout_workspace,
+    ensemble_rollout,
+    warm_up_rollout,
+)
 from ..tasks import Task
 from .protocol import Rollout, StartStates
 
@@ -90,6 +97,11 @@ class WarpEnsembleDynamics:
         self._params = params_from_torch(self.model)
         self._seed_wp = wp.from_torch(self._seed)
         self._buffers.clear()
+
+    def warm_up(self) -> bool:
+        """Compile or load this model's kernels now (outside any timed region); returns whether the
+        tiled path runs. A first CUDA compile takes minutes; Warp's kernel cache keeps it."""
+        return warm_up_rollout(self._params, self.task.name, self.path, self.tiling)
 
     @property
     def tiled(self) -> bool | None:

@@ -1,0 +1,385 @@
+"""kernels/rollout.py and backends/learned_warp.py against a plain torch loop on Warp's CPU device.
+
+The reference (written here, independent of backends/learned.py) steps every member with
+EnsembleMLP.step and scores task.reward on the predicted observations, a step whose prediction has a
+non-finite entry scoring NaN (the kernels' divergence rule); returns sum the steps and average the
+members (fixed mode) or take the sequence's member (random mode, the members the kernel drew).
+The Gaussian head is compared with identical noise: given (xi) or drawn in the kernel, the reference
+then using draw_noise()'s materialization of exactly the kernel's draws.
+
+Tolerances (fp32), scale = max(1, max |reference|):
+- observations: 5e-6 * scale. One step agrees to ~1e-7..1e-6 * scale (dot products of <= 512 terms
+  summed in different orders, see tests/test_kernel_ensemble_mlp.py); over T <= 6 steps the errors
+  add (measured here: <= 2e-7 * scale on every case below).
+- step rewards 5e-6, returns 2e-5 (sums of <= 6 steps): rewards are smooth in the observation with
+  slopes of a few units (margins >= 0.5 on the scale of the observations), so they inherit the
+  observation error (measured here: <= 2e-7 and <= 1e-6).
+Wrong members, a missing step, a wrong head or reward move these far more; every comparison also
+asserts that members and sequences differ by > 100 tolerances, so a mix-up cannot pass.
+"""
+
+from __future__ import annotations
+
+import functools
+import glob
+import json
+import os
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+
+from warpmb.backends.learned_warp import WarpEnsembleDynamics
+from warpmb.backends.protocol import Dynamics
+from warpmb.ensemble import EnsembleMLP
+from warpmb.episodes import step_physics
+from warpmb.kernels import ensemble_mlp, rewards, rollout  # conftest.py sets the kernel cache and initialises Warp
+from warpmb.tasks import get_task
+
+from .helpers import advanced_env, random_actions, start_of
+
+OBS_TOL = 5e-6
+REWARD_TOL = 5e-6
+RETURN_TOL = 2e-5
+B, P, T = 2, 3, 6
+
+# (task, hidden layers, hidden units, activation, head, model dt [s]): the paper's cartpole and
+# walker deterministic networks and its walker stochastic network.
+CASES = {
+    "cartpole-2x128-det": ("cartpole-swingup", 2, 128, "swish", "deterministic", 0.01),
+    "walker-3x256-det": ("walker-walk", 3, 256, "swish", "deterministic", 0.01),
+    "walker-3x512-gauss": ("walker-walk", 3, 512, "elu", "gaussian", 0.025),
+}
+
+
+@functools.cache
+def _task_data(name: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(start obs (B, D) of two advanced environments, obs mean (D,), obs std (D,) along a trajectory)."""
+    task = get_task(name)
+    start = start_of(task, [advanced_env(task, seed=s) for s in (1, 2)]).obs
+    if name == "cartpole-swingup":  # poles near and half way to upright (not hanging: rewards ~0)
+        angle = torch.tensor([0.3, 2.0])
+        start[:, 1], start[:, 2] = torch.cos(angle), torch.sin(angle)
+    if name.startswith("walker-"):  # just below the walking speed, where the reward is steepest
+        start[:, 24] = torch.tensor([0.7, 0.9])
+    env = task.make_env(0)
+    env.reset()
+    rng = np.random.default_rng(0)
+    lo, hi = task.action_bounds
+    n, dm_sub = task.substeps(task.control_dt), round(env.control_timestep() / task.physics_dt)
+    obs = []
+    for _ in range(40):
+        step_physics(env, rng.uniform(lo, hi), n, dm_sub, 0, task)
+        obs.append(task.observe_physics(env))
+    obs = torch.tensor(np.stack(obs), dtype=torch.float32)
+    return start, obs.mean(0), obs.std(0) + 0.05
+
+
+def _model(case: str, ensemble_size: int = 5, seed: int = 0) -> tuple[EnsembleMLP, object]:
+    name, layers, units, activation, head, dt = CASES[case]
+    task = get_task(name)
+    _, mean, std = _task_data(name)
+    torch.manual_seed(seed)
+    model = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=ensemble_size, hidden_layers=layers,
+                        hidden_units=units, activation=activation, head=head, dt=dt, s_min=0.01, s_max=0.8)
+    # Inputs normalized by the data; each step moves the state by ~dt * 5 data std per second.
+    model.set_normalization(torch.cat([mean, torch.zeros(task.act_dim)]), torch.cat([std, torch.ones(task.act_dim)]),
+                            torch.zeros(task.obs_dim), 5.0 * std)
+    return model, task
+
+
+def _actions(task, t: int = T, seed: int = 0) -> torch.Tensor:
+    return random_actions(task, (B, P, t), seed=seed).contiguous()
+
+
+@torch.no_grad()
+def _reference(model, task, start, actions, xi=None, members=None) -> dict[str, torch.Tensor]:
+    """Plain torch loop. xi: (E, N, T, D) or None; members: (B, P) (random mode) or None (fixed)."""
+    e = model.ensemble_size
+    b, p, t, a = actions.shape
+    n = b * p
+    x = start.repeat_interleave(p, 0)[None].expand(e, n, -1).clone()
+    u_all = actions.reshape(n, t, a)
+    rew, traj = [], []
+    for k in range(t):
+        u = u_all[:, k][None].expand(e, n, a)
+        x = model.step(x, u, xi[:, :, k] if xi is not None else None)
+        r = task.reward(x, u)
+        rew.append(torch.where(torch.isfinite(x).all(-1), r, torch.full_like(r, float("nan"))))
+        traj.append(x)
+    member_rewards = torch.stack(rew, -1)  # (E, N, T)
+    obs = torch.stack(traj, 2)  # (E, N, T, D)
+    if members is None:
+        return {
+            "returns": member_rewards.sum(-1).mean(0).reshape(b, p),
+            "member_returns": member_rewards.sum(-1).reshape(e, b, p),
+            "rewards": member_rewards.mean(0).reshape(b, p, t),
+            "obs": obs,
+        }
+    m = members.reshape(n).long()
+    idx = torch.arange(n)
+    picked = member_rewards[m, idx]  # (N, T)
+    return {
+        "returns": picked.sum(-1).reshape(b, p),
+        "member_returns": picked.sum(-1).reshape(1, b, p),
+        "rewards": picked.reshape(b, p, t),
+        "obs": obs[m, idx][None],
+    }
+
+
+def _run(model, task, start, actions, mode="fixed", path="tiled", xi=None, seed=None,
+         tiling=rollout.TileConfig()) -> tuple[dict[str, torch.Tensor], rollout.RolloutWorkspace]:
+    """The kernel's outputs, in buffers pre-filled with a sentinel so that unwritten entries show."""
+    params = ensemble_mlp.params_from_torch(model)
+    b, p, t, _ = actions.shape
+    planes = model.ensemble_size if mode == "fixed" else 1
+    ws = rollout.allocate_rollout_workspace(params, b, p, t, mode, path, tiling)
+    out = {
+        "returns": torch.full((b, p), -7.0),
+        "member_returns": torch.full((planes, b, p), -7.0),
+        "rewards": torch.full((b, p, t), -7.0),
+        "obs": torch.full((planes, b * p, t, task.obs_dim), -7.0),
+    }
+    members = torch.full((b, p), -1, dtype=torch.int32)
+    rollout.ensemble_rollout(
+        params, task.name, wp.from_torch(start), wp.from_torch(actions), wp.from_torch(out["returns"]), ws,
+        member_returns_out=wp.from_torch(out["member_returns"]), rewards_out=wp.from_torch(out["rewards"]),
+        obs_out=wp.from_torch(out["obs"]), seed=seed, xi=wp.from_torch(xi) if xi is not None else None,
+        members_out=wp.from_torch(members) if mode == "random" else None,
+    )
+    if mode == "random":
+        out["members"] = members
+    return out, ws
+
+
+def _scale(x: torch.Tensor) -> float:
+    return max(1.0, float(x[torch.isfinite(x)].abs().max()))
+
+
+def _assert_matches(got, ref) -> None:
+    torch.testing.assert_close(got["obs"], ref["obs"], rtol=0.0, atol=OBS_TOL * _scale(ref["obs"]), equal_nan=True)
+    torch.testing.assert_close(got["rewards"], ref["rewards"], rtol=0.0, atol=REWARD_TOL, equal_nan=True)
+    torch.testing.assert_close(got["returns"], ref["returns"], rtol=0.0, atol=RETURN_TOL, equal_nan=True)
+    torch.testing.assert_close(got["member_returns"], ref["member_returns"], rtol=0.0, atol=RETURN_TOL,
+                               equal_nan=True)
+
+
+def _assert_discriminating(full) -> None:
+    """Sequences and members (fixed-mode reference) differ by far more than the tolerance."""
+    returns = full["member_returns"]
+    assert float(returns.max() - returns.min()) > 100 * RETURN_TOL
+    if returns.shape[0] > 1:
+        assert float((returns[0] - returns[1]).abs().max()) > 100 * RETURN_TOL
+
+
+@pytest.mark.parametrize("path", ["tiled", "fallback"])
+@pytest.mark.parametrize("ensemble_size", [5, 1])
+@pytest.mark.parametrize("mode", rollout.MEMBER_MODES)
+@pytest.mark.parametrize("case", CASES)
+def test_rollout_matches_torch_loop(case, mode, ensemble_size, path):
+    model, task = _model(case, ensemble_size)
+    start = _task_data(task.name)[0]
+    actions = _actions(task)
+    xi = None
+    if model.gaussian:  # identical noise on both sides
+        xi = torch.randn(ensemble_size, B * P, T, task.obs_dim, generator=torch.Generator().manual_seed(5))
+    got, ws = _run(model, task, start, actions, mode, path, xi=xi, seed=11 if mode == "random" else None)
+    assert ws.tiled == (path == "tiled")
+    ref = _reference(model, task, start, actions, xi=xi, members=got.get("members"))
+    _assert_matches(got, ref)
+    _assert_discriminating(_reference(model, task, start, actions, xi=xi))
+    if mode == "random":
+        assert bool(((got["members"] >= 0) & (got["members"] < ensemble_size)).all())
+
+
+@pytest.mark.parametrize("path", ["tiled", "fallback"])
+def test_drawn_noise_is_the_materialized_noise(path):
+    """In-kernel draws equal draw_noise()'s, per seed, on both paths; they are standard normal."""
+    model, task = _model("walker-3x512-gauss")
+    start, actions = _task_data(task.name)[0], _actions(task)
+    params = ensemble_mlp.params_from_torch(model)
+    seed = wp.array([21], dtype=wp.int32, device="cpu")
+    xi = torch.empty(5, B * P, T, task.obs_dim)
+    rollout.draw_noise(params, seed, wp.from_torch(xi))
+    for mode in rollout.MEMBER_MODES:
+        got, _ = _run(model, task, start, actions, mode, path, seed=seed)
+        _assert_matches(got, _reference(model, task, start, actions, xi=xi, members=got.get("members")))
+    # The seed lives in a device array: changing it in place changes the draw.
+    before, _ = _run(model, task, start, actions, "fixed", path, seed=seed)
+    seed.fill_(22)
+    after, _ = _run(model, task, start, actions, "fixed", path, seed=seed)
+    assert float((after["obs"] - before["obs"]).abs().max()) > 100 * OBS_TOL
+    # Statistics of a larger draw: 5 x 200 x 6 x 25 = 150000 samples, standard errors ~0.003.
+    big = torch.empty(5, 200, T, task.obs_dim)
+    rollout.draw_noise(params, 3, wp.from_torch(big))
+    assert abs(float(big.mean())) < 0.02 and abs(float(big.std()) - 1.0) < 0.02
+    assert abs(float(torch.corrcoef(torch.stack([big[:, :, :-1].flatten(), big[:, :, 1:].flatten()]))[0, 1])) < 0.02
+
+
+def test_random_members_are_seeded_and_spread():
+    model, task = _model("cartpole-2x128-det")
+    start = _task_data(task.name)[0]
+    actions = random_actions(task, (B, 250, 1), seed=3).contiguous()
+    a, _ = _run(model, task, start, actions, "random", seed=4)
+    b, _ = _run(model, task, start, actions, "random", seed=4)
+    c, _ = _run(model, task, start, actions, "random", seed=5)
+    assert torch.equal(a["members"], b["members"]) and torch.equal(a["returns"], b["returns"])
+    assert not torch.equal(a["members"], c["members"])
+    counts = torch.bincount(a["members"].flatten().long(), minlength=5)
+    assert int(counts.min()) > 100 - 40 and int(counts.max()) < 100 + 40  # 500 draws, sd ~9 per member
+    ref = _reference(model, task, start, actions, members=a["members"])
+    torch.testing.assert_close(a["returns"], ref["returns"], rtol=0.0, atol=RETURN_TOL)
+
+
+@pytest.mark.parametrize("block_dim", [4, 32])
+def test_tiled_rollout_with_several_lanes_per_block(block_dim):
+    """CPU blocks of several lanes (fewer and more lanes than rows) run the barrier and per-lane
+    reward code that CUDA runs; results equal the one-lane CPU block's."""
+    model, task = _model("cartpole-2x128-det")
+    start, actions = _task_data(task.name)[0], _actions(task)
+    one, _ = _run(model, task, start, actions, "random", seed=7)
+    previous = wp.config.enable_cpu_blocks
+    wp.config.enable_cpu_blocks = True
+    try:
+        many, _ = _run(model, task, start, actions, "random", seed=7, tiling=rollout.TileConfig(block_dim=block_dim))
+    finally:
+        wp.config.enable_cpu_blocks = previous
+    for key in ("returns", "rewards", "obs", "members"):
+        torch.testing.assert_close(many[key], one[key], rtol=0.0, atol=0.0)
+
+
+@pytest.mark.parametrize("path", ["tiled", "fallback"])
+def test_nan_member_makes_every_return_non_finite(path):
+    model, task = _model("cartpole-2x128-det")
+    with torch.no_grad():
+        model.biases[0][2, 0] = float("nan")  # member 2 predicts NaN from the first step
+    start, actions = _task_data(task.name)[0], _actions(task)
+    got, _ = _run(model, task, start, actions, "fixed", path)
+    assert bool(torch.isnan(got["member_returns"][2]).all())
+    assert bool(torch.isfinite(got["member_returns"][[0, 1, 3, 4]]).all())
+    assert bool(torch.isnan(got["returns"]).all()) and bool(torch.isnan(got["rewards"]).all())
+    _assert_matches(got, _reference(model, task, start, actions))
+
+
+@pytest.mark.parametrize("path", ["tiled", "fallback"])
+def test_exploding_model_and_unread_nan_are_reported(path):
+    model, task = _model("cartpole-2x128-det")
+    start = _task_data(task.name)[0]
+    with torch.no_grad():
+        model.weights[-1].mul_(1e30)  # predictions overflow to inf, then inf - inf = NaN
+    got, _ = _run(model, task, start, _actions(task), "fixed", path)
+    assert not bool(torch.isfinite(got["returns"]).any())
+    # A NaN in an entry the reward does not read (the cart velocity, obs[3]) still scores NaN,
+    # although task.reward of that observation is finite.
+    model, task = _model("cartpole-2x128-det")
+    with torch.no_grad():
+        model.biases[-1][0, 3] = float("nan")  # member 0's cart-velocity output
+    actions = _actions(task, t=1)
+    got, _ = _run(model, task, start, actions, "fixed", path)
+    assert bool(torch.isnan(got["member_returns"][0]).all())
+    assert bool(torch.isfinite(got["member_returns"][1:]).all())
+    assert bool(torch.isfinite(task.reward(got["obs"][0, :, 0], actions.reshape(B * P, 1, 1)[:, 0])).all())
+
+
+def test_guard_raises_before_compiling_and_auto_falls_back():
+    task = get_task("humanoid-stand")
+    torch.manual_seed(0)
+    model = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=5, hidden_layers=4, hidden_units=512,
+                        activation="elu", head="gaussian", dt=0.025)
+    params = ensemble_mlp.params_from_torch(model)
+    big = rollout.TileConfig(rows=64)  # (64, 512) tiles: ~400 KiB, over the 256 KiB CPU arena
+    key_count = len(rollout._FUSED_KERNELS)
+    with pytest.raises(ValueError, match=r"4x512 gaussian network .* bytes of shared memory .* above the 262144"):
+        rollout.check_rollout_tiled(params, big)
+    with pytest.raises(ValueError, match="shared memory"):
+        rollout.allocate_rollout_workspace(params, B, P, 2, path="tiled", tiling=big)
+    with pytest.raises(ValueError, match="chunk"):
+        rollout.check_rollout_tiled(params, rollout.TileConfig(chunk=24))
+    assert len(rollout._FUSED_KERNELS) == key_count  # nothing was built
+    rollout.check_rollout_tiled(params)  # the default tiles fit (146 KB)
+    # "auto" takes the fallback when the tiles do not fit, and it computes the same rollout.
+    start = torch.randn(B, task.obs_dim, generator=torch.Generator().manual_seed(0))
+    start[:, 21] = 1.5  # standing head height, so that rewards are not all 0
+    start[:, 36] = 1.0
+    actions = 0.1 * _actions(task, t=2)
+    xi = torch.randn(5, B * P, 2, task.obs_dim, generator=torch.Generator().manual_seed(1))
+    got, ws = _run(model, task, start, actions, "fixed", "auto", xi=xi, tiling=big)
+    assert not ws.tiled
+    ref = _reference(model, task, start, actions, xi=xi)
+    _assert_matches(got, ref)
+    assert float(ref["returns"].max()) > 0.1
+
+
+def test_host_function_rejects_bad_arguments():
+    model, task = _model("cartpole-2x128-det")
+    params = ensemble_mlp.params_from_torch(model)
+    start, actions = _task_data(task.name)[0], _actions(task)
+    ws = rollout.allocate_rollout_workspace(params, B, P, T)
+    ret = wp.from_torch(torch.empty(B, P))
+    with pytest.raises(ValueError, match="actions"):
+        rollout.ensemble_rollout(params, task.name, wp.from_torch(start), wp.from_torch(actions[:, :, :4].contiguous()),
+                                 ret, ws)
+    with pytest.raises(ValueError, match="obs_dim, act_dim"):
+        rollout.ensemble_rollout(params, "walker-walk", wp.from_torch(start), wp.from_torch(actions), ret, ws)
+    with pytest.raises(ValueError, match="xi must be None"):
+        rollout.ensemble_rollout(params, task.name, wp.from_torch(start), wp.from_torch(actions), ret, ws,
+                                 xi=wp.from_torch(torch.zeros(5, B * P, T, 5)))
+    with pytest.raises(ValueError, match="seed is required"):
+        random_ws = rollout.allocate_rollout_workspace(params, B, P, T, "random")
+        rollout.ensemble_rollout(params, task.name, wp.from_torch(start), wp.from_torch(actions), ret, random_ws)
+    with pytest.raises(ValueError, match="member_mode"):
+        rollout.allocate_rollout_workspace(params, B, P, T, "mean")
+    with pytest.raises(ValueError, match="TileConfig.rows"):
+        rollout.TileConfig(rows=0)
+
+
+def _warp_shared_bytes(kernel) -> int:
+    """Warp's own count of a loaded kernel's shared memory, from its module's .meta in the cache."""
+    pattern = os.path.join(wp.config.kernel_cache_dir, "**", f"wp_{kernel.module.name}_*", "*.meta")
+    key = f"{kernel.get_mangled_name()}_cuda_kernel_forward_smem_bytes"
+    found = {json.load(open(f)).get(key) for f in glob.glob(pattern, recursive=True)} - {None}
+    assert len(found) == 1, (pattern, found)
+    return found.pop()
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_shared_estimate_matches_warp(case):
+    model, task = _model(case)
+    params = ensemble_mlp.params_from_torch(model)
+    fn, _ = rewards.task_reward_func(task.name)
+    tiling = rollout.TileConfig()
+    kernel = rollout._fused_kernel(fn, task.obs_dim, task.act_dim, model.hidden_units, model.hidden_layers,
+                                   model.gaussian, tiling.rows, tiling.chunk)
+    kernel.module.load(wp.get_device("cpu"), block_dim=1)  # from the cache (the rollout tests built it)
+    assert rollout.rollout_shared_bytes(params, tiling) == _warp_shared_bytes(kernel)
+
+
+def test_backend_implements_the_protocol():
+    model, task = _model("walker-3x256-det")
+    start = start_of(task, [advanced_env(task, seed=s) for s in (1, 2)])
+    actions = _actions(task)
+    dyn = WarpEnsembleDynamics(model, task)
+    assert isinstance(dyn, Dynamics) and dyn.plan_dt == model.dt
+    assert dyn.warm_up()  # tiled
+    out = dyn.rollout(start, actions, need_obs=True)
+    assert dyn.tiled
+    ref = _reference(model, task, start.obs, actions)
+    torch.testing.assert_close(out.rewards, ref["rewards"], rtol=0.0, atol=REWARD_TOL)
+    torch.testing.assert_close(out.member_returns, ref["member_returns"], rtol=0.0, atol=RETURN_TOL)
+    mean_obs = ref["obs"].mean(0).reshape(B, P, T, -1)
+    torch.testing.assert_close(out.obs, mean_obs, rtol=0.0, atol=OBS_TOL * _scale(mean_obs))
+    again = dyn.rollout(start, actions)  # cached buffers; earlier results are not overwritten
+    torch.testing.assert_close(again.rewards, out.rewards, rtol=0.0, atol=0.0)
+    assert again.obs is None
+    # Random mode: every sequence's return is one member's, and the seed advances between calls.
+    rnd = WarpEnsembleDynamics(model, task, member_mode="random", seed=3)
+    first, second = rnd.rollout(start, actions).rewards.sum(-1), rnd.rollout(start, actions).rewards.sum(-1)
+    dist = (first[None] - ref["member_returns"]).abs().min(0).values
+    assert float(dist.max()) < RETURN_TOL
+    assert not torch.equal(first, second)
+    assert rnd.rollout(start, actions).member_returns is None
+    with pytest.raises(ValueError, match="member_mode"):
+        WarpEnsembleDynamics(model, task, member_mode="mean")
+    with pytest.raises(ValueError, match="task"):
+        WarpEnsembleDynamics(model, get_task("cartpole-swingup"))

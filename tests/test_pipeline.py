@@ -1,0 +1,52 @@
+"""collect -> train -> evaluate with the learned model, end to end at a tiny scale (CPU)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from warpmb import collect, evaluate, train
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pipe")
+    data, ckpt = root / "data", root / "model.pt"
+    assert collect.main(["--task", "cartpole-swingup", "--out", str(data), "--episodes", "4", "--levels", "0,1",
+                         "--max-steps", "60", "--envs", "2", "--device", "cpu", "--no-progress"]) == 0
+    assert train.main(["--task", "cartpole-swingup", "--data", str(data), "--out", str(ckpt), "--ensemble", "2",
+                       "--hidden-units", "16", "--horizon", "2", "--updates", "40", "--batch-size", "32",
+                       "--device", "cpu", "--no-progress"]) == 0
+    return root, data, ckpt
+
+
+@pytest.mark.parametrize("backend", ["torch", "warp"])
+def test_evaluate_plans_with_a_checkpoint(checkpoint, backend):
+    root, data, ckpt = checkpoint
+    out = root / f"eval-{backend}"
+    assert evaluate.main(["--task", "cartpole-swingup", "--model", str(ckpt), "--backend", backend, "--episodes", "2",
+                          "--envs", "2", "--max-steps", "4", "--device", "cpu", "--out", str(out),
+                          "--particles", "8", "--no-progress"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["model"] == str(ckpt) and s["backend"] == backend and s["planner"]["plan_dt"] == 0.01
+    assert np.isfinite(s["mse"]) and s["mse"] > 0 and s["mse_data"] == str(data)
+    assert s["reward_discrepancy_mean"] is not None and s["n_diverged"] == 0
+    assert len(s["episodes"]) == 2
+
+
+def test_checkpoint_of_another_task_is_refused(checkpoint, tmp_path):
+    _, _, ckpt = checkpoint
+    with pytest.raises(ValueError, match="trained for 'cartpole-swingup', not 'walker-walk'"):
+        from warpmb.tasks import get_task
+        from warpmb.config import paper_planner
+        evaluate.evaluate(get_task("walker-walk"), paper_planner("walker"), episodes=1, n_envs=1, seed=0,
+                          max_steps=1, device=__import__("torch").device("cpu"),
+                          model=evaluate.ModelChoice("torch", ckpt), out=tmp_path)
+
+
+def test_learned_backend_names_are_checked(checkpoint, tmp_path, capsys):
+    _, _, ckpt = checkpoint
+    with pytest.raises(SystemExit) as e:
+        evaluate.main(["--task", "cartpole-swingup", "--model", str(ckpt), "--backend", "mujoco-c", "--device", "cpu",
+                       "--out", str(tmp_path)])
+    assert e.value.code == 2 and "allowed: warp, torch, torch-graph" in capsys.readouterr().err
