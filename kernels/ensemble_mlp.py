@@ -3,13 +3,11 @@
 The network weights are Warp views that alias the torch parameters (wp.from_torch, zero-copy), so a
 training step that updates the parameters in place is seen by the next launch without a copy.
 
-Two paths compute the same step:
-- ensemble_step / ensemble_forward (the baseline and the fallback): one launch per layer, one
-  thread per (member, row, output unit); layer widths are read from the array shapes at run time,
-  so every network shape shares one compiled module.
-- ensemble_step_tiled: one tiled launch for the whole network, weights streamed through shared
-  memory in row chunks; one compiled module per network shape, guarded by check_tiled (a
-  ValueError before compiling when the block's shared memory would not fit the device).
+ensemble_step / ensemble_forward launch once per layer, one thread per (member, row, output unit);
+layer widths are read from the array shapes at run time, so every network shape shares one
+compiled module. They are the simple path and the fallback of the fused horizon rollout in
+kernels/rollout.py, which is the tiled path (weights streamed through shared memory; any horizon,
+T = 1 included). The scalar helpers below the per-layer kernels are shared with it.
 
     x' = x + dt * f(x, u)                              deterministic head
     x' = x + dt * (mu(x, u) + sigma(x, u) * xi)        Gaussian head, xi ~ N(0, 1)
@@ -423,12 +421,7 @@ def ensemble_step(
 
 
 # ----------------------------------------------------------------------------------------------
-# Tiled variant: one block owns `rows` rows of one member and runs the whole network on them in
-# shared memory, streaming every weight matrix through one (chunk, H) shared tile. Tile shapes are
-# compile-time constants in Warp, so each (obs_dim, act_dim, hidden width, depth, head, rows,
-# chunk) is its own compiled module (built on first use, then cached); the activation, dt and the
-# std bounds stay run-time arguments. ensemble_step above is the fallback for any shape this path
-# rejects.
+# Scalar pieces and shared-memory accounting used by the tiled rollout (kernels/rollout.py).
 # ----------------------------------------------------------------------------------------------
 
 TILE_ALIGN_BYTES = 16
@@ -467,232 +460,6 @@ def _tile_bytes(*shape: int) -> int:
     return _round_up(n, TILE_ALIGN_BYTES)
 
 
-def tiled_shared_bytes(params: EnsembleMLPParams, rows: int = 16, chunk: int = 16) -> int:
-    """Shared memory one block of ensemble_step_tiled reserves, in bytes.
-
-    Warp reserves shared memory for every shared tile expression of a kernel, live or not, so this
-    is the sum over the kernel's shared tiles, each rounded up to 16 bytes: the padded input
-    (rows, P) with P = in_dim rounded up to chunk; acc, h_a, h_b (rows, H); the weight chunk
-    (chunk, H); the head accumulator (rows, O) and weight chunk (chunk, O) with O = D or 2 D;
-    and the broadcast sources (normalization vectors and one bias per layer). Register tiles are
-    not counted. Matches Warp 1.19's own count byte for byte (tests/test_kernel_ensemble_mlp.py).
-    """
-    d, a = params.obs_dim, params.act_dim
-    h = params.hidden_widths[0]
-    out = params.weights[-1].shape[2]
-    total = _tile_bytes(rows, _round_up(d + a, chunk))
-    total += 3 * _tile_bytes(rows, h) + _tile_bytes(chunk, h)
-    total += _tile_bytes(rows, out) + _tile_bytes(chunk, out)
-    total += 2 * _tile_bytes(d) + 2 * _tile_bytes(a)  # in_mean, in_std (obs and act parts)
-    total += len(params.hidden_widths) * _tile_bytes(h) + _tile_bytes(out)  # biases
-    total += 2 * _tile_bytes(d)  # out_mean, out_std
-    return total
-
-
 def shared_limit_bytes(device: wp.Device) -> int:
     """Shared memory a block may use: the CUDA opt-in maximum, or Warp's CPU arena."""
     return device.max_shared_memory_per_block if device.is_cuda else CPU_SHARED_ARENA_BYTES
-
-
-def check_tiled(params: EnsembleMLPParams, rows: int = 16, chunk: int = 16) -> None:
-    """Raise ValueError when ensemble_step_tiled cannot run this network; use ensemble_step then."""
-    widths = params.hidden_widths
-    if len(set(widths)) != 1:
-        raise ValueError(f"the tiled path needs equal hidden widths, got {widths}")
-    if not 2 <= len(widths) <= 4:
-        raise ValueError(f"the tiled path needs 2 to 4 hidden layers, got {len(widths)}")
-    if rows < 1 or chunk < 1:
-        raise ValueError(f"rows and chunk must be >= 1, got rows={rows}, chunk={chunk}")
-    if widths[0] % chunk != 0:
-        raise ValueError(f"chunk must divide the hidden width {widths[0]}, got chunk={chunk}")
-    need = tiled_shared_bytes(params, rows, chunk)
-    limit = shared_limit_bytes(params.device)
-    if need > limit:
-        raise ValueError(
-            f"ensemble_step_tiled needs {need} bytes of shared memory per block (rows={rows}, chunk={chunk}, "
-            f"hidden {widths}), above the {limit} bytes of {params.device}; lower rows or chunk, or use ensemble_step"
-        )
-
-
-_TILED_KERNELS: dict[tuple, wp.Kernel] = {}
-
-
-def _tiled_kernel(d: int, a: int, h: int, depth: int, gaussian: bool, rows: int, chunk: int) -> wp.Kernel:
-    key = (d, a, h, depth, gaussian, rows, chunk)
-    if key in _TILED_KERNELS:
-        return _TILED_KERNELS[key]
-    in_pad = _round_up(d + a, chunk)
-    out = 2 * d if gaussian else d
-
-    @wp.kernel(enable_backward=False, module="unique")
-    def _tiled_step(
-        # In:
-        obs_in: wp.array3d(dtype=float),
-        act_in: wp.array3d(dtype=float),
-        in_mean_in: wp.array(dtype=float),
-        in_std_in: wp.array(dtype=float),
-        w0_in: wp.array3d(dtype=float),
-        b0_in: wp.array2d(dtype=float),
-        w1_in: wp.array3d(dtype=float),
-        b1_in: wp.array2d(dtype=float),
-        w2_in: wp.array3d(dtype=float),
-        b2_in: wp.array2d(dtype=float),
-        w3_in: wp.array3d(dtype=float),
-        b3_in: wp.array2d(dtype=float),
-        w_head_in: wp.array3d(dtype=float),
-        b_head_in: wp.array2d(dtype=float),
-        out_mean_in: wp.array(dtype=float),
-        out_std_in: wp.array(dtype=float),
-        xi_in: wp.array3d(dtype=float),
-        activation: int,
-        consts: wp.vec3,  # (dt, s_min, s_max)
-        n_in_chunks: int,  # run-time loop counts keep Warp from unrolling (and duplicating) tiles
-        n_h_chunks: int,
-        # Out:
-        next_obs_out: wp.array3d(dtype=float),
-    ):
-        """Launch dim (E, ceil(N / rows)), tiled; w2/w3 are read only when depth >= 3 / 4."""
-        e, blk = wp.tid()
-        r0 = blk * rows
-        obs = wp.tile_load(obs_in[e], shape=(rows, d), offset=(r0, 0))  # rows past N read as 0
-        act = wp.tile_load(act_in[e], shape=(rows, a), offset=(r0, 0))
-        m_obs = wp.tile_broadcast(wp.tile_load(in_mean_in, shape=d, offset=0), shape=(rows, d))
-        s_obs = wp.tile_broadcast(wp.tile_load(in_std_in, shape=d, offset=0), shape=(rows, d))
-        m_act = wp.tile_broadcast(wp.tile_load(in_mean_in, shape=a, offset=d), shape=(rows, a))
-        s_act = wp.tile_broadcast(wp.tile_load(in_std_in, shape=a, offset=d), shape=(rows, a))
-        x = wp.tile_zeros(shape=(rows, in_pad), dtype=float, storage="shared")  # zero padding
-        wp.tile_assign(x, wp.tile_map(_normalize, obs, m_obs, s_obs), offset=(0, 0))
-        wp.tile_assign(x, wp.tile_map(_normalize, act, m_act, s_act), offset=(0, d))
-
-        acc = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")
-        w_chunk = wp.tile_zeros(shape=(chunk, h), dtype=float, storage="shared")
-        h_a = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")
-        h_b = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")
-
-        # Layer 0: x -> h_a. Weight rows past in_dim read as 0 and meet the zero padding of x.
-        wp.tile_assign(acc, wp.tile_broadcast(wp.tile_load(b0_in[e], shape=h), shape=(rows, h)))
-        for c in range(n_in_chunks):
-            wp.tile_assign(w_chunk, wp.tile_load(w0_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
-            wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
-        wp.tile_assign(h_a, wp.tile_map(_activate, acc, activation))
-
-        # Layer 1: h_a -> h_b.
-        wp.tile_assign(acc, wp.tile_broadcast(wp.tile_load(b1_in[e], shape=h), shape=(rows, h)))
-        for c in range(n_h_chunks):
-            wp.tile_assign(w_chunk, wp.tile_load(w1_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
-            wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
-        wp.tile_assign(h_b, wp.tile_map(_activate, acc, activation))
-
-        if wp.static(depth >= 3):  # layer 2: h_b -> h_a
-            wp.tile_assign(acc, wp.tile_broadcast(wp.tile_load(b2_in[e], shape=h), shape=(rows, h)))
-            for c in range(n_h_chunks):
-                wp.tile_assign(w_chunk, wp.tile_load(w2_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
-                wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
-            wp.tile_assign(h_a, wp.tile_map(_activate, acc, activation))
-        if wp.static(depth >= 4):  # layer 3: h_a -> h_b
-            wp.tile_assign(acc, wp.tile_broadcast(wp.tile_load(b3_in[e], shape=h), shape=(rows, h)))
-            for c in range(n_h_chunks):
-                wp.tile_assign(w_chunk, wp.tile_load(w3_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
-                wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
-            wp.tile_assign(h_b, wp.tile_map(_activate, acc, activation))
-
-        # Head: the last hidden activation is h_b for even depth, h_a for odd depth.
-        acc_head = wp.tile_zeros(shape=(rows, out), dtype=float, storage="shared")
-        w_head = wp.tile_zeros(shape=(chunk, out), dtype=float, storage="shared")
-        wp.tile_assign(acc_head, wp.tile_broadcast(wp.tile_load(b_head_in[e], shape=out), shape=(rows, out)))
-        for c in range(n_h_chunks):
-            wp.tile_assign(w_head, wp.tile_load(w_head_in[e], shape=(chunk, out), offset=(c * chunk, 0)))
-            if wp.static(depth % 2 == 0):
-                wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
-            else:
-                wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
-
-        o_mean = wp.tile_broadcast(wp.tile_load(out_mean_in, shape=d), shape=(rows, d))
-        o_std = wp.tile_broadcast(wp.tile_load(out_std_in, shape=d), shape=(rows, d))
-        mu = wp.tile_view(acc_head, offset=(0, 0), shape=(rows, d))
-        if wp.static(gaussian):
-            raw = wp.tile_view(acc_head, offset=(0, d), shape=(rows, d))
-            xi = wp.tile_load(xi_in[e], shape=(rows, d), offset=(r0, 0))
-            nxt = wp.tile_map(_gauss_update, obs, mu, raw, o_std, o_mean, xi, consts)
-            wp.tile_store(next_obs_out[e], nxt, offset=(r0, 0))  # rows past N are not stored
-        else:
-            nxt = wp.tile_map(_det_update, obs, mu, o_std, o_mean, consts[0])
-            wp.tile_store(next_obs_out[e], nxt, offset=(r0, 0))
-
-    _TILED_KERNELS[key] = _tiled_step
-    return _tiled_step
-
-
-def ensemble_step_tiled(
-    params: EnsembleMLPParams,
-    obs: wp.array,
-    act: wp.array,
-    next_obs_out: wp.array,
-    xi: wp.array | None = None,
-    rows: int = 16,
-    chunk: int = 16,
-    block_dim: int = 128,
-) -> None:
-    """ensemble_step as one tiled launch: each block runs the whole network on rows rows of a member.
-
-    Needs equal hidden widths divisible by chunk and tiled_shared_bytes(params, rows, chunk) within
-    shared_limit_bytes(device); check_tiled raises ValueError otherwise, before anything is
-    compiled or launched, and ensemble_step is the fallback. The Gaussian head needs xi (no
-    in-kernel noise on this path). Each new network shape compiles a new module on first use.
-
-    Args:
-        params: the ensemble (params_from_torch).
-        obs: (E, N, D) observations.
-        act: (E, N, A) actions.
-        next_obs_out: (E, N, D) written with the next observations; must not alias obs.
-        xi: (E, N, D) standard normal noise, required for the Gaussian head, None otherwise.
-        rows: rows of one member per block (a compile-time tile size).
-        chunk: weight rows streamed per matmul (a compile-time tile size).
-        block_dim: threads per block on CUDA (Warp uses 1 on the CPU).
-    """
-    check_tiled(params, rows, chunk)
-    if params.gaussian != (xi is not None):
-        raise ValueError("xi is required for the Gaussian head and must be None for the deterministic head")
-    e = params.ensemble_size
-    n = obs.shape[1] if obs.ndim == 3 else -1
-    shape = (e, n, params.obs_dim)
-    _check3("obs", obs, shape)
-    _check3("act", act, (e, n, params.act_dim))
-    _check3("next_obs_out", next_obs_out, shape)
-    if xi is not None:
-        _check3("xi", xi, shape)
-    h = params.hidden_widths[0]
-    depth = len(params.hidden_widths)
-    kernel = _tiled_kernel(params.obs_dim, params.act_dim, h, depth, params.gaussian, rows, chunk)
-    hidden_w = list(params.weights[1:-1]) + [params.weights[0]] * (3 - (depth - 1))  # unread fillers
-    hidden_b = list(params.biases[1:-1]) + [params.biases[0]] * (3 - (depth - 1))
-    wp.launch_tiled(
-        kernel,
-        dim=(e, (n + rows - 1) // rows),
-        inputs=[
-            obs,
-            act,
-            params.in_mean,
-            params.in_std,
-            params.weights[0],
-            params.biases[0],
-            hidden_w[0],
-            hidden_b[0],
-            hidden_w[1],
-            hidden_b[1],
-            hidden_w[2],
-            hidden_b[2],
-            params.weights[-1],
-            params.biases[-1],
-            params.out_mean,
-            params.out_std,
-            xi,
-            params.activation,
-            wp.vec3(params.dt, params.s_min, params.s_max),
-            _round_up(params.obs_dim + params.act_dim, chunk) // chunk,
-            h // chunk,
-        ],
-        outputs=[next_obs_out],
-        block_dim=block_dim,
-        device=params.device,
-    )

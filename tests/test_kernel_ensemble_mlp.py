@@ -5,7 +5,7 @@ dot products of length <= 256 in different orders (the kernel sequentially, torc
 each rounding is ~6e-8 relative, so the worst case over 256 terms of size <= 1 is ~1.5e-5 and
 the typical error is ~1e-6 (measured here: <= 3.5e-7 * scale). Bugs move outputs far more (changing
 elu's constant 1 to 0.999 was caught); test_tolerance_catches_a_wrong_kernel checks that the
-tolerance is tight enough to see a wrong activation. The tiled path uses the same tolerance.
+tolerance is tight enough to see a wrong activation.
 """
 
 from __future__ import annotations
@@ -217,65 +217,3 @@ def test_host_functions_reject_bad_shapes():
         ensemble_mlp.ensemble_step(params, wp.from_torch(obs), wp.from_torch(act), out, xi=out)
     with pytest.raises(ValueError, match="xi"):
         model.step(obs, act, xi=torch.zeros_like(obs))
-
-
-# Tiled path: (hidden_layers, hidden_units, obs_dim, act_dim), head, activation. Depths 2 and 4 end
-# in h_b, depth 3 in h_a; N = 37 leaves a partial last block of 5 rows (rows = 16).
-TILED_CASES = [
-    ((2, 128, 5, 1), "deterministic", "swish"),
-    ((3, 256, 25, 6), "gaussian", "elu"),
-    ((4, 128, 5, 1), "gaussian", "relu"),
-]
-
-
-@pytest.mark.parametrize("size,head,activation", TILED_CASES, ids=lambda c: str(c))
-def test_tiled_step_matches_torch(size, head, activation):
-    model = _make_model(*size, activation, head)
-    params = ensemble_mlp.params_from_torch(model)
-    n = 37
-    obs, act = _inputs(model, n=n)
-    xi = torch.randn(obs.shape, generator=torch.Generator().manual_seed(3)) if head == "gaussian" else None
-    with torch.no_grad():
-        ref = model.step(obs, act, xi)
-    # Write into a strided view of a larger NaN buffer: every row < N must be written, none past it.
-    big = torch.full((E, n + 3, model.obs_dim), float("nan"))
-    out = big[:, :n]
-    ensemble_mlp.ensemble_step_tiled(
-        params,
-        wp.from_torch(obs),
-        wp.from_torch(act),
-        wp.from_torch(out),
-        xi=wp.from_torch(xi) if xi is not None else None,
-    )
-    torch.testing.assert_close(out, ref, rtol=0.0, atol=_tol(ref))
-    assert bool(torch.isnan(big[:, n:]).all())
-
-
-def test_tiled_shared_estimate_matches_warp():
-    """The guard's estimate against Warp 1.19's own count for rows = chunk = 16 (the
-    *_smem_bytes entry of each module's .meta file in the kernel cache, read once by hand)."""
-    pinned = {
-        ((2, 128, 5, 1), "deterministic"): 35648,
-        ((3, 256, 25, 6), "gaussian"): 77776,
-        ((4, 128, 5, 1), "gaussian"): 37328,
-    }
-    for (size, head), warp_bytes in pinned.items():
-        params = ensemble_mlp.params_from_torch(_make_model(*size, "relu", head))
-        assert ensemble_mlp.tiled_shared_bytes(params, rows=16, chunk=16) == warp_bytes
-
-
-def test_tiled_guard_rejects_before_compiling():
-    model = _make_model(4, 512, 67, 21, "elu", "gaussian")  # humanoid-sized
-    params = ensemble_mlp.params_from_torch(model)
-    ensemble_mlp.check_tiled(params, rows=16, chunk=16)  # 164 KB: fits the 256 KiB CPU arena
-    with pytest.raises(ValueError, match="shared memory"):
-        ensemble_mlp.check_tiled(params, rows=64, chunk=16)  # 3 x (64, 512) tiles alone are 384 KiB
-    with pytest.raises(ValueError, match="chunk"):
-        ensemble_mlp.check_tiled(params, rows=16, chunk=24)
-    obs, act = _inputs(model, n=4)
-    out = wp.from_torch(torch.empty_like(obs))
-    xi = wp.from_torch(torch.zeros_like(obs))
-    with pytest.raises(ValueError, match="shared memory"):
-        ensemble_mlp.ensemble_step_tiled(params, wp.from_torch(obs), wp.from_torch(act), out, xi=xi, rows=64)
-    with pytest.raises(ValueError, match="xi"):
-        ensemble_mlp.ensemble_step_tiled(params, wp.from_torch(obs), wp.from_torch(act), out)
