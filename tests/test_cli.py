@@ -114,3 +114,12 @@ def test_bench_refuses_cuda_graphs_on_the_cpu(tmp_path, capsys):
     with pytest.raises(SystemExit):
         bench.main(["--device", "cpu", "--impls", "learned/torch-graph", "--out", str(tmp_path)])
     assert "needs CUDA" in capsys.readouterr().err
+
+
+def test_warmup_compiles_the_paper_network(capsys):
+    from warpmb import warmup
+    assert warmup.main(["--device", "cpu", "--tasks", "cartpole-swingup", "--models", "det", "--no-true"]) == 0
+    assert "learned/warp det   tiled" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        warmup.main(["--device", "cpu", "--models", "bayes"])
+    assert e.value.code == 2
