@@ -262,3 +262,292 @@ def argmax_returns(returns: wp.array, best_out: wp.array) -> None:
         raise ValueError(f"returns must be a float32 array of shape (B, P), got {returns.dtype} {tuple(returns.shape)}")
     _check("best_out", best_out, (returns.shape[0],), wp.int32)
     wp.launch(_argmax, dim=returns.shape[0], inputs=[returns], outputs=[best_out], device=returns.device)
+
+
+# ------------------------------------------------------------------------------ the full planning step
+# Kernels for a whole CEM planning step on the device (warpmb/planner_warp.py), all capturable in one
+# CUDA graph: the seeds live in (1,) int32 device arrays and advance on the device.
+
+
+@wp.kernel
+def _sample_control_points(
+    # In:
+    mean_in: wp.array3d(dtype=float),
+    std_in: wp.array3d(dtype=float),
+    noise_map: wp.array2d(dtype=float),
+    seed_in: wp.array(dtype=wp.int32),
+    normals_in: wp.array4d(dtype=float),
+    use_normals: int,
+    lo_in: wp.array(dtype=float),
+    hi_in: wp.array(dtype=float),
+    include_mean: int,
+    # Out:
+    cp_out: wp.array4d(dtype=float),
+):
+    """Launch dim (B, P, n_cp, A); each thread draws the m normals of its (b, p, a) sequence again
+    (counter-based, so every c sees the same z) and applies row c of the noise map."""
+    b, p, c, a = wp.tid()
+    mu = mean_in[b, c, a]
+    x = mu
+    if include_mean == 0 or p != 0:
+        m = noise_map.shape[1]
+        acc = float(0.0)
+        if use_normals != 0:
+            for j in range(m):
+                acc += noise_map[c, j] * normals_in[b, p, a, j]
+        else:
+            seed = seed_in[0]
+            base = ((b * cp_out.shape[1] + p) * cp_out.shape[3] + a) * m
+            for j in range(m):
+                state = wp.rand_init(seed, base + j)
+                acc += noise_map[c, j] * wp.randn(state)
+        x = mu + std_in[b, c, a] * acc
+    cp_out[b, p, c, a] = wp.clamp(x, lo_in[a], hi_in[a])
+
+
+@wp.kernel
+def _advance_seed(seed: wp.array(dtype=wp.int32)):
+    """Launch dim 1."""
+    seed[0] = seed[0] + 1
+
+
+@wp.kernel
+def _mask_returns(
+    # In:
+    returns_in: wp.array2d(dtype=float),
+    # Out:
+    masked_out: wp.array2d(dtype=float),
+    n_diverged: wp.array(dtype=wp.int32),
+):
+    """Launch dim (B, P): non-finite returns become -inf and are counted."""
+    b, p = wp.tid()
+    r = returns_in[b, p]
+    if wp.isfinite(r):
+        masked_out[b, p] = r
+    else:
+        masked_out[b, p] = -wp.inf
+        wp.atomic_add(n_diverged, b, 1)
+
+
+@wp.kernel
+def _sum_rewards(
+    # In:
+    rewards_in: wp.array3d(dtype=float),
+    # Out:
+    returns_out: wp.array2d(dtype=float),
+):
+    """Launch dim (B, P)."""
+    b, p = wp.tid()
+    total = float(0.0)
+    for t in range(rewards_in.shape[2]):
+        total += rewards_in[b, p, t]
+    returns_out[b, p] = total
+
+
+@wp.kernel
+def _plan_init(
+    # In:
+    plan_mean: wp.array3d(dtype=float),
+    sigma: float,
+    # Out:
+    mean_out: wp.array3d(dtype=float),
+    std_out: wp.array3d(dtype=float),
+    best_cp: wp.array3d(dtype=float),
+    best_ret: wp.array(dtype=float),
+    best_rewards: wp.array2d(dtype=float),
+    elite_ret: wp.array(dtype=float),
+    n_diverged: wp.array(dtype=wp.int32),
+):
+    """Launch dim (B,): sampling distribution = (plan mean, sigma), no best yet."""
+    b = wp.tid()
+    for c in range(plan_mean.shape[1]):
+        for a in range(plan_mean.shape[2]):
+            v = plan_mean[b, c, a]
+            mean_out[b, c, a] = v
+            best_cp[b, c, a] = v
+            std_out[b, c, a] = sigma
+    for t in range(best_rewards.shape[1]):
+        best_rewards[b, t] = wp.nan
+    best_ret[b] = -wp.inf
+    elite_ret[b] = -wp.inf
+    n_diverged[b] = 0
+
+
+@wp.kernel
+def _track_best(
+    # In:
+    cp_in: wp.array4d(dtype=float),
+    rewards_in: wp.array3d(dtype=float),
+    masked_in: wp.array2d(dtype=float),
+    elites_in: wp.array2d(dtype=wp.int32),
+    # In / out:
+    best_cp: wp.array3d(dtype=float),
+    best_ret: wp.array(dtype=float),
+    best_rewards: wp.array2d(dtype=float),
+    # Out:
+    elite_ret: wp.array(dtype=float),
+):
+    """Launch dim (B,): keep the best sequence over iterations (strictly better replaces) and the
+    elites' mean return of this iteration."""
+    b = wp.tid()
+    k = elites_in.shape[1]
+    total = float(0.0)
+    for i in range(k):
+        total += masked_in[b, elites_in[b, i]]
+    elite_ret[b] = total / float(k)
+    top = elites_in[b, 0]
+    r = masked_in[b, top]
+    if r > best_ret[b]:
+        best_ret[b] = r
+        for c in range(cp_in.shape[2]):
+            for a in range(cp_in.shape[3]):
+                best_cp[b, c, a] = cp_in[b, top, c, a]
+        for t in range(rewards_in.shape[2]):
+            best_rewards[b, t] = rewards_in[b, top, t]
+
+
+@wp.kernel
+def _select_plan(
+    # In:
+    best_cp: wp.array3d(dtype=float),
+    best_ret: wp.array(dtype=float),
+    mean_in: wp.array3d(dtype=float),
+    elite_ret: wp.array(dtype=float),
+    use_mean: int,
+    # Out:
+    plan_mean: wp.array3d(dtype=float),
+    chosen_out: wp.array4d(dtype=float),
+    expected_out: wp.array(dtype=float),
+):
+    """Launch dim (B, n_cp, A): the executed plan (best sample, or the elite mean) becomes the warm
+    start; chosen_out is (B, 1, n_cp, A)."""
+    b, c, a = wp.tid()
+    v = best_cp[b, c, a]
+    e = best_ret[b]
+    if use_mean != 0:
+        v = mean_in[b, c, a]
+        e = elite_ret[b]
+    plan_mean[b, c, a] = v
+    chosen_out[b, 0, c, a] = v
+    if c == 0 and a == 0:
+        expected_out[b] = e
+
+
+@wp.kernel
+def _shift_points(
+    # In:
+    cp_in: wp.array3d(dtype=float),
+    shift_cp: wp.float64,
+    # Out:
+    cp_out: wp.array3d(dtype=float),
+):
+    """Launch dim (B, n_cp, A): cp_out[b, d] = cp_in linearly interpolated at d + shift_cp, held at
+    both ends (the weights of warpmb.planner.interpolation_matrix)."""
+    b, d, a = wp.tid()
+    n_cp = cp_in.shape[1]
+    u = wp.clamp(wp.float64(d) + shift_cp, wp.float64(0.0), wp.float64(n_cp - 1))
+    c = wp.min(int(wp.floor(u + wp.float64(1e-9))), n_cp - 1)
+    w = float(0.0)
+    if c < n_cp - 1:
+        w = wp.clamp(float(u - wp.float64(c)), 0.0, 1.0)
+    c1 = wp.min(c + 1, n_cp - 1)
+    cp_out[b, d, a] = (1.0 - w) * cp_in[b, c, a] + w * cp_in[b, c1, a]
+
+
+def sample_control_points(
+    mean: wp.array,
+    std: wp.array,
+    noise_map: wp.array,
+    seed: wp.array,
+    lo: wp.array,
+    hi: wp.array,
+    cp_out: wp.array,
+    *,
+    include_mean: bool = False,
+    normals: wp.array | None = None,
+    placeholder: wp.array | None = None,
+) -> None:
+    """Colored-noise control points around (mean, std), clipped to [lo, hi], drawn on the device.
+
+        cp_out[b, p, c, a] = clip(mean[b, c, a] + std[b, c, a] * sum_j M[c, j] z[b, p, a, j], lo[a], hi[a])
+        z[b, p, a, j] = randn(rand_init(seed[0], ((b P + p) A + a) m + j))
+
+    with M = noise_map (warpmb.colored_noise.colored_noise_matrix), so every (b, p, a) sequence over
+    the control points is iCEM's colored noise. With include_mean, particle 0 is clip(mean).
+
+    Args:
+        mean, std: (B, n_cp, A) float32.
+        noise_map: (n_cp, m) float32.
+        seed: (1,) int32 device array (read in the kernel: change it in place between graph replays).
+        lo, hi: (A,) float32 bounds.
+        cp_out: (B, P, n_cp, A) float32.
+        include_mean: particle 0 is the mean.
+        normals: (B, P, A, m) float32 standard normals used instead of drawing them (tests,
+            references).
+        placeholder: a (1, 1, 1, 1) float32 stand-in for absent normals (to avoid an allocation per
+            call, e.g. in a captured graph); allocated when None.
+    """
+    if cp_out.ndim != 4 or cp_out.dtype != wp.float32:
+        raise ValueError(f"cp_out must be a float32 array of shape (B, P, n_cp, A), got {cp_out.dtype} {tuple(cp_out.shape)}")
+    n_b, n_p, n_cp, n_a = cp_out.shape
+    _check("mean", mean, (n_b, n_cp, n_a), wp.float32)
+    _check("std", std, (n_b, n_cp, n_a), wp.float32)
+    if noise_map.ndim != 2 or noise_map.shape[0] != n_cp or noise_map.shape[1] < 1:
+        raise ValueError(f"noise_map must have shape ({n_cp}, m), got {tuple(noise_map.shape)}")
+    _check("noise_map", noise_map, tuple(noise_map.shape), wp.float32)
+    _check("seed", seed, (1,), wp.int32)
+    _check("lo", lo, (n_a,), wp.float32)
+    _check("hi", hi, (n_a,), wp.float32)
+    if normals is not None:
+        _check("normals", normals, (n_b, n_p, n_a, noise_map.shape[1]), wp.float32)
+    elif placeholder is None:
+        placeholder = wp.zeros((1, 1, 1, 1), dtype=wp.float32, device=cp_out.device)
+    wp.launch(
+        _sample_control_points,
+        dim=(n_b, n_p, n_cp, n_a),
+        inputs=[mean, std, noise_map, seed, normals if normals is not None else placeholder, int(normals is not None),
+                lo, hi, int(bool(include_mean))],
+        outputs=[cp_out],
+        device=cp_out.device,
+    )
+
+
+def advance_seed(seed: wp.array) -> None:
+    """seed[0] += 1 on the device (capturable)."""
+    _check("seed", seed, (1,), wp.int32)
+    wp.launch(_advance_seed, dim=1, inputs=[seed], device=seed.device)
+
+
+def sum_rewards(rewards: wp.array, returns_out: wp.array) -> None:
+    """returns_out[b, p] = sum_t rewards[b, p, t]; rewards (B, P, T), returns_out (B, P) float32."""
+    if rewards.ndim != 3 or rewards.dtype != wp.float32:
+        raise ValueError(f"rewards must be a float32 array of shape (B, P, T), got {rewards.dtype} {tuple(rewards.shape)}")
+    _check("returns_out", returns_out, tuple(rewards.shape[:2]), wp.float32)
+    wp.launch(_sum_rewards, dim=rewards.shape[:2], inputs=[rewards], outputs=[returns_out], device=rewards.device)
+
+
+def mask_returns(returns: wp.array, masked_out: wp.array, n_diverged: wp.array) -> None:
+    """masked_out = returns with every non-finite entry -inf; n_diverged[b] += their count.
+
+    Args:
+        returns, masked_out: (B, P) float32 (may be the same array).
+        n_diverged: (B,) int32, accumulated (zero it first).
+    """
+    if returns.ndim != 2 or returns.dtype != wp.float32:
+        raise ValueError(f"returns must be a float32 array of shape (B, P), got {returns.dtype} {tuple(returns.shape)}")
+    _check("masked_out", masked_out, tuple(returns.shape), wp.float32)
+    _check("n_diverged", n_diverged, (returns.shape[0],), wp.int32)
+    wp.launch(_mask_returns, dim=returns.shape, inputs=[returns], outputs=[masked_out, n_diverged], device=returns.device)
+
+
+def shift_control_points(cp: wp.array, shift_cp: float, cp_out: wp.array) -> None:
+    """cp_out[b, d] = cp linearly interpolated at d + shift_cp (in control-point intervals), held
+    beyond both ends. cp, cp_out: (B, n_cp, A) float32, distinct arrays."""
+    if cp.ndim != 3 or cp.dtype != wp.float32:
+        raise ValueError(f"cp must be a float32 array of shape (B, n_cp, A), got {cp.dtype} {tuple(cp.shape)}")
+    _check("cp_out", cp_out, tuple(cp.shape), wp.float32)
+    if cp.ptr == cp_out.ptr:
+        raise ValueError("cp_out must not alias cp")
+    if not math.isfinite(shift_cp):
+        raise ValueError(f"shift_cp must be finite, got {shift_cp!r}")
+    wp.launch(_shift_points, dim=cp.shape, inputs=[cp, float(shift_cp)], outputs=[cp_out], device=cp.device)

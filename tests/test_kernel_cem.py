@@ -181,3 +181,34 @@ def test_host_functions_reject_bad_arguments():
         cem.update_mean_std(cp, elites, ms, ms, 0.5, -1.0, ms, ms)
     with pytest.raises(ValueError, match="mean_out"):
         cem.update_mean_std(cp, elites, ms, ms, 0.5, 0.01, wp.zeros((2, 4, 2), dtype=wp.float32, device=DEVICE), ms)
+
+
+@pytest.mark.parametrize("shift", [0.0, 0.2, 0.5, 1.0, 2.6, 30.0])
+def test_shift_control_points_matches_interpolation_matrix(shift):
+    from warpmb.planner import interpolation_matrix
+
+    n_cp = 7
+    cp = torch.randn(3, n_cp, 2, generator=torch.Generator().manual_seed(0))
+    out = torch.zeros_like(cp)
+    cem.shift_control_points(wp.from_torch(cp), shift, wp.from_torch(out))
+    w = interpolation_matrix(np.arange(n_cp) + shift, 1.0, n_cp)
+    torch.testing.assert_close(out, torch.einsum("dc,bca->bda", w, cp), rtol=0, atol=MEAN_TOL)
+    with pytest.raises(ValueError, match="alias"):
+        cem.shift_control_points(wp.from_torch(cp), shift, wp.from_torch(cp))
+
+
+def test_sum_rewards_matches_torch():
+    r = torch.randn(2, 5, 9, generator=torch.Generator().manual_seed(1))
+    out = torch.zeros(2, 5)
+    cem.sum_rewards(wp.from_torch(r), wp.from_torch(out))
+    torch.testing.assert_close(out, r.sum(-1), rtol=0, atol=1e-5)
+
+
+def test_sampler_rejects_bad_shapes():
+    z = lambda *s: wp.zeros(s, dtype=wp.float32, device=DEVICE)  # noqa: E731
+    seed = wp.zeros(1, dtype=wp.int32, device=DEVICE)
+    with pytest.raises(ValueError, match="noise_map"):
+        cem.sample_control_points(z(1, 4, 1), z(1, 4, 1), z(3, 3), seed, z(1), z(1), z(1, 2, 4, 1))
+    with pytest.raises(ValueError, match="normals"):
+        cem.sample_control_points(z(1, 4, 1), z(1, 4, 1), z(4, 4), seed, z(1), z(1), z(1, 2, 4, 1),
+                                  normals=z(1, 2, 1, 3))

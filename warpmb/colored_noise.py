@@ -49,3 +49,47 @@ def colored_noise(shape: tuple[int, ...], beta: float, *, generator: torch.Gener
     sr[..., 0] *= math.sqrt(2.0)
     y = torch.fft.irfft(torch.complex(sr, si), n=n, dim=-1) / norm
     return y.to(dtype)
+
+
+def colored_noise_matrix(n: int, beta: float) -> torch.Tensor:
+    """The linear map from m = n i.i.d. standard normals to one colored sequence of length n.
+
+    ``colored_noise`` is linear in its normals: y = irfft(s * (z_re + i z_im)) / norm, with the DC
+    (and, for even n, the Nyquist) real part scaled by sqrt(2) and their imaginary parts zero. Keeping
+    only the normals that reach the output (every real part, the imaginary parts of 0 < k < n / 2)
+    leaves m = n of them, and ``M @ z`` with z ~ N(0, I_m) has exactly the distribution of
+    ``colored_noise((n,), beta)``. The columns are ordered as colored_noise draws them: the n // 2 + 1
+    real parts, then the imaginary parts of k = 1 .. n // 2 (n odd) or n // 2 - 1 (n even).
+
+    Args:
+      n: sequence length >= 1.
+      beta: exponent >= 0 of the power spectrum.
+    Returns:
+      (n, m) float64 tensor, m = n.
+    """
+    if beta < 0:
+        raise ValueError(f"beta={beta} must be >= 0")
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ValueError(f"n={n!r} must be an int >= 1")
+    if n == 1:
+        return torch.ones(1, 1, dtype=torch.float64)
+    f = torch.fft.rfftfreq(n, dtype=torch.float64)
+    f[0] = 1.0 / n
+    s = f ** (-beta / 2.0)
+    k = f.numel()
+    coef = torch.full_like(s, 4.0)
+    coef[0] = 2.0
+    if n % 2 == 0:
+        coef[-1] = 2.0
+    norm = math.sqrt(float((coef * s**2).sum())) / n
+    real_scale = s.clone()
+    real_scale[0] *= math.sqrt(2.0)
+    if n % 2 == 0:
+        real_scale[-1] *= math.sqrt(2.0)
+    imag_idx = torch.arange(1, k - 1 if n % 2 == 0 else k)
+    m = k + imag_idx.numel()
+    spec = torch.zeros(m, k, dtype=torch.complex128)
+    spec[torch.arange(k), torch.arange(k)] = real_scale.to(torch.complex128)
+    spec[k + torch.arange(imag_idx.numel()), imag_idx] = 1j * s[imag_idx].to(torch.complex128)
+    cols = torch.fft.irfft(spec, n=n, dim=-1) / norm  # (m, n): column j of M is row j here
+    return cols.T.contiguous()
