@@ -123,3 +123,18 @@ def test_warmup_compiles_the_paper_network(capsys):
     with pytest.raises(SystemExit) as e:
         warmup.main(["--device", "cpu", "--models", "bayes"])
     assert e.value.code == 2
+
+
+def test_bench_runs_as_a_fresh_process_with_the_warp_planner(tmp_path):
+    """A subprocess, so nothing the test session initialised (Warp, the kernel cache) is reused."""
+    import os
+    import subprocess
+    import sys
+    out = tmp_path / "b"
+    r = subprocess.run([sys.executable, "-m", "warpmb.bench", "--device", "cpu", "--tasks", "cartpole-swingup",
+                        "--envs", "1", "--repeats", "1", "--particles", "4", "--impls", "learned/warp-graph",
+                        "--out", str(out)], capture_output=True, text=True, timeout=600,
+                       env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    assert r.returncode == 0, r.stderr[-2000:]
+    recs = json.loads((out / "bench.json").read_text())["records"]
+    assert [x["impl"] for x in recs] == ["learned/warp-graph"] and recs[0]["latency_ms"] > 0

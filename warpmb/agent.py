@@ -30,10 +30,14 @@ class MPCAgent:
     """Replans every ``cfg.replan_interval`` seconds and executes the chosen plan in between."""
 
     def __init__(self, task: Task, cfg: PlannerConfig, dynamics: Dynamics, n_envs: int,
-                 device: torch.device | str = "cpu", seed: int = 0):
+                 device: torch.device | str = "cpu", seed: int = 0, warp_planner: bool = False):
         self.task, self.cfg, self.dynamics = task, cfg, dynamics
         self.device = torch.device(device)
-        self.planner = CEMPlanner(cfg, *task.action_bounds, n_envs=n_envs, device=self.device, seed=seed)
+        if warp_planner:  # sampling and elite updates as Warp launches (one CUDA graph with Warp dynamics)
+            from .planner_warp import WarpCEMPlanner
+            self.planner = WarpCEMPlanner(cfg, *task.action_bounds, n_envs=n_envs, device=self.device, seed=seed)
+        else:
+            self.planner = CEMPlanner(cfg, *task.action_bounds, n_envs=n_envs, device=self.device, seed=seed)
         self.last_plan: PlanResult | None = None
         self.reset()
 

@@ -8,7 +8,9 @@ step (sampling, rollout, elite update) of B environments at once: the median lat
 ``--repeats`` steps after warm-up, and throughput as planning steps per second (B / latency).
 Implementations: the true model in mujoco-warp and in C MuJoCo's threaded rollout; the paper's
 deterministic 5-member network per task (randomly initialised: timing does not depend on the
-weights) in the fused Warp kernels, and in torch, eager or with the horizon under a CUDA graph.
+weights) in Warp (``learned/warp-graph``: the whole planning step as Warp launches, one CUDA graph;
+``learned/warp``: the fused Warp rollout under the torch CEM), and in torch, eager or with the
+horizon under a CUDA graph.
 Results go to
 ``OUT/bench.json`` (one record per measurement) and ``OUT/bench.md`` (a table with the device,
 versions and date); the device's measured fp32 matmul peak is recorded beside them.
@@ -37,7 +39,7 @@ from .evaluate import episode_seed
 from .tasks import TASK_NAMES, get_task
 
 QUICK_TASKS = ("cartpole-swingup", "walker-walk")
-LEARNED_IMPLS = ("learned/warp", "learned/torch-eager", "learned/torch-graph")
+LEARNED_IMPLS = ("learned/warp-graph", "learned/warp", "learned/torch-eager", "learned/torch-graph")
 IMPLS = tuple(f"true/{b}" for b in TRUE_BACKENDS) + LEARNED_IMPLS
 CUDA_ONLY = ("learned/torch-graph",)
 
@@ -89,7 +91,7 @@ def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device) -
         dev = device if backend == "mujoco-warp" else torch.device("cpu")
         return make_true_dynamics(backend, task, plan_dt, dev), dev
     model = paper_ensemble(task_name, device)
-    if impl == "learned/warp":
+    if impl in ("learned/warp", "learned/warp-graph"):
         from .backends.learned_warp import WarpEnsembleDynamics
         dyn = WarpEnsembleDynamics(model, task)
         dyn.warm_up()  # compiles the network's kernels (minutes on a fresh GPU machine), outside the timing
@@ -110,7 +112,7 @@ def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.dev
     if particles:
         cfg = cfg.replace(n_particles=particles, n_elites=max(2, min(cfg.n_elites, particles // 10)))
     dynamics, dyn_device = make_impl(impl, task_name, cfg.plan_dt, device)
-    agent = MPCAgent(task, cfg, dynamics, n_envs, dyn_device)
+    agent = MPCAgent(task, cfg, dynamics, n_envs, dyn_device, warp_planner=impl == "learned/warp-graph")
     envs = [task.make_env(episode_seed(0, i)) for i in range(n_envs)]
     for e in envs:
         e.reset()
