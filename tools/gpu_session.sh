@@ -12,4 +12,4 @@ export WARP_CACHE_PATH=$HOME/warp-cache
 timeout 240 python -m pytest tests/test_gpu.py -q -s -x 2>&1 | tee "$OUT/gpu_test.log" | grep -E "error per plan|passed|failed"
 timeout 200 python -m warpmb.warmup --device cuda --tasks cartpole-swingup walker-walk --models det --no-true
 timeout 300 python -m warpmb.bench --device cuda --tasks cartpole-swingup walker-walk --envs 1 16 64 \
-  --impls learned/warp learned/torch-graph learned/torch-eager --out "$OUT/bench" 2>&1 | tail -25
+  --impls learned/warp-graph learned/warp learned/torch-graph learned/torch-eager --out "$OUT/bench" 2>&1 | tail -30
