@@ -39,6 +39,14 @@ def interpolation_matrix(times: np.ndarray, cp_dt: float, n_cp: int) -> torch.Te
     return torch.from_numpy(w.astype(np.float32))
 
 
+def check_plan_inputs(cfg: PlannerConfig, n_envs: int, dynamics: Dynamics, start: StartStates) -> None:
+    """The checks every planner makes before a planning step (ValueError naming the mismatch)."""
+    if start.n_envs != n_envs:
+        raise ValueError(f"start has {start.n_envs} environments, the planner was built for {n_envs}")
+    if abs(dynamics.plan_dt - cfg.plan_dt) > 1e-9:
+        raise ValueError(f"dynamics.plan_dt={dynamics.plan_dt} differs from the planner's plan_dt={cfg.plan_dt}")
+
+
 @dataclass
 class PlanResult:
     """The outcome of one planning step for B environments.
@@ -118,10 +126,7 @@ class CEMPlanner:
     def plan(self, dynamics: Dynamics, start: StartStates) -> PlanResult:
         """One planning step for all B environments; updates the internal mean (the warm start)."""
         cfg = self.cfg
-        if start.n_envs != self.n_envs:
-            raise ValueError(f"start has {start.n_envs} environments, the planner was built for {self.n_envs}")
-        if abs(dynamics.plan_dt - cfg.plan_dt) > 1e-9:
-            raise ValueError(f"dynamics.plan_dt={dynamics.plan_dt} differs from the planner's plan_dt={cfg.plan_dt}")
+        check_plan_inputs(cfg, self.n_envs, dynamics, start)
         mean = self.mean
         std = torch.full_like(mean, cfg.sigma)
         envs = torch.arange(self.n_envs, device=self.device)

@@ -40,7 +40,7 @@ from .colored_noise import colored_noise_matrix
 from .config import PlannerConfig
 from .kernels import cem
 from .kernels.rollout import allocate_rollout_workspace, ensemble_rollout
-from .planner import PlanResult
+from .planner import PlanResult, check_plan_inputs
 
 
 @dataclasses.dataclass
@@ -179,11 +179,7 @@ class WarpCEMPlanner:
     @torch.no_grad()
     def plan(self, dynamics: Dynamics, start: StartStates) -> PlanResult:
         """One planning step for all B environments; updates the internal mean (the warm start)."""
-        cfg = self.cfg
-        if start.n_envs != self.n_envs:
-            raise ValueError(f"start has {start.n_envs} environments, the planner was built for {self.n_envs}")
-        if abs(dynamics.plan_dt - cfg.plan_dt) > 1e-9:
-            raise ValueError(f"dynamics.plan_dt={dynamics.plan_dt} differs from the planner's plan_dt={cfg.plan_dt}")
+        check_plan_inputs(self.cfg, self.n_envs, dynamics, start)
         if isinstance(dynamics, WarpEnsembleDynamics) and dynamics.device == self.device:
             self._plan_warp(dynamics, start)
         else:
