@@ -52,6 +52,13 @@ def _softplus(x: float) -> float:
 
 
 @wp.func
+def _bound_std(raw: float, s_min: float, s_max: float) -> float:
+    # warpmb.ensemble.bound_std: soft upper bound s_max, then soft lower bound s_min
+    upper = s_max - _softplus(s_max - raw)
+    return s_min + _softplus(upper - s_min)
+
+
+@wp.func
 def _linear_unit(
     hidden: wp.array3d(dtype=float),
     weight: wp.array3d(dtype=float),
@@ -85,8 +92,7 @@ def _head_unit(
     std = float(0.0)
     if gaussian != 0:
         raw = _linear_unit(hidden, weight, bias, e, n, out_mean.shape[0] + j)
-        upper = s_max - _softplus(s_max - raw)
-        std = (s_min + _softplus(upper - s_min)) * out_std[j]
+        std = _bound_std(raw, s_min, s_max) * out_std[j]
     return wp.vec2(mean, std)
 
 
@@ -444,8 +450,7 @@ def _det_update(x: float, mu: float, out_std: float, out_mean: float, dt: float)
 @wp.func
 def _gauss_update(x: float, mu: float, raw: float, out_std: float, out_mean: float, xi: float, c: wp.vec3) -> float:
     # c = (dt, s_min, s_max)
-    upper = c[2] - _softplus(c[2] - raw)
-    sigma = c[1] + _softplus(upper - c[1])
+    sigma = _bound_std(raw, c[1], c[2])
     return x + c[0] * ((mu * out_std + out_mean) + sigma * out_std * xi)
 
 
