@@ -21,6 +21,8 @@ from warpmb.planner import CEMPlanner
 from warpmb.planner_warp import WarpCEMPlanner
 from warpmb.tasks import get_task
 
+from .test_planner import _QuadraticDynamics as _Quadratic
+
 SAME_TOL = dict(rtol=1e-5, atol=1e-5)  # the same choices, float32 summation order apart
 
 
@@ -143,17 +145,11 @@ class _Recorder:
         return out
 
 
-class _QuadraticDynamics:
-    """Reward -(a - target)^2 per step; sequence 3 of every env is NaN, sequence 5 of env 0 is +inf."""
-
-    plan_dt = 0.01
-
-    def __init__(self, target):
-        self.target = target
+class _QuadraticDynamics(_Quadratic):
+    """test_planner's toy (reward -(a - target)^2, sequence 3 NaN); also sequence 5 of env 0 is +inf."""
 
     def rollout(self, start, actions, *, need_obs=False):
-        r = -((actions[..., 0] - self.target) ** 2)
-        r[:, 3] = float("nan")
+        r = super().rollout(start, actions).rewards
         r[0, 5] = float("inf")
         return Rollout(rewards=r)
 
