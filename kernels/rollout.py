@@ -94,6 +94,18 @@ class TileConfig:
         if self.block_dim > 1024:
             raise ValueError(f"TileConfig.block_dim must be <= 1024, got {self.block_dim}")
 
+    @classmethod
+    def parse(cls, text: str) -> "TileConfig":
+        """``"rows,chunk,block_dim"`` (e.g. ``"16,32,128"``) -> TileConfig; ValueError names the text."""
+        try:
+            rows, chunk, block_dim = (int(x) for x in text.replace("x", ",").split(","))
+        except ValueError:
+            raise ValueError(f"tiling {text!r} must be three integers rows,chunk,block_dim, e.g. 16,32,128") from None
+        return cls(rows, chunk, block_dim)
+
+    def __str__(self) -> str:
+        return f"{self.rows}x{self.chunk}x{self.block_dim}"
+
 
 # ------------------------------------------------------------------------------ shared functions
 @wp.func

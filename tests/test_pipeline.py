@@ -20,7 +20,7 @@ def checkpoint(tmp_path_factory):
     return root, data, ckpt
 
 
-@pytest.mark.parametrize("backend", ["torch", "warp"])
+@pytest.mark.parametrize("backend", ["torch", "warp", "warp-graph"])
 def test_evaluate_plans_with_a_checkpoint(checkpoint, backend):
     root, data, ckpt = checkpoint
     out = root / f"eval-{backend}"
@@ -49,4 +49,4 @@ def test_learned_backend_names_are_checked(checkpoint, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         evaluate.main(["--task", "cartpole-swingup", "--model", str(ckpt), "--backend", "mujoco-c", "--device", "cpu",
                        "--out", str(tmp_path)])
-    assert e.value.code == 2 and "allowed: warp, torch, torch-graph" in capsys.readouterr().err
+    assert e.value.code == 2 and "allowed: warp-graph, warp, torch, torch-graph" in capsys.readouterr().err

@@ -19,6 +19,7 @@ versions and date); the device's measured fp32 matmul peak is recorded beside th
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import sys
 import time
@@ -36,12 +37,14 @@ from .config import paper_model, paper_planner
 from .ensemble import EnsembleMLP
 from .devices import device_name, resolve_device
 from .evaluate import episode_seed
+from .kernels.rollout import TileConfig
 from .tasks import TASK_NAMES, get_task
 
 QUICK_TASKS = ("cartpole-swingup", "walker-walk")
 LEARNED_IMPLS = ("learned/warp-graph", "learned/warp", "learned/torch-eager", "learned/torch-graph")
 IMPLS = tuple(f"true/{b}" for b in TRUE_BACKENDS) + LEARNED_IMPLS
 CUDA_ONLY = ("learned/torch-graph",)
+WARP_IMPLS = ("learned/warp-graph", "learned/warp")
 
 
 def default_impls(device: torch.device) -> list[str]:
@@ -83,8 +86,10 @@ def paper_ensemble(task_name: str, device: torch.device, seed: int = 0) -> Ensem
                        hidden_units=m.hidden_units, activation=m.activation, head=m.head, dt=m.dt).to(device)
 
 
-def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device) -> tuple[Dynamics, torch.device]:
-    """The dynamics of implementation ``impl`` (one of ``IMPLS``) and the device it runs on."""
+def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,
+              tiling: TileConfig | None = None) -> tuple[Dynamics, torch.device]:
+    """The dynamics of implementation ``impl`` (one of ``IMPLS``) and the device it runs on; ``tiling``
+    sets the Warp rollout's tile sizes (None: its default)."""
     task = get_task(task_name)
     if impl.startswith("true/"):
         backend = impl.removeprefix("true/")
@@ -93,7 +98,7 @@ def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device) -
     model = paper_ensemble(task_name, device)
     if impl in ("learned/warp", "learned/warp-graph"):
         from .backends.learned_warp import WarpEnsembleDynamics
-        dyn = WarpEnsembleDynamics(model, task)
+        dyn = WarpEnsembleDynamics(model, task, tiling=tiling or TileConfig())
         dyn.warm_up()  # compiles the network's kernels (minutes on a fresh GPU machine), outside the timing
         return dyn, device
     if impl in ("learned/torch-eager", "learned/torch-graph"):
@@ -101,9 +106,20 @@ def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device) -
     raise ValueError(f"unknown implementation {impl!r}; known: {', '.join(IMPLS)}")
 
 
+@functools.lru_cache(maxsize=8)
+def _reset_envs(task_name: str, n_envs: int) -> tuple:
+    """``n_envs`` reset environments of the task (episode seeds 0..n-1), built once per bench run."""
+    task = get_task(task_name)
+    envs = tuple(task.make_env(episode_seed(0, i)) for i in range(n_envs))
+    for e in envs:
+        e.reset()
+    return envs
+
+
 def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.device, repeats: int,
-                       warmup: int = 2, particles: int | None = None) -> dict:
-    """Times ``repeats`` planning steps of ``impl`` for ``n_envs`` environments (paper MPC settings)."""
+                       warmup: int = 2, particles: int | None = None, tiling: TileConfig | None = None) -> dict:
+    """Times ``repeats`` planning steps of ``impl`` for ``n_envs`` environments (paper MPC settings);
+    ``tiling`` applies to the Warp implementations."""
     task = get_task(task_name)
     cfg = paper_planner(task.domain)
     learned = impl.startswith("learned/")
@@ -111,12 +127,10 @@ def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.dev
         cfg = cfg.replace(plan_dt=paper_model(task.domain, "det").dt)
     if particles:
         cfg = cfg.replace(n_particles=particles, n_elites=max(2, min(cfg.n_elites, particles // 10)))
-    dynamics, dyn_device = make_impl(impl, task_name, cfg.plan_dt, device)
+    warp = impl in WARP_IMPLS
+    dynamics, dyn_device = make_impl(impl, task_name, cfg.plan_dt, device, tiling if warp else None)
     agent = MPCAgent(task, cfg, dynamics, n_envs, dyn_device, warp_planner=impl == "learned/warp-graph")
-    envs = [task.make_env(episode_seed(0, i)) for i in range(n_envs)]
-    for e in envs:
-        e.reset()
-    start = agent.start_states(envs)
+    start = agent.start_states(_reset_envs(task_name, n_envs))
     for _ in range(warmup):
         agent.planner.plan(dynamics, start)
     _sync(dyn_device)
@@ -136,7 +150,8 @@ def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.dev
         extra = dict(flop_per_s=None, physics_steps_per_s=rows * task.substeps(cfg.plan_dt) / lat,
                      precision="fp32" if impl == "true/mujoco-warp" else "fp64")
     return dict(task=task_name, impl=impl, device=str(dyn_device), device_name=device_name(dyn_device),
-                n_envs=n_envs, n_particles=cfg.n_particles, horizon_steps=cfg.n_steps, repeats=repeats,
+                n_envs=n_envs, n_particles=cfg.n_particles, tiling=str(tiling or TileConfig()) if warp else None,
+                horizon_steps=cfg.n_steps, repeats=repeats,
                 latency_ms=1e3 * lat, latency_p90_ms=1e3 * float(np.percentile(times, 90)),
                 steps_per_s=n_envs / lat, **extra)
 
@@ -145,14 +160,15 @@ def to_markdown(records: list[dict], header: dict) -> str:
     lines = [f"# warpmb bench: {header['device_name']} ({header['date']})", "",
              f"fp32 matmul peak (measured, TF32 off): {header['matmul_peak_tflops']:.1f} TFLOP/s  ",
              "versions: " + ", ".join(f"{k} {v}" for k, v in header["versions"].items()), "",
-             "| task | impl | device | B | particles | latency [ms] | planning steps/s | physics steps/s | "
+             "| task | impl | tiling | device | B | particles | latency [ms] | planning steps/s | physics steps/s | "
              "TFLOP/s (% of peak) |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|"]
+             "|---|---|---|---|---:|---:|---:|---:|---:|---:|"]
     peak = header["matmul_peak_tflops"]
     for r in records:
         phys = f"{r['physics_steps_per_s']:.3g}" if r["physics_steps_per_s"] else "-"
         fl = f"{r['flop_per_s'] / 1e12:.3g} ({100 * r['flop_per_s'] / 1e12 / peak:.0f}%)" if r["flop_per_s"] else "-"
-        lines.append(f"| {r['task']} | {r['impl']} | {r['device_name']} | {r['n_envs']} | {r['n_particles']} | "
+        lines.append(f"| {r['task']} | {r['impl']} | {r.get('tiling') or '-'} | {r['device_name']} | "
+                     f"{r['n_envs']} | {r['n_particles']} | "
                      f"{r['latency_ms']:.2f} | {r['steps_per_s']:.1f} | {phys} | {fl} |")
     return "\n".join(lines) + "\n"
 
@@ -171,6 +187,9 @@ def main(argv: list[str] | None = None) -> int:
                         "true/mujoco-c and learned/torch-eager on the CPU)")
     p.add_argument("--repeats", type=int, default=None, help="timed planning steps (default: 20 on CUDA, 5 on the CPU)")
     p.add_argument("--particles", type=int, default=None, help="override the paper's particle count")
+    p.add_argument("--tiling", nargs="+", default=None, metavar="R,C,BD",
+                   help="tile sizes rows,chunk,block_dim of the Warp rollout to time, e.g. 16,16,128 32,32,256 "
+                        "(default: its default)")
     p.add_argument("--out", type=Path, default=Path("runs/bench"))
     args = p.parse_args(argv)
     try:
@@ -183,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
         repeats = args.repeats or (20 if gpu and not args.quick else 5)
         particles = args.particles or (50 if args.quick else None)
         impls = args.impls or default_impls(device)
+        tilings = [TileConfig.parse(x) for x in args.tiling] if args.tiling else [None]
         for name, vals in (("--envs", envs), ("--repeats", [repeats]), ("--particles", [particles or 1])):
             if min(vals) < 1:
                 raise ValueError(f"{name} {vals} must be >= 1")
@@ -200,12 +220,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"warpmb bench on {header['device_name']}: fp32 matmul peak {header['matmul_peak_tflops']:.1f} TFLOP/s",
           file=sys.stderr)
     records = []
-    jobs = [(t, i, b) for t in tasks for i in impls for b in envs]
-    for t, impl, b in tqdm(jobs, desc="bench", unit="config", file=sys.stderr):
-        r = time_planning_step(t, impl, b, device, repeats, particles=particles)
+    jobs = [(t, i, b, tl) for t in tasks for i in impls for b in envs
+            for tl in (tilings if i in WARP_IMPLS else [None])]
+    for t, impl, b, tl in tqdm(jobs, desc="bench", unit="config", file=sys.stderr):
+        r = time_planning_step(t, impl, b, device, repeats, particles=particles, tiling=tl)
         records.append(r)
-        tqdm.write(f"{t:18s} {r['impl']:20s} B={b:3d}  {r['latency_ms']:9.2f} ms  {r['steps_per_s']:8.1f} plans/s",
-                   file=sys.stderr)
+        tqdm.write(f"{t:18s} {r['impl']:20s} {r['tiling'] or '':11s} B={b:3d}  {r['latency_ms']:9.2f} ms  "
+                   f"{r['steps_per_s']:8.1f} plans/s", file=sys.stderr)
         storage.write_json(args.out / "bench.json", dict(header, records=records))  # partial results survive
     md = to_markdown(records, header)
     storage.write_text(args.out / "bench.md", md)

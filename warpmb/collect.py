@@ -143,6 +143,16 @@ def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: i
     return meta
 
 
+def present_level_metas(out: Path) -> dict[str, dict]:
+    """{level: metadata} of every ``level_<k>.npz`` in ``out`` (as written by collect_level)."""
+    metas = {}
+    for f in sorted(out.glob("level_*.npz")):
+        with np.load(f) as z:
+            m = json.loads(str(z["meta"]))
+        metas[str(m["level"])] = m
+    return metas
+
+
 def parse_levels(text: str) -> list[int]:
     try:
         levels = [int(x) for x in text.split(",") if x.strip()]
@@ -187,13 +197,15 @@ def main(argv: list[str] | None = None) -> int:
     n_envs = args.envs or (100 if device.type == "cuda" else 1)
     max_steps = args.max_steps or task.episode_steps
     args.out.mkdir(parents=True, exist_ok=True)
-    old = args.out / "meta.json"
-    metas = json.loads(old.read_text()).get("levels", {}) if old.exists() else {}  # levels collected earlier
+    mine = {}
     for lv in levels:
-        metas[str(lv)] = collect_level(task, lv, per_level, out=args.out, seed=args.seed, max_steps=max_steps,
-                                       n_envs=min(n_envs, per_level), device=device, backend=backend,
-                                       progress=not args.no_progress)
-    summary = {lv: {k: metas[str(lv)][k] for k in ("return_min", "return_mean", "return_max", "n_episodes")}
+        mine[lv] = collect_level(task, lv, per_level, out=args.out, seed=args.seed, max_steps=max_steps,
+                                 n_envs=min(n_envs, per_level), device=device, backend=backend,
+                                 progress=not args.no_progress)
+    # meta.json lists every level in DIR, read back from the level files themselves, so processes that
+    # collect different levels into one DIR at the same time leave a complete meta.json behind.
+    metas = present_level_metas(args.out)
+    summary = {lv: {k: mine[lv][k] for k in ("return_min", "return_mean", "return_max", "n_episodes")}
                for lv in levels}
     write_meta(args.out, task.name, task.base_dt, dict(levels=metas, level_rules={str(k): dataclasses.asdict(v)
                                                                                   for k, v in LEVELS.items()}))

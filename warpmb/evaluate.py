@@ -132,7 +132,11 @@ def _file_hash(path: Path) -> str:
 
 
 def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
-    """The checkpoint's multi-step MSE on its dataset's test split (if the dataset can be found)."""
+    """The checkpoint's multi-step MSE on its dataset's test split (if the dataset can be found).
+
+    The dataset is one of the task the checkpoint was trained for (``info["task"]``), which is
+    ``task`` except when a model is transferred to another task of its domain.
+    """
     from .data import Dataset
     from .metrics import multistep_mse_detail
     data = data or (Path(info["dataset"]["path"]) if isinstance(info.get("dataset"), dict)
@@ -140,7 +144,7 @@ def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
     if data is None or not Path(data).exists():
         print("warpmb: no dataset found for the multi-step MSE; pass --data DIR", file=sys.stderr)
         return dict(mse=None)
-    ds = Dataset.load(data, task=task.name)
+    ds = Dataset.load(data, task=info["task"])
     try:
         r = multistep_mse_detail(model, ds.split("test"), ds.base_dt, 0.5, info["obs_var"])
     except ValueError as e:  # e.g. test episodes shorter than the 0.5 s horizon
@@ -150,8 +154,14 @@ def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
 
 
 def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed: int, max_steps: int | None,
-             device: torch.device, model: ModelChoice, out: Path, progress: bool = True) -> dict:
-    """Runs (or resumes) the episodes and writes the summary; returns it."""
+             device: torch.device, model: ModelChoice, out: Path, progress: bool = True,
+             transfer: bool = False) -> dict:
+    """Runs (or resumes) the episodes and writes the summary; returns it.
+
+    ``transfer=True`` lets a checkpoint trained on another task of the same domain (same observation
+    and action layout, e.g. walker-walk for walker-run) plan on ``task``, with ``task``'s reward; the
+    summary then names the training task in ``trained_task``.
+    """
     max_steps = task.episode_steps if max_steps is None else max_steps
     settings = dict(task=task.name, model="true" if not model.learned else str(model.checkpoint),
                     backend=model.backend, seed=seed, max_steps=max_steps, control_dt=task.control_dt,
@@ -162,7 +172,11 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
         from .train import load_checkpoint
         net, info = load_checkpoint(model.checkpoint, device)
         if info["task"] != task.name:
-            raise ValueError(f"checkpoint {model.checkpoint} was trained for {info['task']!r}, not {task.name!r}")
+            src = get_task(info["task"])
+            if not (transfer and (src.domain, src.obs_dim, src.act_dim) == (task.domain, task.obs_dim, task.act_dim)):
+                raise ValueError(f"checkpoint {model.checkpoint} was trained for {info['task']!r}, not {task.name!r}"
+                                 + (" (a model transfers only between tasks of one domain)" if transfer else ""))
+            settings["trained_task"] = info["task"]
         settings["checkpoint_sha"] = _file_hash(model.checkpoint)
         extra = _learned_metrics(net, info, task, model.data)  # before the episodes: a bad --data fails early
     h = storage.settings_hash(settings)
@@ -178,7 +192,8 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
     wall = 0.0
     for start in range(0, len(todo), n_envs):
         idx = todo[start:start + n_envs]
-        agent = MPCAgent(task, cfg, dynamics, len(idx), device, seed=seed * 100003 + idx[0])
+        agent = MPCAgent(task, cfg, dynamics, len(idx), device, seed=seed * 100003 + idx[0],
+                         warp_planner=model.backend == "warp-graph")
         t0 = time.perf_counter()
         batch = run_batch(task, agent, idx, seed, max_steps, progress)
         if device.type == "cuda":
@@ -247,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: the GPU if present)")
     p.add_argument("--backend", default=None, help=f"true model: {', '.join(TRUE_BACKENDS)}; learned model: "
-                   f"{', '.join(LEARNED_IMPLS)} (default: mujoco-warp / warp on CUDA, mujoco-c / torch on the CPU)")
+                   f"{', '.join(LEARNED_IMPLS)} (default: mujoco-warp / warp-graph on CUDA, mujoco-c / torch on the CPU)")
     p.add_argument("--data", type=Path, default=None, help="dataset for a checkpoint's multi-step MSE "
                    "(default: the one it was trained on)")
     p.add_argument("--out", required=True, type=Path)
@@ -267,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--seed {args.seed} must be >= 0")
         device = resolve_device(args.device)
         allowed = LEARNED_IMPLS if ckpt else TRUE_BACKENDS
-        backend = args.backend or (("warp" if device.type == "cuda" else "torch") if ckpt
+        backend = args.backend or (("warp-graph" if device.type == "cuda" else "torch") if ckpt
                                    else default_true_backend(device))
         if backend not in allowed:
             raise ValueError(f"--backend {backend!r} is not known for this model; allowed: {', '.join(allowed)}")

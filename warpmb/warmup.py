@@ -22,6 +22,7 @@ from .backends.protocol import StartStates
 from .config import MODEL_TYPES, paper_model, paper_planner
 from .devices import resolve_device
 from .ensemble import EnsembleMLP
+from .kernels.rollout import TileConfig
 from .tasks import TASK_NAMES, get_task
 
 
@@ -38,13 +39,13 @@ def warm_up_true(task_name: str, device: torch.device) -> None:
     dyn.rollout(StartStates(obs, state[None], warm[None]), torch.zeros(1, 1, 1, task.act_dim, device=device))
 
 
-def warm_up_learned(task_name: str, kind: str, device: torch.device) -> bool:
+def warm_up_learned(task_name: str, kind: str, device: torch.device, tiling: TileConfig | None = None) -> bool:
     """Compiles the fused rollout of the paper's ``kind`` network for the task; returns whether it is tiled."""
     task = get_task(task_name)
     m = paper_model(task.domain, kind)
     model = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=m.ensemble_size, hidden_layers=m.hidden_layers,
                         hidden_units=m.hidden_units, activation=m.activation, head=m.head, dt=m.dt).to(device)
-    return WarpEnsembleDynamics(model, task).warm_up()
+    return WarpEnsembleDynamics(model, task, tiling=tiling or TileConfig()).warm_up()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -54,6 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tasks", nargs="+", default=list(TASK_NAMES), help=f"default: all of {', '.join(TASK_NAMES)}")
     p.add_argument("--models", nargs="+", default=list(MODEL_TYPES), help="learned networks: det, stoch")
     p.add_argument("--no-true", action="store_true", help="skip mujoco-warp")
+    p.add_argument("--tiling", nargs="+", default=None, metavar="R,C,BD",
+                   help="tile sizes rows,chunk,block_dim of the fused rollout (default: its default)")
     args = p.parse_args(argv)
     try:
         device = resolve_device(args.device)
@@ -62,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
         for k in args.models:
             if k not in MODEL_TYPES:
                 raise ValueError(f"--models {k!r} is not known; allowed: {', '.join(MODEL_TYPES)}")
+        tilings = [TileConfig.parse(x) for x in args.tiling] if args.tiling else [None]
     except ValueError as e:
         p.error(str(e))
     for t in args.tasks:
@@ -70,10 +74,11 @@ def main(argv: list[str] | None = None) -> int:
             warm_up_true(t, device)
             print(f"{t:18s} true/mujoco-warp      {time.perf_counter() - t0:7.1f} s", file=sys.stderr)
         for k in args.models:
-            t0 = time.perf_counter()
-            tiled = warm_up_learned(t, k, device)
-            print(f"{t:18s} learned/warp {k:5s} {'tiled' if tiled else 'fallback':8s} "
-                  f"{time.perf_counter() - t0:7.1f} s", file=sys.stderr)
+            for tl in tilings:
+                t0 = time.perf_counter()
+                tiled = warm_up_learned(t, k, device, tl)
+                print(f"{t:18s} learned/warp {k:5s} {str(tl or TileConfig()):11s} {'tiled' if tiled else 'fallback':8s} "
+                      f"{time.perf_counter() - t0:7.1f} s", file=sys.stderr)
     return 0
 
 

@@ -26,12 +26,15 @@ def make_true_dynamics(backend: str, task: Task, plan_dt: float, device: torch.d
     raise ValueError(f"unknown backend {backend!r}; known: {', '.join(TRUE_BACKENDS)}")
 
 
-LEARNED_IMPLS: tuple[str, ...] = ("warp", "torch", "torch-graph")
+LEARNED_IMPLS: tuple[str, ...] = ("warp-graph", "warp", "torch", "torch-graph")
+"""warp-graph: the whole planning step as Warp launches (warpmb.planner_warp, one CUDA graph on the GPU);
+warp: the fused Warp rollout under the torch CEM; torch / torch-graph: the torch reference, eager or with
+the horizon loop under a CUDA graph."""
 
 
 def make_learned_dynamics(model, task: Task, impl: str = "warp", member_mode: str = "fixed", seed: int = 0) -> Dynamics:
     """A learned ensemble behind the protocol: the fused Warp kernels, or torch (eager / CUDA graph)."""
-    if impl == "warp":
+    if impl in ("warp", "warp-graph"):  # warp-graph differs in the planner (MPCAgent(warp_planner=True))
         from .learned_warp import WarpEnsembleDynamics
         return WarpEnsembleDynamics(model, task, member_mode=member_mode, seed=seed)
     if impl in ("torch", "torch-graph"):

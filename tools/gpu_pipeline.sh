@@ -1,0 +1,74 @@
+#!/usr/bin/env bash
+# The learning half on one GPU: collect every task's five levels, train the paper's deterministic and
+# stochastic ensembles, plan with each checkpoint through the Warp kernels. Every (task, level),
+# every training and every evaluation is its own process; they share the GPU through CUDA MPS (each
+# is latency bound, so they overlap instead of queueing). Each stage is resumable (the commands are).
+#   bash tools/gpu_pipeline.sh RUNS_DIR                 # after `source tools/device_setup.sh && cd /tmp/pkg`
+# Scale (environment variables, defaults in brackets): TASKS [cartpole-swingup finger-spin
+# ball_in_cup-catch walker-walk], PER_LEVEL episodes per level [20], MAX_STEPS control steps per
+# collected episode [500], UPDATES [20000], MODELS [det stoch], EVAL_EPISODES [5], EVAL_STEPS
+# [full episode], BACKEND of the learned planner [warp-graph], COLLECT_BACKEND [mujoco-warp], DEVICE [cuda].
+# Progress: RUNS_DIR/stage (collect | train | evaluate | done) and RUNS_DIR/logs/*.log.
+set -u
+runs=${1:?usage: gpu_pipeline.sh RUNS_DIR}
+TASKS=${TASKS:-cartpole-swingup finger-spin ball_in_cup-catch walker-walk}
+PER_LEVEL=${PER_LEVEL:-20}
+MAX_STEPS=${MAX_STEPS:-500}
+UPDATES=${UPDATES:-20000}
+MODELS=${MODELS:-det stoch}
+EVAL_EPISODES=${EVAL_EPISODES:-5}
+DEVICE=${DEVICE:-cuda}
+BACKEND=${BACKEND:-warp-graph}
+COLLECT_BACKEND=${COLLECT_BACKEND:-mujoco-warp}
+steps_arg=${EVAL_STEPS:+--max-steps $EVAL_STEPS}
+mkdir -p "$runs/logs" "$runs/data" "$runs/models" "$runs/eval"
+export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log
+mkdir -p $CUDA_MPS_PIPE_DIRECTORY $CUDA_MPS_LOG_DIRECTORY
+pgrep -f nvidia-cuda-mps-control >/dev/null || nvidia-cuda-mps-control -d || echo "no MPS: processes time-slice"
+
+stage() { echo "$1 $(date +%s)" >> "$runs/stage"; echo "== $1 $(date)"; }
+run_all() {  # waits for the background jobs; prints one line per failed log
+  wait
+  for f in "$@"; do grep -qE "Traceback|Error" "$f" && echo "FAILED: $f: $(grep -E 'Error' "$f" | tail -1)"; done
+  return 0
+}
+
+stage collect
+logs=()
+for t in $TASKS; do
+  for lv in 0 1 2 3 4; do
+    log="$runs/logs/collect-$t-$lv.log"; logs+=("$log")
+    python -m warpmb.collect --task "$t" --levels "$lv" --episodes "$PER_LEVEL" --max-steps "$MAX_STEPS" \
+      --device "$DEVICE" --backend "$COLLECT_BACKEND" --out "$runs/data/$t" --no-progress > "$log" 2>&1 &
+  done
+done
+# The fused rollouts of every network the next stages use compile on the CPU meanwhile.
+for t in $TASKS; do
+  python -m warpmb.warmup --device "$DEVICE" --tasks "$t" --models $MODELS --no-true > "$runs/logs/warmup-$t.log" 2>&1 &
+done
+run_all "${logs[@]}"
+
+stage train
+logs=()
+for t in $TASKS; do
+  for m in $MODELS; do
+    log="$runs/logs/train-$t-$m.log"; logs+=("$log")
+    python -m warpmb.train --task "$t" --data "$runs/data/$t" --model "$m" --updates "$UPDATES" --device "$DEVICE" \
+      --out "$runs/models/$t-$m.pt" --no-progress > "$log" 2>&1 &
+  done
+done
+run_all "${logs[@]}"
+
+stage evaluate
+logs=()
+for t in $TASKS; do
+  for m in $MODELS; do
+    [ -e "$runs/models/$t-$m.pt" ] || continue
+    log="$runs/logs/eval-$t-$m.log"; logs+=("$log")
+    python -m warpmb.evaluate --task "$t" --model "$runs/models/$t-$m.pt" --backend "$BACKEND" \
+      --data "$runs/data/$t" --episodes "$EVAL_EPISODES" $steps_arg --device "$DEVICE" --seed 0 \
+      --out "$runs/eval/$t-$m" --no-progress > "$log" 2>&1 &
+  done
+done
+run_all "${logs[@]}"
+stage done
