@@ -107,6 +107,12 @@ class TileConfig:
         return f"{self.rows}x{self.chunk}x{self.block_dim}"
 
 
+def input_chunk(chunk: int) -> int:
+    """Weight rows per streamed chunk of the input layer: at most 16, so the input (obs + act, often
+    under 32 wide) is padded little while the hidden layers stream in larger chunks."""
+    return min(chunk, 16)
+
+
 # ------------------------------------------------------------------------------ shared functions
 @wp.func
 def _slot_sequence(slot: int, table_value: int, count: int, random_mode: int) -> int:
@@ -341,7 +347,8 @@ def _fused_kernel(
     key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk)
     if key in _FUSED_KERNELS:
         return _FUSED_KERNELS[key]
-    in_pad = _round_up(d + a, chunk)
+    in_chunk = input_chunk(chunk)
+    in_pad = _round_up(d + a, in_chunk)
     out = 2 * d if gaussian else d
 
     @wp.kernel(enable_backward=False, module="unique")
@@ -426,6 +433,8 @@ def _fused_kernel(
         h_a = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")
         h_b = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")
         w_chunk = wp.tile_zeros(shape=(chunk, h), dtype=float, storage="shared")
+        if wp.static(in_chunk != chunk):  # the narrow input layer streams in its own, smaller chunks
+            w_in = wp.tile_zeros(shape=(in_chunk, h), dtype=float, storage="shared")
         acc_head = wp.tile_zeros(shape=(rows, out), dtype=float, storage="shared")
         w_head = wp.tile_zeros(shape=(chunk, out), dtype=float, storage="shared")
 
@@ -446,8 +455,12 @@ def _fused_kernel(
             # Layer 0: x -> h_a. Weight rows past in_dim read as 0 and meet the zero padding of x.
             wp.tile_assign(h_a, bias0)
             for c in range(n_in_chunks):
-                wp.tile_assign(w_chunk, wp.tile_load(w0_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
-                wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
+                if wp.static(in_chunk == chunk):
+                    wp.tile_assign(w_chunk, wp.tile_load(w0_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
+                    wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
+                else:
+                    wp.tile_assign(w_in, wp.tile_load(w0_in[e], shape=(in_chunk, h), offset=(c * in_chunk, 0)))
+                    wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, h_a)
             wp.tile_assign(h_a, wp.tile_map(_activate, h_a, activation))
 
             # Layer 1: h_a -> h_b.
@@ -515,8 +528,9 @@ def rollout_shared_bytes(params: EnsembleMLPParams, tiling: TileConfig = TileCon
 
     Warp reserves shared memory for every shared tile expression of a kernel, each rounded up to 16
     bytes: the int row tiles (rows,) x 3 (sequence, environment, output row); the state (rows, D),
-    actions (rows, A) and padded input (rows, P) with P = D + A rounded up to chunk; h_a, h_b
-    (rows, H); the weight chunk (chunk, H); the head accumulator (rows, O) and weight chunk
+    actions (rows, A) and padded input (rows, P) with P = D + A rounded up to input_chunk(chunk);
+    h_a, h_b (rows, H); the weight chunk (chunk, H), and the input layer's (input_chunk, H) when that
+    is smaller; the head accumulator (rows, O) and weight chunk
     (chunk, O) with O = D or 2 D; the broadcast sources (normalization vectors, four hidden biases
     -- unused ones are still loaded -- and the head bias); for the Gaussian head the noise tile and
     noise keys (rows, D), the noise row tile (rows,) and the column index (D,); views (the
@@ -528,8 +542,11 @@ def rollout_shared_bytes(params: EnsembleMLPParams, tiling: TileConfig = TileCon
     h = params.hidden_widths[0]
     out = params.weights[-1].shape[2]
     total = 3 * _tile_bytes(rows)
-    total += _tile_bytes(rows, d) + _tile_bytes(rows, a) + _tile_bytes(rows, _round_up(d + a, chunk))
+    in_chunk = input_chunk(chunk)
+    total += _tile_bytes(rows, d) + _tile_bytes(rows, a) + _tile_bytes(rows, _round_up(d + a, in_chunk))
     total += 2 * _tile_bytes(rows, h) + _tile_bytes(chunk, h)
+    if in_chunk != chunk:
+        total += _tile_bytes(in_chunk, h)
     total += _tile_bytes(rows, out) + _tile_bytes(chunk, out)
     total += 2 * _tile_bytes(d) + 2 * _tile_bytes(a) + 2 * _tile_bytes(d)  # normalization
     total += 4 * _tile_bytes(h) + _tile_bytes(out)  # biases
@@ -876,7 +893,7 @@ def _launch_tiled(
             task_param,
             params.activation,
             wp.vec3(params.dt, params.s_min, params.s_max),
-            _round_up(params.obs_dim + params.act_dim, tiling.chunk) // tiling.chunk,
+            _round_up(params.obs_dim + params.act_dim, input_chunk(tiling.chunk)) // input_chunk(tiling.chunk),
             h // tiling.chunk,
         ],
         outputs=[ws.step_rewards, obs2],

@@ -383,3 +383,20 @@ def test_backend_implements_the_protocol():
         WarpEnsembleDynamics(model, task, member_mode="mean")
     with pytest.raises(ValueError, match="task"):
         WarpEnsembleDynamics(model, get_task("cartpole-swingup"))
+
+
+def test_wide_chunks_stream_the_input_layer_in_its_own_chunks():
+    """chunk > 16: hidden layers stream 64-row chunks, the 31-wide input layer 16-row ones (input_chunk);
+    the result equals the torch reference and Warp's shared-memory count equals the estimate."""
+    model, task = _model("walker-3x256-det")
+    start, actions = _task_data(task.name)[0], _actions(task)
+    tiling = rollout.TileConfig(rows=8, chunk=64)
+    assert rollout.input_chunk(tiling.chunk) == 16
+    got, ws = _run(model, task, start, actions, "fixed", "tiled", tiling=tiling)
+    assert ws.tiled
+    _assert_matches(got, _reference(model, task, start, actions))
+    params = ensemble_mlp.params_from_torch(model)
+    fn, _ = rewards.task_reward_func(task.name)
+    kernel = rollout._fused_kernel(fn, task.obs_dim, task.act_dim, 256, 3, False, tiling.rows, tiling.chunk)
+    kernel.module.load(wp.get_device("cpu"), block_dim=1)
+    assert rollout.rollout_shared_bytes(params, tiling) == _warp_shared_bytes(kernel)

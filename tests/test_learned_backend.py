@@ -106,3 +106,19 @@ def test_paper_model_table():
     assert m.flops_per_row_step(25, 6) == 2 * (31 * 256 + 256 * 256 * 2 + 256 * 25)
     with pytest.raises(ValueError, match="allowed: det, stoch"):
         paper_model("walker", "bayes")
+
+
+def test_compiled_steps_equal_eager():
+    """compile=True (torch.compile of each horizon step, the bench's learned/torch-compile) changes
+    nothing but speed: same rewards and member returns as the eager loop."""
+    task = get_task("cartpole-swingup")
+    torch.manual_seed(0)
+    model = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=2, hidden_layers=2, hidden_units=16,
+                        activation="swish", head="deterministic", dt=0.01)
+    actions = torch.rand(2, 3, 7, task.act_dim) * 2 - 1
+    start = StartStates(torch.randn(2, task.obs_dim), None, None)
+    eager = TorchEnsembleDynamics(model, task).rollout(start, actions)
+    compiled = TorchEnsembleDynamics(model, task, compile=True).rollout(start, actions)
+    torch.testing.assert_close(compiled.rewards, eager.rewards, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(compiled.member_returns, eager.member_returns, rtol=1e-5, atol=1e-5)
+    assert float(eager.rewards.std()) > 1e-3  # the comparison discriminates

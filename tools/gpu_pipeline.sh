@@ -6,7 +6,8 @@
 #   bash tools/gpu_pipeline.sh RUNS_DIR                 # after `source tools/device_setup.sh && cd /tmp/pkg`
 # Scale (environment variables, defaults in brackets): TASKS [cartpole-swingup finger-spin
 # ball_in_cup-catch walker-walk], PER_LEVEL episodes per level [20], MAX_STEPS control steps per
-# collected episode [500], UPDATES [20000], MODELS [det stoch], EVAL_EPISODES [5], EVAL_STEPS
+# collected episode [500], UPDATES [20000], MODELS [det stoch], DET_SEEDS / STOCH_SEEDS training seeds
+# [0 1 2 / 0], EVAL_EPISODES [5], EVAL_STEPS
 # [full episode], BACKEND of the learned planner [warp-graph], COLLECT_BACKEND [mujoco-warp], DEVICE [cuda].
 # Progress: RUNS_DIR/stage (collect | train | evaluate | done) and RUNS_DIR/logs/*.log.
 set -u
@@ -16,6 +17,8 @@ PER_LEVEL=${PER_LEVEL:-20}
 MAX_STEPS=${MAX_STEPS:-500}
 UPDATES=${UPDATES:-20000}
 MODELS=${MODELS:-det stoch}
+DET_SEEDS=${DET_SEEDS:-0 1 2}
+STOCH_SEEDS=${STOCH_SEEDS:-0}
 EVAL_EPISODES=${EVAL_EPISODES:-5}
 DEVICE=${DEVICE:-cuda}
 BACKEND=${BACKEND:-warp-graph}
@@ -33,28 +36,42 @@ run_all() {  # waits for the background jobs; prints one line per failed log
   return 0
 }
 
-stage collect
+stage warm  # one process compiles mujoco-warp's kernels into the cache; the collectors then load them
 logs=()
 for t in $TASKS; do
-  for lv in 0 1 2 3 4; do
+  log="$runs/logs/collect-$t-0.log"; logs+=("$log")  # random actions need no GPU: start them now
+  python -m warpmb.collect --task "$t" --levels 0 --episodes "$PER_LEVEL" --max-steps "$MAX_STEPS" \
+    --device "$DEVICE" --out "$runs/data/$t" --no-progress > "$log" 2>&1 &
+done
+# The fused rollouts of every network the later stages use compile on the CPU meanwhile.
+for t in $TASKS; do
+  python -m warpmb.warmup --device "$DEVICE" --tasks "$t" --models $MODELS --no-true > "$runs/logs/warmup-$t.log" 2>&1 &
+done
+if [ "$COLLECT_BACKEND" = mujoco-warp ]; then
+  python -m warpmb.warmup --device "$DEVICE" --tasks $TASKS --models > "$runs/logs/warmup-true.log" 2>&1
+fi
+
+stage collect
+for t in $TASKS; do
+  for lv in 1 2 3 4; do
     log="$runs/logs/collect-$t-$lv.log"; logs+=("$log")
     python -m warpmb.collect --task "$t" --levels "$lv" --episodes "$PER_LEVEL" --max-steps "$MAX_STEPS" \
       --device "$DEVICE" --backend "$COLLECT_BACKEND" --out "$runs/data/$t" --no-progress > "$log" 2>&1 &
   done
 done
-# The fused rollouts of every network the next stages use compile on the CPU meanwhile.
-for t in $TASKS; do
-  python -m warpmb.warmup --device "$DEVICE" --tasks "$t" --models $MODELS --no-true > "$runs/logs/warmup-$t.log" 2>&1 &
-done
 run_all "${logs[@]}"
+
+seeds_of() { if [ "$1" = det ]; then echo "$DET_SEEDS"; else echo "$STOCH_SEEDS"; fi; }
 
 stage train
 logs=()
 for t in $TASKS; do
   for m in $MODELS; do
-    log="$runs/logs/train-$t-$m.log"; logs+=("$log")
-    python -m warpmb.train --task "$t" --data "$runs/data/$t" --model "$m" --updates "$UPDATES" --device "$DEVICE" \
-      --out "$runs/models/$t-$m.pt" --no-progress > "$log" 2>&1 &
+    for s in $(seeds_of "$m"); do
+      log="$runs/logs/train-$t-$m-s$s.log"; logs+=("$log")
+      python -m warpmb.train --task "$t" --data "$runs/data/$t" --model "$m" --updates "$UPDATES" --seed "$s" \
+        --device "$DEVICE" --out "$runs/models/$t-$m-s$s.pt" --no-progress > "$log" 2>&1 &
+    done
   done
 done
 run_all "${logs[@]}"
@@ -63,11 +80,13 @@ stage evaluate
 logs=()
 for t in $TASKS; do
   for m in $MODELS; do
-    [ -e "$runs/models/$t-$m.pt" ] || continue
-    log="$runs/logs/eval-$t-$m.log"; logs+=("$log")
-    python -m warpmb.evaluate --task "$t" --model "$runs/models/$t-$m.pt" --backend "$BACKEND" \
-      --data "$runs/data/$t" --episodes "$EVAL_EPISODES" $steps_arg --device "$DEVICE" --seed 0 \
-      --out "$runs/eval/$t-$m" --no-progress > "$log" 2>&1 &
+    for s in $(seeds_of "$m"); do
+      [ -e "$runs/models/$t-$m-s$s.pt" ] || continue
+      log="$runs/logs/eval-$t-$m-s$s.log"; logs+=("$log")
+      python -m warpmb.evaluate --task "$t" --model "$runs/models/$t-$m-s$s.pt" --backend "$BACKEND" \
+        --data "$runs/data/$t" --episodes "$EVAL_EPISODES" $steps_arg --device "$DEVICE" --seed 0 \
+        --out "$runs/eval/$t-$m-s$s" --no-progress > "$log" 2>&1 &
+    done
   done
 done
 run_all "${logs[@]}"

@@ -9,8 +9,10 @@ step (sampling, rollout, elite update) of B environments at once: the median lat
 Implementations: the true model in mujoco-warp and in C MuJoCo's threaded rollout; the paper's
 deterministic 5-member network per task (randomly initialised: timing does not depend on the
 weights) in Warp (``learned/warp-graph``: the whole planning step as Warp launches, one CUDA graph;
-``learned/warp``: the fused Warp rollout under the torch CEM), and in torch, eager or with the
-horizon under a CUDA graph.
+``learned/warp``: the fused Warp rollout under the torch CEM), and in torch: eager, with the horizon
+under a CUDA graph (``learned/torch-graph``), and with each step fused by torch.compile and the
+horizon under a CUDA graph (``learned/torch-compile``, the strongest torch baseline; its first
+compile per shape takes tens of seconds, outside the timing).
 Results go to
 ``OUT/bench.json`` (one record per measurement) and ``OUT/bench.md`` (a table with the device,
 versions and date); the device's measured fp32 matmul peak is recorded beside them.
@@ -41,9 +43,10 @@ from .kernels.rollout import TileConfig
 from .tasks import TASK_NAMES, get_task
 
 QUICK_TASKS = ("cartpole-swingup", "walker-walk")
-LEARNED_IMPLS = ("learned/warp-graph", "learned/warp", "learned/torch-eager", "learned/torch-graph")
+LEARNED_IMPLS = ("learned/warp-graph", "learned/warp", "learned/torch-eager", "learned/torch-graph",
+                 "learned/torch-compile")
 IMPLS = tuple(f"true/{b}" for b in TRUE_BACKENDS) + LEARNED_IMPLS
-CUDA_ONLY = ("learned/torch-graph",)
+CUDA_ONLY = ("learned/torch-graph", "learned/torch-compile")
 WARP_IMPLS = ("learned/warp-graph", "learned/warp")
 
 
@@ -101,8 +104,9 @@ def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,
         dyn = WarpEnsembleDynamics(model, task, tiling=tiling or TileConfig())
         dyn.warm_up()  # compiles the network's kernels (minutes on a fresh GPU machine), outside the timing
         return dyn, device
-    if impl in ("learned/torch-eager", "learned/torch-graph"):
-        return TorchEnsembleDynamics(model, task, cuda_graph=impl == "learned/torch-graph"), device
+    if impl in ("learned/torch-eager", "learned/torch-graph", "learned/torch-compile"):
+        return TorchEnsembleDynamics(model, task, cuda_graph=impl != "learned/torch-eager",
+                                     compile=impl == "learned/torch-compile"), device
     raise ValueError(f"unknown implementation {impl!r}; known: {', '.join(IMPLS)}")
 
 
@@ -151,6 +155,7 @@ def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.dev
                      precision="fp32" if impl == "true/mujoco-warp" else "fp64")
     return dict(task=task_name, impl=impl, device=str(dyn_device), device_name=device_name(dyn_device),
                 n_envs=n_envs, n_particles=cfg.n_particles, tiling=str(tiling or TileConfig()) if warp else None,
+                tiled=dynamics.tiled if warp else None,  # False: the network did not fit, the fallback ran
                 horizon_steps=cfg.n_steps, repeats=repeats,
                 latency_ms=1e3 * lat, latency_p90_ms=1e3 * float(np.percentile(times, 90)),
                 steps_per_s=n_envs / lat, **extra)
@@ -167,7 +172,8 @@ def to_markdown(records: list[dict], header: dict) -> str:
     for r in records:
         phys = f"{r['physics_steps_per_s']:.3g}" if r["physics_steps_per_s"] else "-"
         fl = f"{r['flop_per_s'] / 1e12:.3g} ({100 * r['flop_per_s'] / 1e12 / peak:.0f}%)" if r["flop_per_s"] else "-"
-        lines.append(f"| {r['task']} | {r['impl']} | {r.get('tiling') or '-'} | {r['device_name']} | "
+        tiling = (r.get("tiling") or "-") + (" (fallback)" if r.get("tiled") is False else "")
+        lines.append(f"| {r['task']} | {r['impl']} | {tiling} | {r['device_name']} | "
                      f"{r['n_envs']} | {r['n_particles']} | "
                      f"{r['latency_ms']:.2f} | {r['steps_per_s']:.1f} | {phys} | {fl} |")
     return "\n".join(lines) + "\n"

@@ -53,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: the GPU if present)")
     p.add_argument("--tasks", nargs="+", default=list(TASK_NAMES), help=f"default: all of {', '.join(TASK_NAMES)}")
-    p.add_argument("--models", nargs="+", default=list(MODEL_TYPES), help="learned networks: det, stoch")
+    p.add_argument("--models", nargs="*", default=list(MODEL_TYPES),
+                   help="learned networks: det, stoch (none: only mujoco-warp)")
     p.add_argument("--no-true", action="store_true", help="skip mujoco-warp")
     p.add_argument("--tiling", nargs="+", default=None, metavar="R,C,BD",
                    help="tile sizes rows,chunk,block_dim of the fused rollout (default: its default)")

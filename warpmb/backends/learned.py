@@ -23,13 +23,16 @@ class TorchEnsembleDynamics:
     Args:
       member_mode: "fixed" (every sequence with every member, rewards averaged) or "random".
       cuda_graph: on CUDA, capture the horizon loop once per batch shape and replay it.
+      compile: fuse each horizon step (network, reward, finiteness mask) with ``torch.compile``
+        (inductor; one compile per batch shape, tens of seconds); with ``cuda_graph`` the compiled
+        steps are captured too -- the strongest plain-torch baseline.
       seed: seeds the Gaussian head's noise and the random member draw.
     """
 
     name = "torch"
 
     def __init__(self, model: EnsembleMLP, task: Task, *, member_mode: str = "fixed",
-                 cuda_graph: bool = False, seed: int = 0):
+                 cuda_graph: bool = False, compile: bool = False, seed: int = 0):
         if member_mode not in MEMBER_MODES:
             raise ValueError(f"member_mode={member_mode!r} must be one of {MEMBER_MODES}")
         if model.obs_dim != task.obs_dim or model.act_dim != task.act_dim:
@@ -42,18 +45,24 @@ class TorchEnsembleDynamics:
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(seed)
         self._graphs: dict[tuple[int, ...], tuple] = {}
+        self._step = (torch.compile(self._one_step, fullgraph=True, dynamic=False) if compile
+                      else self._one_step)
+
+    def _one_step(self, x: torch.Tensor, a: torch.Tensor, generator=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """x (E, N, D), a (E, N, A) -> next x, reward (E, N) (NaN where the prediction is not finite)."""
+        x = self.model.step(x, a, generator=generator)
+        r = self.task.reward(x, a)
+        # a step whose prediction is not finite scores NaN (as the Warp kernels do), even where the
+        # reward would not read the bad entry: divergence is counted, never hidden
+        return x, torch.where(torch.isfinite(x).all(-1), r, torch.full_like(r, torch.nan))
 
     @torch.no_grad()
     def _horizon(self, obs0: torch.Tensor, actions: torch.Tensor, need_obs: bool, generator):
         """obs0 (E, N, D), actions (E, N, T, A) -> rewards (E, N, T), obs (E, N, T, D) or None."""
         x, rewards, traj = obs0, [], []
         for k in range(actions.shape[2]):
-            a = actions[:, :, k]
-            x = self.model.step(x, a, generator=generator)
-            r = self.task.reward(x, a)
-            # a step whose prediction is not finite scores NaN (as the Warp kernels do), even where the
-            # reward would not read the bad entry: divergence is counted, never hidden
-            rewards.append(torch.where(torch.isfinite(x).all(-1), r, torch.full_like(r, torch.nan)))
+            x, r = self._step(x, actions[:, :, k], generator)
+            rewards.append(r)
             if need_obs:
                 traj.append(x)
         return torch.stack(rewards, -1), (torch.stack(traj, 2) if need_obs else None)

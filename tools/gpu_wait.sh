@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# Waits up to SECONDS for RUNS_DIR/stage to reach STAGE (default done), then prints the stage, failed
+# logs and the tail of the newest logs. For polling a detached tools/gpu_pipeline.sh run:
+#   bash tools/gpu_wait.sh RUNS_DIR SECONDS [STAGE]
+runs=${1:?usage: gpu_wait.sh RUNS_DIR SECONDS [STAGE]}
+end=$((SECONDS + ${2:-60}))
+want=${3:-done}
+while [ $SECONDS -lt $end ] && ! grep -q "^$want " "$runs/stage" 2>/dev/null; do sleep 5; done
+echo "== stages:"; cat "$runs/stage" 2>/dev/null
+grep -lE "Traceback|Error" "$runs"/logs/*.log 2>/dev/null | while read -r f; do
+  echo "== FAILED $f"; tail -c 1500 "$f"; done
+for f in $(ls -t "$runs"/logs/*.log 2>/dev/null | head -6); do echo "== $f"; tail -c 300 "$f"; echo; done
