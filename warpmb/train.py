@@ -309,6 +309,23 @@ def losses_path(ckpt: Path) -> Path:
     return ckpt.with_name(ckpt.name + ".losses.json")
 
 
+def snapshot_path(ckpt: Path, updates: int) -> Path:
+    """The snapshot of checkpoint ``ckpt`` after ``updates`` updates: CKPT.u<updates>.pt."""
+    ckpt = Path(ckpt)
+    return ckpt.with_name(f"{ckpt.name}.u{updates:08d}.pt")
+
+
+def list_snapshots(ckpt: Path) -> dict[int, Path]:
+    """The snapshots of ``ckpt`` on disk, by update count (ascending)."""
+    ckpt = Path(ckpt)
+    found = {}
+    for p in ckpt.parent.glob(f"{ckpt.name}.u*.pt"):
+        tail = p.name[len(ckpt.name) + 2:-3]
+        if tail.isdigit():
+            found[int(tail)] = p
+    return dict(sorted(found.items()))
+
+
 def _read_checkpoint(path: Path, device: torch.device | str) -> dict:
     path = Path(path)
     if not path.is_file():
@@ -384,7 +401,7 @@ def model_step_multiple(dt: float, base_dt: float) -> int:
 
 def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | str = "cpu",
           progress: bool = True, stop_after: int | None = None,
-          dataset_path: str | None = None) -> tuple[EnsembleMLP, dict]:
+          dataset_path: str | None = None, snapshot_every: int | None = None) -> tuple[EnsembleMLP, dict]:
     """Trains (or continues training) ``cfg`` on ``dataset`` and writes the checkpoint ``out``.
 
     Args:
@@ -396,6 +413,10 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
       stop_after: stop (with a checkpoint) after this many updates in total, as if killed there; the
         same call without it continues. For tests and time-sliced jobs.
       dataset_path: recorded in the checkpoint.
+      snapshot_every: also keep the model every this many updates (a multiple of cfg.log_every) and
+        after the last update, each in its own file ``snapshot_path(out, u)`` (a checkpoint without the
+        optimizer and random state, loadable by load_checkpoint), for planner-in-the-loop learning
+        curves. A snapshot is written atomically and never changed by later updates.
 
     Returns:
       (model, info): the trained model (on ``device``) and the checkpoint's info as load_checkpoint
@@ -411,6 +432,9 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
     out = Path(out)
     device = torch.device(device)
     task = get_task(cfg.task)
+    if snapshot_every is not None and (snapshot_every < 1 or snapshot_every % cfg.log_every):
+        raise ValueError(f"--snapshot-every {snapshot_every} must be a positive multiple of --log-every "
+                         f"{cfg.log_every}")
     if dataset.task != cfg.task:
         raise ValueError(f"the dataset is of task {dataset.task!r}, not --task {cfg.task!r}")
     if cfg.levels is not None:
@@ -496,8 +520,8 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
     e, b = cfg.ensemble_size, cfg.batch_size
     end = cfg.updates if stop_after is None else min(cfg.updates, max(stop_after, done))
 
-    def save(n_done: int) -> None:
-        ck = {
+    def state(n_done: int) -> dict:
+        return {
             "format": CHECKPOINT_FORMAT, "task": cfg.task, "dt": float(cfg.dt), "model": spec,
             "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
             "normalization": norm_t, "train": cfg.to_dict(), "updates_done": n_done,
@@ -508,7 +532,9 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
                         "n_train_episodes": int(n_ep), "steps_per_episode": int(k_steps)},
             "versions": storage.versions(), "device": str(device), "device_name": device_name(device),
         }
-        storage.save_torch(out, ck)
+
+    def save(n_done: int) -> None:
+        storage.save_torch(out, state(n_done))
         storage.write_json(losses_path(out), {"task": cfg.task, "model_type": cfg.model_type,
                                               "updates_done": n_done, "loss": "mean over members",
                                               "history": history})
@@ -552,6 +578,9 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
                         "horizon": horizons[-1], "n": int(lc.shape[0])})
         bar.update(len(losses))
         bar.set_postfix(loss=f"{history[-1]['loss']:.4g}", H=horizons[-1])
+        if snapshot_every is not None and (u % snapshot_every == 0 or u == cfg.updates):
+            snap = {k: v for k, v in state(u).items() if k not in ("optimizer", "rng")}
+            storage.save_torch(snapshot_path(out, u), dict(snap, snapshot=True))
         if u % cfg.checkpoint_every == 0 or u == end:
             save(u)
     bar.close()
@@ -626,6 +655,8 @@ def main(argv: list[str] | None = None) -> int:
                    help=f"updates between checkpoints (default {DEFAULT_CHECKPOINT_EVERY})")
     p.add_argument("--log-every", type=int, default=None,
                    help=f"updates per loss-history record (default {DEFAULT_LOG_EVERY})")
+    p.add_argument("--snapshot-every", type=int, default=None,
+                   help="also keep the model every N updates in CKPT.u<N>.pt (for learning curves)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     try:
@@ -650,7 +681,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(e))
     try:
         _, info = train(cfg, dataset, args.out, device=device, progress=not args.no_progress,
-                     dataset_path=str(args.data))
+                     dataset_path=str(args.data), snapshot_every=args.snapshot_every)
     except ValueError as e:
         p.error(str(e))
     except TrainingDiverged as e:

@@ -1,0 +1,220 @@
+"""The ablation runner end to end at smoke scale on the CPU: every experiment, kill and resume, a
+process pool, a local Ray instance, the report of the store, and refused command lines."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from warpmb import ablate, report
+from warpmb.experiments import EXPERIMENTS, SCALES
+from warpmb.jobs import ensure_dataset
+from warpmb.results import Store
+
+SMOKE = SCALES["smoke"]
+CARTPOLE = ["--tasks", "cartpole-swingup"]
+COMMON = ["--seeds", "1", "--scale", "smoke", "--device", "cpu", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    """One store for every experiment (datasets and models are shared between them, as in real use)."""
+    return tmp_path_factory.mktemp("ablate")
+
+
+@pytest.fixture(scope="module")
+def data_root(store):
+    """The smoke dataset of cartpole-swingup, collected once, for runs that pass --data-root."""
+    ensure_dataset(Store(store), "cartpole-swingup", SMOKE, "cpu")
+    return store / "data"
+
+
+def _records(root, experiment):
+    return list(Store(root).records(experiment))
+
+
+@pytest.mark.parametrize("name", list(EXPERIMENTS))
+def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name, capsys):
+    exp = EXPERIMENTS[name]
+    tasks = ["walker-stand", "walker-walk"] if name == "walker-transfer" else CARTPOLE[1:]
+    assert ablate.main([name, "--tasks", *tasks, *COMMON, "--out", str(store)]) == 0
+    err = capsys.readouterr().err
+    pairs = exp.grid(tuple(tasks))
+    pairs = [(s, t) for s, t in pairs if set(s.train.get("levels", ())) <= set(SMOKE.levels)]
+    assert f"{len(pairs)} jobs (0 done, {len(pairs)} to run)" in err
+    recs = _records(store, name)
+    final = [r for r in recs if r["final"]]
+    assert len(final) == len(pairs) and all(r["status"] == "ok" for r in recs)
+    n_learned = sum(s.model != "true" for s, _ in pairs)
+    per_job = SMOKE.n_snapshots if exp.curves else 1
+    assert len(recs) == n_learned * per_job + (len(pairs) - n_learned)
+    for r in recs:
+        assert len(r["episode_rewards"]) == SMOKE.eval_episodes
+        assert np.isfinite(r["normalized_reward_mean"]) and 0 <= r["normalized_reward_mean"] <= 1000
+        assert r["device"] == "cpu" and "torch" in r["versions"] and r["timings"]["job_wall_s"] > 0
+        assert r["settings"]["planner"]["n_particles"] == 16 and r["job_hash"]
+        if r["model"] != "true":
+            assert r["mse"] is not None and np.isfinite(r["mse"]) and r["settings"]["train"]["updates"] == 30
+            assert r["backend"] == "torch" and r["updates"] in (15, 30)
+    # the settings reach the jobs
+    if name == "timestep":
+        dts = {r["settings"]["train"]["dt"] for r in recs}
+        assert dts == {0.01, 0.02, 0.04, 0.05, 0.1}  # 1/200 and 1/40 s are no multiples of cartpole's 0.01 s
+        h = {r["settings"]["train"]["dt"]: r["settings"]["train"]["horizon"] for r in recs if r["model"] == "det"}
+        assert h[0.01] == 20 and h[0.1] == 2  # the multi-step loss spans the paper's 0.2 s
+    if name == "fixed-compute":
+        w = {r["settings"]["train"]["ensemble_size"]: r["settings"]["train"]["hidden_units"]
+             for r in recs if r["model"] == "det"}
+        assert w[5] == 32 and w[1] > w[2] > w[5] > w[10]
+    if name == "walker-transfer":
+        assert {(r["train_task"], r["task"]) for r in recs if r["model"] == "det"} == {
+            (a, b) for a in tasks for b in tasks}
+    if name == "replan-interval":
+        assert {r["settings"]["planner"]["replan_interval"] for r in recs} == {0.01, 0.02, 0.04, 0.1}
+    # a second run finds every job done and runs nothing
+    mtimes = {p: p.stat().st_mtime_ns for p in (store / "records" / name).glob("*/*.json")}
+    assert ablate.main([name, "--tasks", *tasks, *COMMON, "--out", str(store)]) == 0
+    assert f"({len(pairs)} done, 0 to run)" in capsys.readouterr().err
+    assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
+
+
+def test_the_report_of_the_smoke_store(store):
+    """Runs after the experiments (file order): every experiment gets its figures and index entry."""
+    if not (store / "records").is_dir():
+        pytest.skip("needs the experiment runs of this module")
+    index = report.report(store)
+    text = index.read_text()
+    for name, exp in EXPERIMENTS.items():
+        if not (store / "records" / name).is_dir():
+            continue
+        assert f"## {name} (smoke scale)" in text
+        for kind in exp.plots:
+            stem = f"{name}-smoke-{kind}"
+            f = index.parent / (f"{stem}.md" if kind == "table" else f"{stem}.png")
+            assert f.is_file() and f.stat().st_size > (200 if kind == "table" else 5000), f
+            assert f"{stem}." in text
+    if (store / "records" / "walker-transfer").is_dir():
+        table = (index.parent / "walker-transfer-smoke-table.md").read_text()
+        assert "| walker-stand | deterministic ensemble | **" in table and "| - | true model |" in table
+
+
+def _final_records(root):
+    return sorted((root / "records").glob("*/*/*.json")) if (root / "records").is_dir() else []
+
+
+def test_a_killed_run_resumes_without_redoing_finished_jobs(tmp_path, data_root):
+    out = tmp_path / "store"
+    cmd = [sys.executable, "-m", "warpmb.ablate", "det-vs-stoch", *CARTPOLE, *COMMON, "--out", str(out),
+           "--data-root", str(data_root)]
+    finals = lambda: [p for p in _final_records(out)  # noqa: E731
+                      if p.name in ("true.json", f"u{SMOKE.updates:08d}.json")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while len(finals()) < 2 and proc.poll() is None and time.time() - t0 < 300:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = finals()
+    assert len(done) >= 2, proc.stderr.read()[-3000:]
+    before = {p: p.stat().st_mtime_ns for p in _final_records(out)}
+    models = {p: p.stat().st_mtime_ns for p in (out / "models").glob("*/*.pt")}
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    n_done = len({p.parent for p in done})
+    assert f"3 jobs ({n_done} done, {3 - n_done} to run)" in r.stderr
+    after = {p: p.stat().st_mtime_ns for p in _final_records(out)}
+    assert all(after[p] == t for p, t in before.items())  # finished jobs' records are not rewritten
+    assert len(finals()) == 3
+    for p, t in models.items():  # nor are their models trained again (snapshots stay as they were)
+        if p.name.endswith(".pt") and ".u" in p.name:
+            assert p.stat().st_mtime_ns == t
+
+
+def test_a_process_pool_shares_the_store(tmp_path, data_root, capsys):
+    out = tmp_path / "store"
+    argv = ["replan-interval", *CARTPOLE, *COMMON, "--workers", "2", "--out", str(out), "--data-root", str(data_root)]
+    assert ablate.main(argv) == 0
+    recs = _records(out, "replan-interval")
+    assert len(recs) == 12 and all(r["final"] for r in recs)
+    # the two learned model types are trained once each and shared by the four replan intervals
+    assert len(list((out / "models").iterdir())) == 2
+    assert len({r["host"] + str(r.get("model_path")) for r in recs if r["model"] == "det"}) == 1
+
+
+def test_the_ray_backend_on_a_local_instance(tmp_path, data_root, capsys):
+    pytest.importorskip("ray")
+    out = tmp_path / "store"
+    argv = ["det-vs-stoch", *CARTPOLE, *COMMON, "--backend", "ray", "--out", str(out), "--data-root", str(data_root)]
+    assert ablate.main(argv) == 0
+    recs = _records(out, "det-vs-stoch")
+    assert sorted(r["checkpoint"] for r in recs if r["final"]) == ["true", "u00000030", "u00000030"]
+    assert "3 of 3 jobs done" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["pendulum-sweep"], "unknown experiment 'pendulum-sweep'; known: det-vs-stoch, multistep-horizon"),
+    (["det-vs-stoch", "--tasks", "acrobot-swingup"], "unknown task 'acrobot-swingup'; known tasks: cartpole-swingup"),
+    (["walker-transfer", "--tasks", "cartpole-swingup"],
+     "--tasks cartpole-swingup does not apply to walker-transfer; allowed: walker-stand, walker-walk, walker-run"),
+    (["det-vs-stoch", "--seeds", "0"], "--seeds 0 is not allowed; it must be an integer >= 1"),
+    (["det-vs-stoch", "--scale", "huge"], "unknown scale 'huge'; known: smoke, small, paper"),
+    (["det-vs-stoch", "--backend", "slurm"], "--backend 'slurm' is not known; allowed: local, ray"),
+    (["det-vs-stoch", "--address", "10.0.0.1:6379"], "--address 10.0.0.1:6379 goes with --backend ray"),
+    (["det-vs-stoch", "--backend", "ray", "--workers", "2"], "--workers goes with --backend local"),
+    (["det-vs-stoch", "--gpu-share", "0.5"], "--gpu-share goes with --backend ray"),
+    (["det-vs-stoch", "--workers", "0"], "--workers 0 is not allowed"),
+    (["det-vs-stoch", "--device", "tpu"], "--device 'tpu' is not valid; allowed: cpu, cuda, cuda:N"),
+    (["det-vs-stoch", "--learned-backend", "jax"], "--learned-backend 'jax' is not known; allowed:"),
+    (["det-vs-stoch", "--data-root", "/nonexistent/data"], "--data-root /nonexistent/data is not a directory"),
+    (["det-vs-stoch", "--tasks", "cartpole-swingup", "cartpole-swingup"], "lists a task twice"),
+])
+def test_bad_command_lines_are_refused_before_any_job_starts(tmp_path, capsys, argv, message):
+    out = tmp_path / "store"
+    with pytest.raises(SystemExit) as e:
+        ablate.main([*argv, "--out", str(out)] + ([] if "--device" in argv else ["--device", "cpu"]))
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_data_root_of_another_task_is_refused(tmp_path, data_root, capsys):
+    root = tmp_path / "data"
+    (root / "finger-spin").mkdir(parents=True)
+    meta = json.loads((data_root / "cartpole-swingup-smoke-seed0" / "meta.json").read_text())
+    (root / "finger-spin" / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(SystemExit) as e:
+        ablate.main(["det-vs-stoch", "--tasks", "finger-spin", *COMMON, "--data-root", str(root),
+                     "--out", str(tmp_path / "store")])
+    assert e.value.code == 2
+    assert "holds task 'cartpole-swingup', not 'finger-spin'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        ablate.main(["det-vs-stoch", "--tasks", "walker-walk", *COMMON, "--data-root", str(root),
+                     "--out", str(tmp_path / "store")])
+    assert "no dataset of walker-walk" in capsys.readouterr().err
+    assert not (tmp_path / "store").exists()
+
+
+def test_help_lists_every_experiment_with_one_line(capsys):
+    with pytest.raises(SystemExit) as e:
+        ablate.main(["--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    for name, exp in EXPERIMENTS.items():
+        assert f"  {name}" in out and exp.doc[:30] in " ".join(out.split())
+
+
+def test_paper_scale_prints_its_compute_before_it_starts(tmp_path, capsys):
+    assert ablate.main(["det-vs-stoch", "--scale", "paper", "--device", "cpu", "--dry-run",
+                        "--out", str(tmp_path / "s")]) == 0
+    err = capsys.readouterr().err
+    # 5 domains x (true, det, stoch) x 5 seeds; 5 x 2 x 5 models of 100k updates; 500 episodes per task
+    assert "det-vs-stoch at paper scale: 75 jobs (0 done, 75 to run)" in err
+    assert "5 datasets to collect" in err and "50 models (5,000,000 updates)" in err
+    assert not (tmp_path / "s").exists()

@@ -1,0 +1,74 @@
+"""python -m warpmb.report on a store of hand-made records: figures, the walker-transfer table, index.md."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from warpmb import report
+from warpmb.jobs import HIST_EDGES
+from warpmb.results import Store, checkpoint_name
+
+pytest.importorskip("matplotlib")
+
+
+def _rec(experiment, task, setting, model, seed, updates, rewards, *, final, x=None, train_task=None, mse=0.5):
+    counts = np.histogram(np.random.default_rng(seed).normal(0.05, 0.1, 200), HIST_EDGES)[0]
+    return dict(experiment=experiment, job_id=f"smoke-{task}-{setting}-seed{seed}", checkpoint=checkpoint_name(updates),
+                job_hash="h", scale="smoke", task=task, train_task=train_task or task, setting=setting, model=model,
+                x=x, seed=seed, updates=updates, final=final, status="ok", episode_rewards=list(rewards),
+                normalized_reward_mean=float(np.mean(rewards)), mse=None if model == "true" else mse,
+                reward_discrepancy_hist=dict(edges=HIST_EDGES.tolist(), counts=counts.tolist(), n_nonfinite=0),
+                device_name="CPU: test")
+
+
+@pytest.fixture
+def store(tmp_path):
+    st = Store(tmp_path / "store")
+    for task in ("cartpole-swingup", "walker-walk"):
+        for seed in (0, 1):
+            st.write(_rec("det-vs-stoch", task, "true", "true", seed, None, [800, 820], final=True))
+            for model, base in (("det", 500), ("stoch", 300)):
+                for u in (100, 200):
+                    st.write(_rec("det-vs-stoch", task, model, model, seed, u, [base + u + seed, base + u + 10],
+                                  final=u == 200, mse=1.0 / u))
+            for r in (0.01, 0.02, 0.04):
+                st.write(_rec("replan-interval", task, f"det replan={r:g}s", "det", seed, 200, [600 - 1000 * r],
+                              final=True, x=r))
+    for src in ("walker-stand", "walker-walk"):
+        for dst in ("walker-stand", "walker-walk"):
+            st.write(_rec("walker-transfer", dst, f"det from {src}", "det", 0, 200, [100, 200, 300, 400, 500],
+                          final=True, train_task=src, x=src))
+    st.write(_rec("walker-transfer", "walker-walk", "true", "true", 0, None, [900], final=True))
+    st.write(_rec("reward-discrepancy", "cartpole-swingup", "det", "det", 0, 200, [1], final=True))
+    return st.root
+
+
+def test_report_writes_every_figure_and_an_index(store):
+    index = report.report(store)
+    out = index.parent
+    assert index == store / "report" / "index.md"
+    for f in ("det-vs-stoch-smoke-curves.png", "replan-interval-smoke-sweep.png", "reward-discrepancy-smoke-hist.png"):
+        assert (out / f).stat().st_size > 5000, f
+        assert f"![{f[:-4]}]({f})" in index.read_text()
+    text = index.read_text()
+    section = text.split("## det-vs-stoch (smoke scale)")[1].split("\n## ")[0]
+    assert "12 of 12 jobs finished, 20 records" in section
+    # the final table pools the seeds' episodes: det on cartpole at 200 updates: 700, 710, 701, 710
+    assert "| det | 705.2 (" in text
+    table = (out / "walker-transfer-smoke-table.md").read_text()
+    lines = table.splitlines()
+    assert lines[0] == "| train task | model | walker-stand: p20 / mean / p80 | walker-walk: p20 / mean / p80 |"
+    assert lines[2] == "| walker-stand | deterministic ensemble | **180.0 / 300.0 / 420.0** | 180.0 / 300.0 / 420.0 |"
+    assert lines[-1] == "| - | true model | - | 900.0 / 900.0 / 900.0 |"
+
+
+def test_report_cli_refuses_a_folder_that_is_no_store(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        report.main([str(tmp_path)])
+    assert e.value.code == 2 and "is not an ablation store" in capsys.readouterr().err
+
+
+def test_report_cli(store, tmp_path):
+    assert report.main([str(store), "--out", str(tmp_path / "r")]) == 0
+    assert (tmp_path / "r" / "index.md").is_file()

@@ -1,0 +1,157 @@
+"""The pieces of the ablation runner: the results store, the experiment grids and scales, training
+snapshots, job settings and hashes, and a job whose training diverges."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from tests.test_train import synthetic_dataset, tiny
+from warpmb import train as T
+from warpmb.data import Dataset
+from warpmb.experiments import (EXPERIMENTS, SCALES, Setting, get_experiment, get_scale, horizon_for_span,
+                                width_for_budget)
+from warpmb.jobs import Job, estimate, plan_jobs, run_job
+from warpmb.results import RECORD_FORMAT, Store, checkpoint_name
+from warpmb.tasks import get_task
+
+
+def test_store_writes_atomically_and_finds_records(tmp_path):
+    st = Store(tmp_path)
+    rec = dict(experiment="e", job_id="j", checkpoint=checkpoint_name(30), job_hash="abc", x=1)
+    path = st.write(rec)
+    assert path == tmp_path / "records" / "e" / "j" / "u00000030.json"
+    assert st.read("e", "j", "u00000030")["format"] == RECORD_FORMAT
+    assert st.has("e", "j", "u00000030", "abc") and not st.has("e", "j", "u00000030", "other")
+    assert not list(path.parent.glob(".*.tmp"))  # the temporary file was renamed into place
+    path.with_name("u00000015.json").write_text("{ truncated")  # an unreadable record counts as none
+    assert st.read("e", "j", "u00000015") is None
+    assert [r["checkpoint"] for r in st.records()] == ["u00000030"] and st.experiments() == ["e"]
+    with pytest.raises(ValueError, match="needs 'job_hash'"):
+        st.write(dict(experiment="e", job_id="j", checkpoint="true"))
+    assert checkpoint_name(None) == "true"
+
+
+def test_every_experiment_has_a_doc_unique_labels_and_runs_on_its_default_tasks():
+    for name, exp in EXPERIMENTS.items():
+        assert exp.doc and "\n" not in exp.doc
+        pairs = exp.grid(exp.default_tasks)
+        assert pairs, name
+        labels = [(s.label, t) for s, t in pairs]
+        assert len(labels) == len(set(labels)), name
+        assert len({s.slug for s, _ in pairs}) == len({s.label for s, _ in pairs}), name
+    with pytest.raises(ValueError, match="unknown experiment 'x'; known: det-vs-stoch"):
+        get_experiment("x")
+    with pytest.raises(ValueError, match="unknown scale 'x'; known: smoke, small, paper"):
+        get_scale("x")
+
+
+def test_grids_follow_the_paper():
+    ts = get_experiment("timestep")
+    walker = {s.train["dt"] for s, t in ts.grid(("walker-walk",))}
+    cart = {s.train["dt"] for s, t in ts.grid(("cartpole-swingup",))}
+    assert walker == {0.005, 0.01, 0.02, 0.025, 0.04, 0.05, 0.1}  # 1/200 ... 1/10 s
+    assert cart == {0.01, 0.02, 0.04, 0.05, 0.1}  # multiples of the 0.01 s dataset step only
+    wt = get_experiment("walker-transfer").grid(("walker-stand", "walker-walk", "walker-run"))
+    assert len(wt) == 3 + 3 * 2 * 3  # the true model on each, det and stoch from each to each
+    hs = [s.label for s in get_experiment("multistep-horizon").settings]
+    assert hs == ["H=1", "H=3", "H=5", "H=10", "H=20"]
+    assert {s.model for s in get_experiment("det-vs-stoch").settings} == {"true", "det", "stoch"}
+    with pytest.raises(ValueError, match="model 'bayes' is not known"):
+        Setting("x", "bayes")
+
+
+def test_fixed_compute_keeps_the_planning_flops():
+    from warpmb.config import paper_model
+    m = paper_model("cartpole", "det")
+    t = get_task("cartpole-swingup")
+    flops = lambda w: m.replace(hidden_units=w).flops_per_row_step(t.obs_dim, t.act_dim)  # noqa: E731
+    for e in (1, 2, 3, 10):
+        w = width_for_budget("cartpole-swingup", "det", 2, 128, e, 5)
+        assert w % 8 == 0
+        assert abs(e * flops(w) - 5 * flops(128)) / (5 * flops(128)) < 0.05, (e, w)
+    assert width_for_budget("cartpole-swingup", "det", 2, 128, 5, 5) == 128
+    assert horizon_for_span("cartpole-swingup", "det", 20, 0.05) == 4  # 20 x 0.01 s = 4 x 0.05 s
+    assert horizon_for_span("walker-walk", "stoch", 1, 0.005) == 1
+
+
+def test_snapshots_every_k_updates_survive_a_resume(tmp_path):
+    ds = synthetic_dataset(tmp_path / "data")
+    cfg = tiny(updates=60, checkpoint_every=20, log_every=10)
+    ck = tmp_path / "m.pt"
+    T.train(cfg, ds, ck, progress=False, stop_after=40, snapshot_every=20)
+    assert sorted(T.list_snapshots(ck)) == [20, 40]
+    first = T.list_snapshots(ck)[20].stat().st_mtime_ns
+    T.train(cfg, ds, ck, progress=False, snapshot_every=20)
+    snaps = T.list_snapshots(ck)
+    assert sorted(snaps) == [20, 40, 60] and snaps[20].stat().st_mtime_ns == first
+    model, info = T.load_checkpoint(snaps[40])
+    assert info["updates_done"] == 40 and info["snapshot"] and "optimizer" not in torch.load(snaps[40])
+    final, finfo = T.load_checkpoint(ck)
+    m60, _ = T.load_checkpoint(snaps[60])
+    for a, b in zip(final.state_dict().values(), m60.state_dict().values()):
+        assert torch.equal(a, b)  # the last snapshot is the finished model
+    assert finfo["updates_done"] == 60 and "snapshot" not in finfo  # the main checkpoint is unchanged
+    with pytest.raises(ValueError, match="--snapshot-every 15 must be a positive multiple of --log-every 10"):
+        T.train(cfg, ds, tmp_path / "n.pt", progress=False, snapshot_every=15)
+
+
+def _job(tmp_path, setting, data, **kw) -> Job:
+    sc = SCALES["smoke"]
+    return Job("exp", setting, "cartpole-swingup", 0, sc, True, str(tmp_path / "store"), "cpu", str(data),
+               {"source": str(data)}, False, **kw)
+
+
+def test_job_settings_hash_and_shared_models(tmp_path):
+    base = _job(tmp_path, Setting("det", "det"), tmp_path)
+    other = _job(tmp_path, Setting("det replan", "det", planner={"replan_interval": 0.02}), tmp_path)
+    assert base.job_hash != other.job_hash  # the planner is part of the job
+    assert base.model_path() == other.model_path()  # the training is not: the model is shared
+    assert base.job_id == "smoke-cartpole-swingup-det-seed0"
+    tc = base.train_config()
+    assert (tc.hidden_units, tc.updates, tc.checkpoint_every, tc.horizon) == (32, 30, 15, 20)
+    assert base.planner_config().n_particles == 16 and base.planner_config().n_elites == 2
+    assert base.checkpoints() == [15, 30] and base.final_checkpoint == "u00000030"
+    assert _job(tmp_path, Setting("true", "true"), tmp_path).checkpoints() == [None]
+    noisy = _job(tmp_path, Setting("det n", "det", {"input_noise": 0.1}), tmp_path)
+    assert noisy.model_path() != base.model_path()
+
+
+def test_plan_and_estimate(tmp_path):
+    exp = get_experiment("replan-interval")
+    jobs = plan_jobs(exp, ("cartpole-swingup", "finger-spin"), 2, SCALES["small"], tmp_path, "cpu")
+    est = estimate(jobs)
+    assert est["jobs"] == 2 * 2 * 12 and est["done"] == 0
+    assert est["datasets"] == 2 and est["models"] == 2 * 2 * 2  # tasks x model types x seeds
+    assert est["updates"] == est["models"] * 10_000
+    # final model only: one evaluation per job, 3 full episodes each
+    assert est["eval_episodes"] == 48 * 3
+    steps = 2 * 12 * 3 * (1000 + 2000)
+    assert est["eval_env_steps"] == steps
+    dl = plan_jobs(get_experiment("dataset-level"), ("cartpole-swingup",), 1, SCALES["smoke"], tmp_path, "cpu")
+    assert sorted(j.setting.label for j in dl) == ["det level 0", "det level 1", "stoch level 0", "stoch level 1"]
+
+
+def test_a_diverging_job_records_what_it_has_and_is_done(tmp_path, monkeypatch):
+    synthetic_dataset(tmp_path / "data")
+    real, calls = T.multistep_loss, [0]
+
+    def poisoned(*a, **kw):
+        calls[0] += 1
+        out = real(*a, **kw)
+        return out * float("nan") if calls[0] > 20 else out
+
+    monkeypatch.setattr(T, "multistep_loss", poisoned)
+    job = _job(tmp_path, Setting("det", "det", {"dt": 0.02, "horizon": 2}), tmp_path / "data")
+    out = run_job(job)
+    assert out["status"] == "diverged" and out["records"] == 2
+    st = Store(job.store)
+    recs = {r["checkpoint"]: r for r in st.records("exp")}
+    assert recs["u00000015"]["status"] == "ok" and not recs["u00000015"]["final"]
+    assert recs["u00000030"]["status"] == "diverged" and recs["u00000030"]["final"]
+    assert "non-finite loss at update" in recs["u00000030"]["error"]
+    assert job.done() and run_job(job)["status"] == "skipped"
+    log = st.log_path("exp", job.job_id).read_text()
+    assert "training stopped: non-finite loss" in log

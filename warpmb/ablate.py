@@ -1,0 +1,257 @@
+"""Runs one of the paper's experiments: every (setting, task, seed) a job, results in a resumable store.
+
+    python -m warpmb.ablate det-vs-stoch --tasks cartpole-swingup --seeds 1 --scale smoke --out runs/abl
+    python -m warpmb.ablate det-vs-stoch --scale small --device cuda --workers 4 --data-root data --out runs/abl
+    python -m warpmb.ablate ensemble-size --scale paper --backend ray --address auto --device cuda --out /shared/abl
+
+A job collects its dataset (cached in the store, shared between jobs and experiments, or taken from
+``--data-root``), trains the model with planner-in-the-loop snapshots and evaluates each snapshot
+in the real simulator; each evaluated snapshot is one record in ``DIR/records`` (warpmb.results).
+Running the same command again skips finished jobs; a killed run loses at most the jobs in flight
+(and those resume from their last training checkpoint and evaluated episodes). Figures and tables:
+``python -m warpmb.report DIR``.
+
+Backends: ``local`` runs the jobs one after another, or in a pool of ``--workers`` processes that
+share the device; ``ray`` submits every job as a Ray task (``--gpu-share`` of a GPU each) to the
+cluster at ``--address`` (a local Ray instance without it); the tasks write into ``--out``, which
+must then be on a filesystem every node sees, and warpmb must be installed on every node.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import os
+import re
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+from tqdm import tqdm
+
+from .experiments import EXPERIMENTS, SCALES, get_experiment, get_scale
+from .tasks import TASK_NAMES
+
+BACKENDS = ("local", "ray")
+
+
+def _epilog() -> str:
+    w = max(map(len, EXPERIMENTS))
+    lines = ["experiments:"] + [f"  {e.name:<{w}}  {e.doc}" for e in EXPERIMENTS.values()]
+    lines += ["", "scales:"] + [f"  {s.name:<{w}}  {s.doc}" for s in SCALES.values()]
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m warpmb.ablate", description=__doc__.split("\n\n")[0],
+                                epilog=_epilog(), formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("experiment", help="one of the experiments listed below")
+    p.add_argument("--tasks", nargs="+", default=None, help="tasks (default: the experiment's)")
+    p.add_argument("--seeds", type=int, default=5, help="seeds 0 .. N-1 per setting and task (default 5)")
+    p.add_argument("--scale", default="smoke", help=f"one of {', '.join(SCALES)} (default smoke)")
+    p.add_argument("--device", default=None, help="cpu, cuda or cuda:N for every job (default: the GPU if present)")
+    p.add_argument("--backend", default="local", help=f"one of {', '.join(BACKENDS)} (default local)")
+    p.add_argument("--address", default=None, help="ray: the cluster's address (default: a local Ray instance)")
+    p.add_argument("--workers", type=int, default=None, help="local: jobs at once in a process pool (default 1)")
+    p.add_argument("--gpu-share", type=float, default=None,
+                   help="ray: the fraction of a GPU each job asks for (default 1 with --device cuda, else 0)")
+    p.add_argument("--out", type=Path, default=Path("runs/ablations"), help="the results store (default runs/ablations)")
+    p.add_argument("--data-root", type=Path, default=None,
+                   help="datasets collected elsewhere: ROOT/<task> (python -m warpmb.collect --out ROOT/<task>)")
+    p.add_argument("--learned-backend", default=None, help="learned-model planning backend (default: evaluate's)")
+    p.add_argument("--true-backend", default=None, help="true-model planning backend (default: evaluate's)")
+    p.add_argument("--dry-run", action="store_true", help="print the jobs and their estimated compute, run nothing")
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def _check(p: argparse.ArgumentParser, args: argparse.Namespace):
+    """Validates the options against each other (p.error, exit code 2, before any job starts)."""
+    from .backends import LEARNED_IMPLS, TRUE_BACKENDS
+    try:
+        exp = get_experiment(args.experiment)
+        scale = get_scale(args.scale)
+    except ValueError as e:
+        p.error(str(e))
+    tasks = tuple(args.tasks) if args.tasks else exp.default_tasks
+    unknown = [t for t in tasks if t not in TASK_NAMES]
+    if unknown:
+        p.error(f"unknown task {unknown[0]!r}; known tasks: {', '.join(TASK_NAMES)}")
+    other = [t for t in tasks if t not in exp.allowed_tasks]
+    if other:
+        p.error(f"--tasks {other[0]} does not apply to {exp.name}; allowed: {', '.join(exp.allowed_tasks)}")
+    if len(set(tasks)) != len(tasks):
+        p.error(f"--tasks lists a task twice: {' '.join(tasks)}")
+    if args.seeds < 1:
+        p.error(f"--seeds {args.seeds} is not allowed; it must be an integer >= 1")
+    if args.backend not in BACKENDS:
+        p.error(f"--backend {args.backend!r} is not known; allowed: {', '.join(BACKENDS)}")
+    if args.backend == "local":
+        if args.address is not None:
+            p.error(f"--address {args.address} goes with --backend ray, not --backend local")
+        if args.gpu_share is not None:
+            p.error("--gpu-share goes with --backend ray; the local backend shares the device between --workers")
+        if args.workers is not None and args.workers < 1:
+            p.error(f"--workers {args.workers} is not allowed; it must be an integer >= 1")
+    else:
+        if args.workers is not None:
+            p.error("--workers goes with --backend local; with --backend ray the cluster's resources decide")
+        if args.gpu_share is not None and not 0 <= args.gpu_share <= 1:
+            p.error(f"--gpu-share {args.gpu_share} is not allowed; it must be in [0, 1]")
+    if args.learned_backend is not None and args.learned_backend not in LEARNED_IMPLS:
+        p.error(f"--learned-backend {args.learned_backend!r} is not known; allowed: {', '.join(LEARNED_IMPLS)}")
+    if args.true_backend is not None and args.true_backend not in TRUE_BACKENDS:
+        p.error(f"--true-backend {args.true_backend!r} is not known; allowed: {', '.join(TRUE_BACKENDS)}")
+    if args.data_root is not None and not args.data_root.is_dir():
+        p.error(f"--data-root {args.data_root} is not a directory")
+    device = args.device
+    if args.backend == "local":
+        from .devices import resolve_device
+        try:
+            device = str(resolve_device(args.device))
+        except ValueError as e:
+            p.error(str(e))
+    else:
+        if device is not None and not re.fullmatch(r"cpu|cuda(:\d+)?", device):
+            p.error(f"--device {device!r} is not valid; allowed: cpu, cuda, cuda:N")
+        if device is None:
+            device = "cuda" if (args.gpu_share or 0) > 0 else "cpu"
+        if args.gpu_share is None:
+            args.gpu_share = 1.0 if device.startswith("cuda") else 0.0
+        elif device.startswith("cuda") and args.gpu_share == 0:
+            p.error("--gpu-share 0 with --device cuda: a job on the GPU must ask Ray for a share of one")
+    if args.learned_backend == "torch-graph" and not device.startswith("cuda"):
+        p.error("--learned-backend torch-graph needs --device cuda")
+    return exp, scale, tasks, device
+
+
+def _print_plan(exp, scale, jobs, device, out) -> None:
+    from .jobs import estimate
+    est = estimate(jobs)
+    print(f"warpmb.ablate: {exp.name} at {scale.name} scale: {est['jobs']} jobs ({est['done']} done, "
+          f"{est['jobs'] - est['done']} to run) on {device}; store {out}", file=sys.stderr)
+    print(f"  estimated compute (all jobs): {est['datasets']} datasets to collect "
+          f"({est['collect_env_steps']:,} env steps), {est['models']} models ({est['updates']:,} updates), "
+          f"{est['eval_episodes']:,} evaluation episodes ({est['eval_env_steps']:,} env steps, "
+          f"{est['planning_steps']:,} planning steps)", file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = build_parser()
+    args = p.parse_args(argv)
+    exp, scale, tasks, device = _check(p, args)
+    from .jobs import plan_jobs, run_job
+    try:
+        jobs = plan_jobs(exp, tasks, args.seeds, scale, args.out, device, args.data_root,
+                         args.learned_backend, args.true_backend)
+    except ValueError as e:
+        p.error(str(e))
+    _print_plan(exp, scale, jobs, device, args.out)
+    if args.dry_run:
+        for j in jobs:
+            print(f"  {'done' if j.done() else 'todo'}  {j.job_id}", file=sys.stderr)
+        return 0
+    todo = [j for j in jobs if not j.done()]
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="job", desc=exp.name, file=sys.stderr,
+               disable=args.no_progress, dynamic_ncols=True)
+    failed: list[tuple[str, str]] = []
+    t0 = time.perf_counter()
+
+    def finished(job, result=None, error=None) -> None:
+        bar.update(1)
+        if error is not None:
+            failed.append((job.job_id, f"{type(error).__name__}: {error}"))
+            tqdm.write(f"warpmb.ablate: {job.job_id} FAILED ({type(error).__name__}: {error}); log: "
+                       f"{_log(job)}", file=sys.stderr)
+        else:
+            tqdm.write(f"warpmb.ablate: {job.job_id} {result['status']} ({result['records']} records, "
+                       f"{result['wall_s']:.1f} s)", file=sys.stderr)
+
+    def running(n: int) -> None:
+        bar.set_postfix(running=n, left=len(jobs) - bar.n - n)
+
+    if args.backend == "ray":
+        _run_ray(todo, args.address, args.gpu_share, finished, running)
+    elif (args.workers or 1) == 1:
+        for job in todo:
+            running(1)
+            try:
+                finished(job, run_job(job))
+            except Exception as e:  # noqa: BLE001 -- reported, the other jobs go on; a rerun retries it
+                finished(job, error=e)
+    else:
+        _run_pool(todo, args.workers, finished, running)
+    running(0)
+    bar.close()
+    n_done = sum(j.done() for j in jobs)
+    print(f"warpmb.ablate: {n_done} of {len(jobs)} jobs done ({time.perf_counter() - t0:.1f} s); records in "
+          f"{args.out / 'records' / exp.name}; figures: python -m warpmb.report {args.out}", file=sys.stderr)
+    if failed:
+        print(f"warpmb.ablate: {len(failed)} job(s) failed (run the same command again to retry them):",
+              file=sys.stderr)
+        for jid, msg in failed:
+            print(f"  {jid}: {msg}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _log(job) -> Path:
+    from .results import Store
+    return Store(job.store).log_path(job.experiment, job.job_id)
+
+
+def _init_worker(threads: int) -> None:
+    import torch
+    torch.set_num_threads(threads)
+
+
+def _run_pool(todo, workers: int, finished, running) -> None:
+    """Jobs in a pool of spawned processes (each with its own CUDA context on the shared device), the
+    CPU's cores split between them."""
+    from .jobs import run_job
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_init_worker, initargs=(threads,)) as pool:
+        futures = {pool.submit(run_job, j): j for j in todo}
+        running(min(workers, len(futures)))
+        for fut in as_completed(futures):
+            job = futures[fut]
+            try:
+                finished(job, fut.result())
+            except Exception as e:  # noqa: BLE001 -- reported; a rerun retries it
+                finished(job, error=e)
+            running(min(workers, sum(not f.done() for f in futures)))
+
+
+def _run_ray(todo, address: str | None, gpu_share: float, finished, running) -> None:
+    """Every job a Ray task; the tasks write their records into the (shared) store themselves."""
+    import ray
+
+    from .jobs import run_job
+    started = not ray.is_initialized()
+    if started:
+        ray.init(address=address, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=1, num_gpus=gpu_share, max_retries=0)(run_job)
+        refs = {task.remote(j): j for j in todo}
+        pending = list(refs)
+        while pending:
+            running(len(pending))
+            ready, pending = ray.wait(pending, num_returns=1)
+            job = refs[ready[0]]
+            try:
+                result = ray.get(ready[0])
+                if not job.done():
+                    raise RuntimeError(f"the Ray task finished but {job.store} has no final record of it: is the "
+                                       "store on a filesystem that every node sees?")
+                finished(job, result)
+            except Exception as e:  # noqa: BLE001 -- reported; a rerun retries it
+                finished(job, error=e)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

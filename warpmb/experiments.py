@@ -1,0 +1,253 @@
+"""The paper's experiments as declarative grids, and the scales they run at.
+
+An experiment is a name, a one-line description, its settings and the tasks it applies to. A
+setting names the model (``det``, ``stoch`` or ``true``: the simulator) and its overrides of the
+training configuration (``warpmb.train.TrainConfig`` fields) and of the planner
+(``warpmb.config.PlannerConfig`` fields); everything else is the paper's table for the task. A
+scale fixes the budget: the dataset (levels, episodes per level, episode length), the updates, the
+snapshot interval of the learning curves and the evaluation episodes. ``warpmb.jobs`` turns
+(experiment, setting, task, seed, scale) into one job.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from .config import paper_model
+from .tasks import TASK_NAMES, get_task
+
+MODELS = ("det", "stoch", "true")
+
+FIVE_DOMAINS = ("cartpole-swingup", "finger-spin", "ball_in_cup-catch", "walker-walk", "humanoid-stand")
+"""The paper's five test domains (Fig. 2 and Fig. 6)."""
+FOUR_DOMAINS = FIVE_DOMAINS[:4]
+"""The domains of the ablations: the humanoid fails with every learned model (paper, Sec. 4)."""
+WALKER_TASKS = ("walker-stand", "walker-walk", "walker-run")
+
+TIMESTEPS = (0.005, 0.01, 0.02, 0.025, 0.04, 0.05, 0.1)
+"""Model time steps of the time-discretization ablation: 1/200 ... 1/10 s (those that are multiples
+of a task's dataset step apply to it)."""
+REPLAN_INTERVALS = (0.01, 0.02, 0.04, 0.1)
+"""Seconds between replans of the replan-frequency ablation (the paper's default is 1/100 s)."""
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One point of an experiment's grid."""
+
+    label: str
+    """Legend label, unique within the experiment (also names the job's folder)."""
+    model: str = "det"
+    """'det' (deterministic ensemble), 'stoch' (Gaussian ensemble) or 'true' (the simulator)."""
+    train: Mapping[str, Any] = field(default_factory=dict)
+    """TrainConfig overrides (e.g. horizon, ensemble_size, input_noise, dt, schedule, levels)."""
+    planner: Mapping[str, Any] = field(default_factory=dict)
+    """PlannerConfig overrides (e.g. replan_interval)."""
+    train_task: str | None = None
+    """Train on this task's data and plan on the job's task (None: the job's task)."""
+    flop_members: int | None = None
+    """Fixed compute: pick the hidden width so that ensemble_size x FLOPs of one member equals
+    flop_members x FLOPs of the scale's network (the planning step's FLOPs then stay equal)."""
+    same_horizon_span: bool = False
+    """With another model step dt, scale the multi-step loss horizon H to cover the paper's H x dt."""
+    x: float | str | None = None
+    """The setting's value on a sweep plot's x axis (None: the label)."""
+
+    def __post_init__(self) -> None:
+        if self.model not in MODELS:
+            raise ValueError(f"model {self.model!r} is not known; allowed: {', '.join(MODELS)}")
+
+    @property
+    def slug(self) -> str:
+        """The label as a file name."""
+        return re.sub(r"[^A-Za-z0-9.+-]+", "_", self.label).strip("_")
+
+    def applies(self, task: str) -> bool:
+        """False where the setting cannot run on ``task`` (a model step that is no multiple of its data step)."""
+        dt = self.train.get("dt")
+        if dt is None:
+            return True
+        m = dt / get_task(self.train_task or task).base_dt
+        return abs(m - round(m)) < 1e-9 and round(m) >= 1
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A named grid of settings over tasks."""
+
+    name: str
+    doc: str
+    """One line, shown by ``--help``."""
+    settings: tuple[Setting, ...] | Callable[[tuple[str, ...]], list[tuple[Setting, str]]]
+    """The settings (each applied to every task), or a function tasks -> [(setting, task)]."""
+    default_tasks: tuple[str, ...] = FOUR_DOMAINS
+    allowed_tasks: tuple[str, ...] = TASK_NAMES
+    curves: bool = True
+    """Evaluate every snapshot (learning curves); False: the final model only."""
+    plots: tuple[str, ...] = ("curves",)
+    """What warpmb.report draws: 'curves' (reward and MSE vs updates), 'sweep' (final reward vs the
+    settings' x), 'hist' (reward discrepancy), 'table' (the walker-transfer table)."""
+    x_label: str = "setting"
+
+    def grid(self, tasks: tuple[str, ...]) -> list[tuple[Setting, str]]:
+        """(setting, task) pairs of this experiment for ``tasks``, settings that do not apply left out."""
+        if callable(self.settings):
+            pairs = self.settings(tasks)
+        else:
+            pairs = [(s, t) for t in tasks for s in self.settings]
+        return [(s, t) for s, t in pairs if s.applies(t)]
+
+
+def _both(label: str, x: float | str | None = None, **train: Any) -> tuple[Setting, Setting]:
+    return (Setting(f"det {label}", "det", train, x=x), Setting(f"stoch {label}", "stoch", train, x=x))
+
+
+def _walker_transfer(tasks: tuple[str, ...]) -> list[tuple[Setting, str]]:
+    """Models trained on each walker task in ``tasks`` plan on every one of them; the true model too."""
+    pairs = [(Setting("true", "true", x="true"), t) for t in tasks]
+    for src in tasks:
+        for m in ("det", "stoch"):
+            pairs += [(Setting(f"{m} from {src}", m, train_task=src, x=src), t) for t in tasks]
+    return pairs
+
+
+TRUE_DET_STOCH = (Setting("true", "true"), Setting("det", "det"), Setting("stoch", "stoch"))
+
+EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
+    Experiment("det-vs-stoch", "deterministic vs stochastic ensembles (and the true model) on the five "
+               "domains (Fig. 2)", TRUE_DET_STOCH, default_tasks=FIVE_DOMAINS),
+    Experiment("multistep-horizon", "deterministic ensembles, multi-step loss horizon H in 1, 3, 5, 10, 20 (Fig. 3)",
+               tuple(Setting(f"H={h}", "det", {"horizon": h}, x=h) for h in (1, 3, 5, 10, 20)),
+               plots=("curves", "sweep"), x_label="multi-step horizon H"),
+    Experiment("ensemble-size", "1, 2, 3, 5, 10 members, deterministic and stochastic (Fig. 4)",
+               tuple(s for e in (1, 2, 3, 5, 10) for s in _both(f"E={e}", e, ensemble_size=e)),
+               plots=("curves", "sweep"), x_label="ensemble members"),
+    Experiment("input-noise", "input noise lambda in 0, 1e-3, 1e-2, 5e-2, 1e-1, both model types (Fig. 5)",
+               tuple(s for lam in (0.0, 1e-3, 1e-2, 5e-2, 1e-1) for s in _both(f"noise={lam:g}", lam, input_noise=lam)),
+               plots=("curves", "sweep"), x_label="input noise lambda"),
+    Experiment("timestep", "model time step 1/200 ... 1/10 s, both model types (appendix)",
+               tuple(Setting(f"{m} dt=1/{round(1 / dt)}", m, {"dt": dt}, same_horizon_span=True, x=dt)
+                     for dt in TIMESTEPS for m in ("det", "stoch")),
+               plots=("curves", "sweep"), x_label="model time step [s]"),
+    Experiment("dataset-level", "train on each competence level separately, both model types (appendix)",
+               tuple(s for lv in range(5) for s in _both(f"level {lv}", lv, levels=(lv,))),
+               curves=False, plots=("sweep",), x_label="dataset (competence level)"),
+    Experiment("walker-transfer", "train on one walker task, plan on all three (appendix table)",
+               _walker_transfer, default_tasks=WALKER_TASKS, allowed_tasks=WALKER_TASKS, curves=False,
+               plots=("table",)),
+    Experiment("replan-interval", "replan every 1/100 ... 1/10 s: true, det and stoch models (appendix)",
+               tuple(Setting(f"{m} replan={r:g}s", m, planner={"replan_interval": r}, x=r)
+                     for r in REPLAN_INTERVALS for m in ("true", "det", "stoch")),
+               curves=False, plots=("sweep",), x_label="replan interval [s]"),
+    Experiment("horizon-schedule", "multi-step horizon grown linearly from 1 to H = 3, 5, 10, 20 (appendix)",
+               tuple(Setting(f"schedule H={h}", "det", {"horizon": h, "schedule": True}, x=h) for h in (3, 5, 10, 20)),
+               plots=("curves", "sweep"), x_label="final multi-step horizon H"),
+    Experiment("reward-discrepancy", "predicted minus observed reward of the chosen plans: true, det, stoch "
+               "(Fig. 6)", TRUE_DET_STOCH, default_tasks=FIVE_DOMAINS, curves=False, plots=("hist",)),
+    Experiment("fixed-compute", "ensemble size against network width at the FLOPs of 5 members per planning "
+               "step (the paper's open question)",
+               tuple(Setting(f"{m} E={e}", m, {"ensemble_size": e}, flop_members=5, x=e)
+                     for e in (1, 2, 3, 5, 10) for m in ("det", "stoch")),
+               plots=("curves", "sweep"), x_label="ensemble members (width for equal FLOPs)"),
+)}
+
+
+def get_experiment(name: str) -> Experiment:
+    if name not in EXPERIMENTS:
+        raise ValueError(f"unknown experiment {name!r}; known: {', '.join(EXPERIMENTS)}")
+    return EXPERIMENTS[name]
+
+
+# --------------------------------------------------------------------------------------------------
+# Scales
+
+
+@dataclass(frozen=True)
+class Scale:
+    """The budget of every job of a run."""
+
+    name: str
+    doc: str
+    levels: tuple[int, ...]
+    """Competence levels collected (warpmb.collect.LEVELS)."""
+    episodes_per_level: int
+    max_steps: int | None
+    """Control steps per collected episode (None: the task's full episode)."""
+    updates: int
+    """Gradient updates per model."""
+    snapshot_every: int
+    """Updates between the snapshots the planner evaluates (the points of a learning curve)."""
+    log_every: int
+    """Updates per loss-history record (divides snapshot_every)."""
+    eval_episodes: int
+    """Evaluation episodes per snapshot (run side by side)."""
+    eval_max_steps: int | None
+    """Control steps per evaluation episode (None: the full episode)."""
+    train: Mapping[str, Any] = field(default_factory=dict)
+    """TrainConfig overrides at this scale (before the setting's)."""
+    planner: Mapping[str, Any] = field(default_factory=dict)
+    """PlannerConfig overrides at this scale (before the setting's)."""
+
+    def __post_init__(self) -> None:
+        if self.snapshot_every % self.log_every or self.updates % self.snapshot_every:
+            raise ValueError(f"scale {self.name}: log_every must divide snapshot_every, which must divide updates")
+
+    @property
+    def n_snapshots(self) -> int:
+        return self.updates // self.snapshot_every
+
+
+SCALES: dict[str, Scale] = {s.name: s for s in (
+    Scale("smoke", "every experiment end to end on a CPU in minutes: 2 levels x 2 episodes of 100 steps, "
+          "2x32 networks, 30 updates, 1 evaluation episode of 20 steps, 16 particles over 0.2 s",
+          levels=(0, 1), episodes_per_level=2, max_steps=100, updates=30, snapshot_every=15, log_every=5,
+          eval_episodes=1, eval_max_steps=20,
+          train={"hidden_layers": 2, "hidden_units": 32, "batch_size": 32}, planner={"n_particles": 16, "horizon": 0.2}),
+    Scale("small", "a first GPU look: 5 levels x 20 episodes (full length), the paper's networks, "
+          "10k updates, snapshots every 2k, 3 full evaluation episodes",
+          levels=(0, 1, 2, 3, 4), episodes_per_level=20, max_steps=None, updates=10_000, snapshot_every=2_000,
+          log_every=100, eval_episodes=3, eval_max_steps=None),
+    Scale("paper", "the paper's budget: 5 levels x 100 episodes (full length), 100k updates, snapshots "
+          "every 5k, 5 full evaluation episodes",
+          levels=(0, 1, 2, 3, 4), episodes_per_level=100, max_steps=None, updates=100_000, snapshot_every=5_000,
+          log_every=100, eval_episodes=5, eval_max_steps=None),
+)}
+
+
+def get_scale(name: str) -> Scale:
+    if name not in SCALES:
+        raise ValueError(f"unknown scale {name!r}; known: {', '.join(SCALES)}")
+    return SCALES[name]
+
+
+# --------------------------------------------------------------------------------------------------
+# Settings that depend on the task
+
+
+WIDTH_STEP = 8
+"""Hidden widths chosen by the fixed-compute ablation are multiples of this (within ~5% of the FLOP
+budget for the paper's networks; the tiled Warp rollout takes widths that its chunk, 16 by default,
+divides, and the per-step Warp path the others)."""
+
+
+def width_for_budget(task: str, model: str, layers: int, base_width: int, members: int, budget_members: int) -> int:
+    """The hidden width w (a multiple of WIDTH_STEP) whose ``members`` x FLOPs is nearest to
+    ``budget_members`` x FLOPs of width ``base_width`` (same depth, same task)."""
+    t = get_task(task)
+    m = paper_model(t.domain, model).replace(hidden_layers=layers)
+    flops = lambda w: m.replace(hidden_units=w).flops_per_row_step(t.obs_dim, t.act_dim)  # noqa: E731
+    budget = budget_members * flops(base_width)
+    widths = range(WIDTH_STEP, 2048 + 1, WIDTH_STEP)
+    return min(widths, key=lambda w: abs(members * flops(w) - budget))
+
+
+def horizon_for_span(task: str, model: str, horizon: int, dt: float) -> int:
+    """H covering the paper's H x dt of the model type at model step ``dt`` (H = 1 stays 1)."""
+    if horizon <= 1:
+        return horizon
+    paper_dt = paper_model(get_task(task).domain, model).dt
+    return max(1, math.floor(horizon * paper_dt / dt + 0.5))

@@ -1,0 +1,423 @@
+"""One job of the ablation runner: (experiment, setting, task, seed) at a scale.
+
+A job collects its training task's dataset (or reuses one: shared between jobs, cached in the store
+or given with ``--data-root``), trains the model with snapshots every ``scale.snapshot_every``
+updates (shared between jobs whose training is the same, e.g. the replan intervals of one model),
+evaluates each snapshot with the planner in the real simulator (``warpmb.evaluate.evaluate``, in
+process) and writes one record per snapshot into the store (``warpmb.results``). Shared pieces are
+built under a file lock, so concurrent jobs (a process pool, Ray tasks on a shared filesystem) build
+each once; every piece resumes after a kill (collection by level batch, training from its last
+checkpoint, evaluation by episode), and a checkpoint whose record exists is not evaluated again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import fcntl
+import json
+import os
+import socket
+import sys
+import time
+import traceback
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import storage
+from .backends import LEARNED_IMPLS, default_true_backend
+from .config import PlannerConfig, paper_planner
+from .data import Dataset
+from .devices import device_name, resolve_device
+from .evaluate import ModelChoice, evaluate
+from .experiments import Experiment, Scale, Setting, horizon_for_span, width_for_budget
+from .results import Store, checkpoint_name
+from .tasks import Task, get_task
+from .train import TrainConfig, TrainingDiverged, list_snapshots, load_checkpoint, paper_train_config, train
+
+DATA_SEED = 0
+"""Seed of the collected datasets: one dataset per (task, scale), whatever the job's seed (as the
+paper trains every seed on the same data)."""
+HIST_EDGES = np.linspace(-1.0, 1.0, 101)
+"""Bins of the reward-discrepancy histogram in a record (per-step rewards are in [0, 1])."""
+METRICS = ("normalized_reward_mean", "normalized_reward_p20", "normalized_reward_p80", "dmc_return_mean",
+           "reward_discrepancy_mean", "reward_discrepancy_abs_mean", "n_diverged", "mse", "mse_nonfinite_rollouts")
+"""What a record copies from evaluate's summary.json."""
+
+
+@contextlib.contextmanager
+def file_lock(path: Path) -> Iterator[None]:
+    """An exclusive lock on ``path`` (flock: released when the holder exits, also when it is killed)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+# --------------------------------------------------------------------------------------------------
+# Datasets
+
+
+def dataset_name(task: str, scale: Scale) -> str:
+    return f"{task}-{scale.name}-seed{DATA_SEED}"
+
+
+def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[int, ...]) -> tuple[Path, dict]:
+    """The dataset of ``task`` under ``--data-root`` (``ROOT/<task>`` or ``ROOT/<task>-<scale>-seed0``)
+    and its identity for the job hash; ValueError when it is missing or does not fit."""
+    cands = [Path(root) / task, Path(root) / dataset_name(task, scale)]
+    path = next((c for c in cands if (c / "meta.json").is_file()), None)
+    if path is None:
+        raise ValueError(f"--data-root {root}: no dataset of {task} (looked for {' and '.join(map(str, cands))} "
+                         "with a meta.json)")
+    meta = json.loads((path / "meta.json").read_text())
+    if meta.get("task") != task:
+        raise ValueError(f"--data-root: {path} holds task {meta.get('task')!r}, not {task!r}")
+    if abs(float(meta.get("base_dt", -1)) - get_task(task).base_dt) > 1e-12:
+        raise ValueError(f"--data-root: {path} was recorded at base_dt {meta.get('base_dt')}, {task} needs "
+                         f"{get_task(task).base_dt}")
+    have = sorted(int(x) for x in meta.get("level_ids", []))
+    missing = [lv for lv in levels if lv not in have]
+    if missing:
+        raise ValueError(f"--data-root: {path} has levels {have}; the {scale.name} scale needs {list(levels)} "
+                         f"(missing {missing})")
+    per_level = {lv: meta.get("levels", {}).get(str(lv), {}) for lv in levels}
+    counts = {lv: m.get("n_episodes") for lv, m in per_level.items()}
+    if any(c != scale.episodes_per_level for c in counts.values()):
+        print(f"warpmb.ablate: note: {path} has {counts} episodes per level, the {scale.name} scale collects "
+              f"{scale.episodes_per_level}; using them as they are", file=sys.stderr)
+    ident = dict(source=str(path.resolve()), levels={lv: m.get("settings_hash") for lv, m in per_level.items()})
+    return path, ident
+
+
+def collected_dataset_identity(task: str, scale: Scale) -> dict:
+    return dict(source="collect", task=task, levels=list(scale.levels), episodes_per_level=scale.episodes_per_level,
+                max_steps=scale.max_steps, seed=DATA_SEED)
+
+
+def ensure_dataset(store: Store, task: str, scale: Scale, device: str) -> float:
+    """Collects the scale's dataset of ``task`` into the store unless it is there; returns the seconds spent."""
+    from . import collect
+    path = store.root / "data" / dataset_name(task, scale)
+    t0 = time.perf_counter()
+    with file_lock(store.lock_path(f"data-{path.name}")):
+        argv = ["--task", task, "--out", str(path), "--episodes", str(scale.episodes_per_level * len(scale.levels)),
+                "--levels", ",".join(map(str, scale.levels)), "--seed", str(DATA_SEED), "--device", device,
+                "--envs", str(min(scale.episodes_per_level, 100)), "--no-progress"]
+        if scale.max_steps is not None:
+            argv += ["--max-steps", str(scale.max_steps)]
+        if collect.main(argv) != 0:
+            raise RuntimeError(f"collecting {path} failed")
+    return time.perf_counter() - t0
+
+
+# --------------------------------------------------------------------------------------------------
+# A job
+
+
+@dataclass(frozen=True)
+class Job:
+    """One (experiment, setting, task, seed) at a scale, with where its pieces live."""
+
+    experiment: str
+    setting: Setting
+    task: str
+    """The task the agent plans on."""
+    seed: int
+    scale: Scale
+    curves: bool
+    """Evaluate every snapshot (True) or the final model only."""
+    store: str
+    """Root of the results store."""
+    device: str
+    """cpu, cuda or cuda:N (resolved where the job runs)."""
+    data_path: str | None
+    """The training task's dataset folder (None: the true model needs none)."""
+    data_id: dict | None
+    """What identifies that dataset (in the job hash)."""
+    collect: bool
+    """Collect the dataset into the store if it is not there (False: it was given with --data-root)."""
+    learned_backend: str | None = None
+    true_backend: str | None = None
+
+    # ------------------------------------------------------------------ what the job is
+    @property
+    def train_task(self) -> str:
+        return self.setting.train_task or self.task
+
+    @property
+    def job_id(self) -> str:
+        return f"{self.scale.name}-{self.task}-{self.setting.slug}-seed{self.seed}"
+
+    @property
+    def learned(self) -> bool:
+        return self.setting.model != "true"
+
+    def train_config(self) -> TrainConfig | None:
+        """The TrainConfig of the job's model (None for the true model)."""
+        if not self.learned:
+            return None
+        s, sc = self.setting, self.scale
+        over: dict[str, Any] = dict(sc.train, updates=sc.updates, log_every=sc.log_every,
+                                    checkpoint_every=sc.snapshot_every, seed=self.seed)
+        over.update(s.train)
+        base = paper_train_config(self.train_task, s.model, **over)
+        if s.flop_members is not None:
+            ref = paper_train_config(self.train_task, s.model, **dict(sc.train))
+            over["hidden_units"] = width_for_budget(self.train_task, s.model, base.hidden_layers, ref.hidden_units,
+                                                    base.ensemble_size, s.flop_members)
+        if s.same_horizon_span and "dt" in s.train:
+            ref = paper_train_config(self.train_task, s.model)
+            over["horizon"] = horizon_for_span(self.train_task, s.model, ref.horizon, s.train["dt"])
+        return paper_train_config(self.train_task, s.model, **over)
+
+    def planner_config(self, plan_dt: float | None = None) -> PlannerConfig:
+        """The paper's planner for the task with the scale's and the setting's overrides; a learned
+        model plans at its own time step ``plan_dt``."""
+        cfg = paper_planner(get_task(self.task).domain)
+        changes = dict(self.scale.planner, **self.setting.planner)
+        if "n_particles" in changes:
+            changes.setdefault("n_elites", max(2, min(cfg.n_elites, changes["n_particles"] // 10)))
+        if plan_dt is not None:
+            changes["plan_dt"] = plan_dt
+        return cfg.replace(**changes)
+
+    def settings(self) -> dict:
+        """Everything that decides the job's results (hashed into job_hash); devices and backends are
+        recorded beside it, not hashed."""
+        tc = self.train_config()
+        sc = self.scale
+        return dict(task=self.task, train_task=self.train_task, model=self.setting.model, seed=self.seed,
+                    train=None if tc is None else tc.to_dict(),
+                    planner=dataclasses.asdict(self.planner_config(None if tc is None else tc.dt)),
+                    evaluation=dict(episodes=sc.eval_episodes, max_steps=sc.eval_max_steps),
+                    snapshot_every=sc.snapshot_every if self.learned else None, dataset=self.data_id)
+
+    @property
+    def job_hash(self) -> str:
+        return storage.settings_hash(self.settings())
+
+    def checkpoints(self) -> list[int | None]:
+        """Update counts of the snapshots the job evaluates (``[None]``: the true model)."""
+        if not self.learned:
+            return [None]
+        sc = self.scale
+        return list(range(sc.snapshot_every, sc.updates + 1, sc.snapshot_every)) if self.curves else [sc.updates]
+
+    @property
+    def final_checkpoint(self) -> str:
+        return checkpoint_name(self.checkpoints()[-1])
+
+    def model_path(self) -> Path:
+        """The checkpoint of the job's model in the store (shared by jobs with the same training)."""
+        tc = self.train_config()
+        h = storage.settings_hash(dict(train=tc.to_dict(), dataset=self.data_id, snapshot_every=self.scale.snapshot_every))
+        return Path(self.store) / "models" / f"{self.train_task}-{self.setting.model}-{h}" / "model.pt"
+
+    def eval_dir(self, checkpoint: str) -> Path:
+        s = self.settings()
+        key = dict(task=s["task"], seed=s["seed"], planner=s["planner"], evaluation=s["evaluation"],
+                   model=None if not self.learned else self.model_path().parent.name)
+        return Path(self.store) / "evals" / f"{self.task}-{storage.settings_hash(key)}" / checkpoint
+
+    def done(self) -> bool:
+        return Store(self.store).has(self.experiment, self.job_id, self.final_checkpoint, self.job_hash)
+
+
+def plan_jobs(experiment: Experiment, tasks: tuple[str, ...], seeds: int, scale: Scale, store: Path, device: str,
+              data_root: Path | None = None, learned_backend: str | None = None,
+              true_backend: str | None = None) -> list[Job]:
+    """The jobs of ``experiment`` over ``tasks`` x seeds 0 .. seeds-1 at ``scale``, in run order.
+
+    Settings that train on levels the scale does not collect are left out. Raises ValueError when a
+    dataset under ``data_root`` is missing or does not fit (before any job starts).
+    """
+    pairs = [(s, t) for s, t in experiment.grid(tasks)
+             if set(s.train.get("levels", ())) <= set(scale.levels)]
+    data: dict[str, tuple[str, dict]] = {}
+    for s, t in pairs:
+        src = s.train_task or t
+        if s.model == "true" or src in data:
+            continue
+        if data_root is not None:
+            path, ident = find_data_root_dataset(data_root, src, scale, scale.levels)
+            data[src] = (str(path), ident)
+        else:
+            data[src] = (str(Path(store) / "data" / dataset_name(src, scale)), collected_dataset_identity(src, scale))
+    jobs = []
+    for seed in range(seeds):
+        for s, t in pairs:
+            path, ident = data.get(s.train_task or t, (None, None)) if s.model != "true" else (None, None)
+            jobs.append(Job(experiment.name, s, t, seed, scale, experiment.curves, str(store), device, path, ident,
+                            data_root is None, learned_backend, true_backend))
+    for j in jobs:
+        j.train_config()  # a setting that does not fit the task fails here, before any job starts
+    return jobs
+
+
+def estimate(jobs: list[Job]) -> dict[str, int]:
+    """What ``jobs`` cost: datasets and their env steps, distinct models and their updates, evaluation
+    episodes, env steps and planning steps (counted for every job, done or not)."""
+    out = dict(jobs=len(jobs), done=sum(j.done() for j in jobs), datasets=0, collect_env_steps=0, models=0,
+               updates=0, eval_episodes=0, eval_env_steps=0, planning_steps=0)
+    data, models = set(), set()
+    for j in jobs:
+        task = get_task(j.task)
+        if j.learned:
+            if j.collect and j.data_path not in data:
+                data.add(j.data_path)
+                src = get_task(j.train_task)
+                out["datasets"] += 1
+                out["collect_env_steps"] += (j.scale.episodes_per_level * len(j.scale.levels)
+                                             * (j.scale.max_steps or src.episode_steps))
+            mp = j.model_path()
+            if mp not in models:
+                models.add(mp)
+                out["models"] += 1
+                out["updates"] += j.scale.updates
+        n_eps = len(j.checkpoints()) * j.scale.eval_episodes
+        steps = n_eps * (j.scale.eval_max_steps or task.episode_steps)
+        out["eval_episodes"] += n_eps
+        out["eval_env_steps"] += steps
+        cfg = j.planner_config()
+        out["planning_steps"] += int(steps * task.control_dt / cfg.replan_interval + 0.5)
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Running a job
+
+
+def run_job(job: Job, progress: bool = False) -> dict:
+    """Runs (or finishes) ``job``; what it prints goes to its log file. Returns a short summary.
+
+    Returns:
+      dict(job_id, status ('done', 'diverged' or 'skipped'), records written, wall_s).
+    """
+    store = Store(job.store)
+    if job.done():
+        return dict(job_id=job.job_id, status="skipped", records=0, wall_s=0.0)
+    log = store.log_path(job.experiment, job.job_id)
+    log.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with open(log, "a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+        print(f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} {job.job_id} pid {os.getpid()} on {socket.gethostname()}",
+              flush=True)
+        try:
+            status, n = _run(job, store, t0, progress)
+        except BaseException:
+            traceback.print_exc()
+            raise
+    return dict(job_id=job.job_id, status=status, records=n, wall_s=time.perf_counter() - t0)
+
+
+def _run(job: Job, store: Store, t0: float, progress: bool) -> tuple[str, int]:
+    device = resolve_device(job.device, announce=False)
+    task = get_task(job.task)
+    timings = dict(collect_s=0.0, train_s=0.0)
+    common = dict(experiment=job.experiment, job_id=job.job_id, job_hash=job.job_hash, scale=job.scale.name,
+                  task=job.task, train_task=job.train_task, setting=job.setting.label, model=job.setting.model,
+                  x=job.setting.x, seed=job.seed, settings=job.settings(), device=str(device),
+                  device_name=device_name(device), host=socket.gethostname(), versions=storage.versions())
+    written = 0
+
+    def record(updates: int | None, ckpt: Path | None, *, final: bool, status: str = "ok", extra=None) -> None:
+        nonlocal written
+        name = checkpoint_name(updates)
+        if status == "ok" and store.has(job.experiment, job.job_id, name, job.job_hash):
+            return
+        rec = dict(common, checkpoint=name, updates=updates, final=final, status=status, **(extra or {}))
+        if status == "ok":
+            info = None if ckpt is None else load_checkpoint(ckpt, "cpu")[1]
+            rec.update(_evaluate_checkpoint(job, task, device, updates, ckpt, info, progress))
+            rec["timings"] = dict(timings, eval_s=rec.pop("eval_s"), job_wall_s=time.perf_counter() - t0)
+            if info is not None:
+                rec["timings"]["train_s"] = float(info["train_time_s"])
+                rec["train_loss"] = info["history"][-1]["loss"] if info["history"] else None
+                rec["dataset_returns"] = _dataset_returns(job)
+        else:
+            rec["timings"] = dict(timings, job_wall_s=time.perf_counter() - t0)
+        rec["written_at"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+        store.write(rec)
+        written += 1
+
+    if not job.learned:
+        record(None, None, final=True)
+        return "done", written
+
+    if job.collect:
+        timings["collect_s"] = ensure_dataset(store, job.train_task, job.scale, job.device)
+    dataset = Dataset.load(job.data_path, task=job.train_task)
+    cfg = job.train_config()
+    ckpt = job.model_path()
+    diverged = None
+    t_train = time.perf_counter()
+    with file_lock(store.lock_path(f"model-{ckpt.parent.name}")):
+        try:
+            train(cfg, dataset, ckpt, device=device, progress=progress, dataset_path=job.data_path,
+                  snapshot_every=job.scale.snapshot_every)
+        except TrainingDiverged as e:
+            diverged = str(e)
+            print(f"warpmb.ablate: {e}")
+    timings["train_wall_s"] = time.perf_counter() - t_train
+    snaps = list_snapshots(ckpt)
+    wanted = job.checkpoints()
+    for u in wanted:
+        if u not in snaps:
+            if diverged is None:
+                raise RuntimeError(f"{ckpt} has no snapshot after {u} updates (snapshots: {sorted(snaps)})")
+            continue
+        record(u, snaps[u], final=u == wanted[-1] and diverged is None)
+    if diverged is not None:
+        record(wanted[-1], None, final=True, status="diverged", extra=dict(error=diverged))
+        return "diverged", written
+    return "done", written
+
+
+def _evaluate_checkpoint(job: Job, task: Task, device, updates: int | None, ckpt: Path | None, info: dict | None,
+                         progress: bool) -> dict:
+    """Plans with the snapshot ``ckpt`` (None: the true model) and returns the record's metric fields."""
+    name = checkpoint_name(updates)
+    out = job.eval_dir(name)
+    if ckpt is None:
+        backend = job.true_backend or default_true_backend(device)
+        cfg = job.planner_config()
+    else:
+        backend = job.learned_backend or default_learned_backend(device)
+        cfg = job.planner_config(float(info["dt"]))
+    sc = job.scale
+    with file_lock(Store(job.store).lock_path(f"eval-{out.parent.name}-{name}")):
+        summary = evaluate(task, cfg, episodes=sc.eval_episodes, n_envs=sc.eval_episodes, seed=job.seed,
+                           max_steps=sc.eval_max_steps, device=device,
+                           model=ModelChoice(backend, ckpt, None if ckpt is None else Path(job.data_path)),
+                           out=out, progress=progress, transfer=job.train_task != job.task)
+    disc = np.concatenate([np.load(p)["reward_discrepancy"] for p in sorted(out.glob("episode_*.npz"))
+                           if int(p.stem.split("_")[1]) < sc.eval_episodes] or [np.zeros(0)])
+    finite = disc[np.isfinite(disc)]
+    counts, _ = np.histogram(np.clip(finite, HIST_EDGES[0], HIST_EDGES[-1]), HIST_EDGES)
+    fields = {k: summary.get(k) for k in METRICS}
+    return dict(fields, episode_rewards=[e["normalized_reward"] for e in summary["episodes"]],
+                reward_discrepancy_hist=dict(edges=HIST_EDGES.tolist(), counts=counts.tolist(),
+                                             n_nonfinite=int(disc.size - finite.size)),
+                backend=backend, planner=dataclasses.asdict(cfg), eval_dir=str(out),
+                model_path=None if ckpt is None else str(ckpt), eval_s=float(summary["wall_time_s"]))
+
+
+def default_learned_backend(device) -> str:
+    """The learned-model backend evaluate uses by default: Warp on CUDA, torch on the CPU."""
+    if getattr(device, "type", str(device)) != "cuda":
+        return "torch"
+    return "warp-graph" if "warp-graph" in LEARNED_IMPLS else "warp"
+
+
+def _dataset_returns(job: Job) -> dict[str, dict]:
+    """Mean and maximum normalized return of each level of the training data (for dataset-level)."""
+    meta = json.loads((Path(job.data_path) / "meta.json").read_text())
+    return {lv: {"mean": m.get("return_mean"), "max": m.get("return_max")} for lv, m in meta.get("levels", {}).items()}

@@ -1,0 +1,304 @@
+"""Figures and tables of an ablation store: ``python -m warpmb.report DIR [--out DIR/report]``.
+
+For every experiment (and scale) in ``DIR/records`` (warpmb.results), as the paper draws them:
+
+- ``curves``: normalized reward against gradient updates, one line per setting, the mean over seeds
+  and evaluation episodes with the 20/80 percentile band; the true model as a horizontal band; below,
+  the 0.5 s multi-step MSE against updates (mean over seeds, 20/80 percentile band of the seeds).
+- ``sweep``: the final models' normalized reward against the setting's value, one line per model type.
+- ``hist``: histograms of the reward discrepancy (predicted minus observed reward) of the final models.
+- ``table``: the walker-transfer table (20th percentile / mean / 80th percentile) in markdown.
+
+``index.md`` links every figure and table and lists the final rewards of every experiment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from . import storage
+from .experiments import EXPERIMENTS
+from .results import Store
+
+_MODEL_ORDER = {"true": 0, "det": 1, "stoch": 2}
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _save(fig, path: Path) -> None:
+    storage._atomic(path, lambda f: fig.savefig(f, format="png", dpi=110))
+    _plt().close(fig)
+
+
+def _stats(values: list[float]) -> tuple[float, float, float]:
+    """(mean, 20th, 80th percentile) of the finite values (NaN when there are none)."""
+    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], dtype=np.float64)
+    if v.size == 0:
+        return (np.nan,) * 3
+    return float(v.mean()), float(np.percentile(v, 20)), float(np.percentile(v, 80))
+
+
+def _setting_order(experiment: str, records: list[dict]) -> list[str]:
+    """Setting labels in the experiment's order (unknown ones after, sorted)."""
+    labels = {r["setting"] for r in records}
+    exp = EXPERIMENTS.get(experiment)
+    order: list[str] = []
+    if exp is not None:
+        tasks = tuple(dict.fromkeys(r["task"] for r in records))
+        order = [s.label for s, _ in exp.grid(tasks) if s.label in labels]
+    return list(dict.fromkeys(order + sorted(labels)))
+
+
+def _tasks(records: list[dict]) -> list[str]:
+    return list(dict.fromkeys(r["task"] for r in sorted(records, key=lambda r: r["task"])))
+
+
+def _final(records: list[dict]) -> list[dict]:
+    return [r for r in records if r.get("final") and r.get("status") == "ok"]
+
+
+def _axes(plt, n_rows: int, n_cols: int):
+    fig, axes = plt.subplots(n_rows, n_cols, figsize=(max(6.0, 4.2 * n_cols), 3.3 * n_rows), squeeze=False)
+    return fig, axes
+
+
+def _title(fig, text: str) -> None:
+    fig.suptitle(text, fontsize=10)
+    fig.tight_layout()
+
+
+def plot_curves(experiment: str, records: list[dict], path: Path) -> None:
+    """Reward (top row) and multi-step MSE (bottom row) against updates, one column per task."""
+    plt = _plt()
+    tasks, labels = _tasks(records), _setting_order(experiment, records)
+    fig, axes = _axes(plt, 2, len(tasks))
+    colors = {lab: plt.cm.tab10(i % 10) for i, lab in enumerate(labels)}
+    for col, task in enumerate(tasks):
+        ax_r, ax_m = axes[0, col], axes[1, col]
+        rec_t = [r for r in records if r["task"] == task and r.get("status") == "ok"]
+        max_u = max([r["updates"] for r in rec_t if r["updates"] is not None] or [1])
+        for lab in labels:
+            rs = [r for r in rec_t if r["setting"] == lab]
+            if not rs:
+                continue
+            c = "black" if rs[0]["model"] == "true" else colors[lab]
+            if rs[0]["model"] == "true":
+                m, lo, hi = _stats([x for r in rs for x in r["episode_rewards"]])
+                ax_r.axhline(m, color=c, ls="--", label=lab)
+                ax_r.axhspan(lo, hi, color=c, alpha=0.1)
+                continue
+            by_u = defaultdict(list)
+            for r in rs:
+                by_u[r["updates"]].append(r)
+            us = sorted(by_u)
+            rew = np.array([_stats([x for r in by_u[u] for x in r["episode_rewards"]]) for u in us])
+            mse = np.array([_stats([r.get("mse") for r in by_u[u]]) for u in us])
+            ls = "--" if rs[0]["model"] == "stoch" else "-"
+            ax_r.plot(us, rew[:, 0], marker="o", ms=3, color=c, ls=ls, label=lab)
+            ax_r.fill_between(us, rew[:, 1], rew[:, 2], color=c, alpha=0.2)
+            if np.isfinite(mse[:, 0]).any():
+                ax_m.plot(us, mse[:, 0], marker="o", ms=3, color=c, ls=ls, label=lab)
+                ax_m.fill_between(us, mse[:, 1], mse[:, 2], color=c, alpha=0.2)
+        ax_r.set_title(task)
+        ax_r.set_xlim(0, max_u * 1.02)
+        ax_m.set_xlim(0, max_u * 1.02)
+        ax_r.set_ylabel("normalized reward")
+        ax_m.set_ylabel("multi-step MSE (0.5 s)")
+        ax_m.set_xlabel("updates")
+        ys = np.concatenate([ln.get_ydata() for ln in ax_m.lines] or [np.zeros(0)])
+        ys = ys[np.isfinite(ys)]
+        if ys.size and ys.min() > 0 and ys.max() / ys.min() > 10:
+            ax_m.set_yscale("log")
+    axes[0, -1].legend(fontsize=7, loc="best")
+    _title(fig, f"{experiment}: learning curves (mean, 20/80 percentile band)")
+    _save(fig, path)
+
+
+def plot_sweep(experiment: str, records: list[dict], path: Path) -> None:
+    """Final reward against the setting's x value, one line per model type, one panel per task."""
+    plt = _plt()
+    final = _final(records)
+    tasks = _tasks(final)
+    fig, axes = _axes(plt, 1, max(1, len(tasks)))
+    exp = EXPERIMENTS.get(experiment)
+    for col, task in enumerate(tasks):
+        ax = axes[0, col]
+        rec_t = [r for r in final if r["task"] == task]
+        xs_all = list(dict.fromkeys(r["x"] if r["x"] is not None else r["setting"] for r in
+                                    sorted(rec_t, key=lambda r: (_sortable(r["x"]), r["setting"]))))
+        numeric = all(isinstance(x, (int, float)) for x in xs_all)
+        pos = (lambda x: x) if numeric else (lambda x: xs_all.index(x))  # noqa: E731
+        for model in sorted({r["model"] for r in rec_t}, key=lambda m: _MODEL_ORDER.get(m, 9)):
+            by_x = defaultdict(list)
+            for r in rec_t:
+                if r["model"] == model:
+                    by_x[r["x"] if r["x"] is not None else r["setting"]].extend(r["episode_rewards"])
+            xs = [x for x in xs_all if x in by_x]
+            st = np.array([_stats(by_x[x]) for x in xs])
+            p = [pos(x) for x in xs]
+            ax.plot(p, st[:, 0], marker="o", label=model, color="black" if model == "true" else None)
+            ax.fill_between(p, st[:, 1], st[:, 2], alpha=0.2, color="black" if model == "true" else None)
+        ds = next((r.get("dataset_returns") for r in rec_t if r.get("dataset_returns")), None)
+        if experiment == "dataset-level" and ds:
+            lv = [x for x in xs_all if str(x) in ds]
+            ax.plot(lv, [ds[str(x)]["mean"] for x in lv], ls=":", color="gray", label="dataset mean")
+            ax.plot(lv, [ds[str(x)]["max"] for x in lv], ls="--", color="gray", label="dataset max")
+        if numeric and len(xs_all) > 1 and min(xs_all) > 0 and max(xs_all) / min(xs_all) >= 20:
+            ax.set_xscale("log")
+        if not numeric:
+            ax.set_xticks(range(len(xs_all)), [str(x) for x in xs_all], rotation=30, fontsize=7)
+        ax.set_title(task)
+        ax.set_xlabel(exp.x_label if exp else "setting")
+        ax.set_ylabel("normalized reward (final model)")
+    if tasks:
+        axes[0, -1].legend(fontsize=7)
+    _title(fig, f"{experiment}: final reward (mean, 20/80 percentile band)")
+    _save(fig, path)
+
+
+def _sortable(x):
+    return (0, x, "") if isinstance(x, (int, float)) else (1, 0, str(x))
+
+
+def plot_hist(experiment: str, records: list[dict], path: Path) -> None:
+    """Reward-discrepancy histograms of the final models (density), one panel per task."""
+    plt = _plt()
+    final = _final(records)
+    tasks, labels = _tasks(final), _setting_order(experiment, final)
+    fig, axes = _axes(plt, 1, max(1, len(tasks)))
+    colors = {lab: plt.cm.tab10(i % 10) for i, lab in enumerate(labels)}
+    for col, task in enumerate(tasks):
+        ax = axes[0, col]
+        for lab in labels:
+            rs = [r for r in final if r["task"] == task and r["setting"] == lab]
+            if not rs:
+                continue
+            edges = np.asarray(rs[0]["reward_discrepancy_hist"]["edges"])
+            counts = np.sum([r["reward_discrepancy_hist"]["counts"] for r in rs], axis=0)
+            if counts.sum() == 0:
+                continue
+            dens = counts / counts.sum() / np.diff(edges)
+            ax.stairs(dens, edges, label=lab, color="black" if rs[0]["model"] == "true" else colors[lab])
+        ax.axvline(0, color="gray", lw=0.5)
+        ax.set_title(task)
+        ax.set_xlabel("reward discrepancy (predicted - observed)")
+        ax.set_ylabel("density")
+    if tasks:
+        axes[0, -1].legend(fontsize=7)
+    _title(fig, f"{experiment}: positive = the planner is too optimistic")
+    _save(fig, path)
+
+
+def transfer_table(records: list[dict]) -> str:
+    """The walker-transfer table: rows = training task and model type (and the true model), columns =
+    the task planned on, each 20th percentile / mean / 80th percentile over seeds and episodes."""
+    final = _final(records)
+    tasks = [t for t in ("walker-stand", "walker-walk", "walker-run") if any(r["task"] == t for r in final)]
+    tasks += [t for t in _tasks(final) if t not in tasks]
+    head = "| train task | model | " + " | ".join(f"{t}: p20 / mean / p80" for t in tasks) + " |"
+    lines = [head, "|" + "---|" * (2 + len(tasks))]
+    rows = sorted({(r["train_task"] if r["model"] != "true" else "-", r["model"]) for r in final},
+                  key=lambda k: (k[0] == "-", tasks.index(k[0]) if k[0] in tasks else 0, _MODEL_ORDER.get(k[1], 9)))
+    for src, model in rows:
+        cells = []
+        for t in tasks:
+            rs = [r for r in final if r["task"] == t and r["model"] == model
+                  and (model == "true" or r["train_task"] == src)]
+            m, lo, hi = _stats([x for r in rs for x in r["episode_rewards"]])
+            cell = "-" if not rs else f"{lo:.1f} / {m:.1f} / {hi:.1f}"
+            cells.append(f"**{cell}**" if src == t and rs else cell)
+        name = {"det": "deterministic ensemble", "stoch": "stochastic ensemble", "true": "true model"}.get(model, model)
+        lines.append(f"| {src} | {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def final_table(experiment: str, records: list[dict]) -> str:
+    """Final normalized reward mean (p20 / p80) and MSE per setting (rows) and task (columns)."""
+    final = _final(records)
+    tasks, labels = _tasks(final), _setting_order(experiment, final)
+    lines = ["| setting | " + " | ".join(tasks) + " |", "|" + "---|" * (1 + len(tasks))]
+    for lab in labels:
+        cells = []
+        for t in tasks:
+            rs = [r for r in final if r["task"] == t and r["setting"] == lab]
+            if not rs:
+                cells.append("-")
+                continue
+            m, lo, hi = _stats([x for r in rs for x in r["episode_rewards"]])
+            mse = _stats([r.get("mse") for r in rs])[0]
+            cells.append(f"{m:.1f} ({lo:.1f} / {hi:.1f})" + (f", MSE {mse:.3g}" if np.isfinite(mse) else "")
+                         + f", {len(rs)} seed{'s' * (len(rs) != 1)}")
+        lines.append(f"| {lab} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+PLOTS = {"curves": plot_curves, "sweep": plot_sweep, "hist": plot_hist}
+
+
+def report(root: Path, out: Path | None = None) -> Path:
+    """Writes the figures, tables and ``index.md`` of the store ``root`` into ``out``; returns index.md."""
+    store = Store(root)
+    out = Path(out) if out is not None else Path(root) / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    index = [f"# Ablation report: {root}", ""]
+    names = store.experiments()
+    if not names:
+        index.append("No records yet: run `python -m warpmb.ablate EXPERIMENT --out DIR` first.")
+    for name in names:
+        recs = list(store.records(name))
+        exp = EXPERIMENTS.get(name)
+        for scale in sorted({r["scale"] for r in recs}):
+            rs = [r for r in recs if r["scale"] == scale]
+            n_jobs = len({r["job_id"] for r in rs})
+            n_done = len({r["job_id"] for r in rs if r.get("final")})
+            devices = ", ".join(sorted({r.get("device_name", "?") for r in rs}))
+            index += [f"## {name} ({scale} scale)", "", exp.doc if exp else "", "",
+                      f"{n_done} of {n_jobs} jobs finished, {len(rs)} records; devices: {devices}.", ""]
+            diverged = sorted({r["job_id"] for r in rs if r.get("status") == "diverged"})
+            if diverged:
+                index += [f"Training diverged in: {', '.join(diverged)}.", ""]
+            for kind in (exp.plots if exp else ("curves",)):
+                stem = f"{name}-{scale}-{kind}"
+                if kind == "table":
+                    storage.write_text(out / f"{stem}.md", transfer_table(rs))
+                    index += [f"[{stem}.md]({stem}.md)", "", transfer_table(rs)]
+                elif kind == "curves" and not any(r["updates"] for r in rs):
+                    continue
+                else:
+                    PLOTS[kind](name, rs, out / f"{stem}.png")
+                    index += [f"![{stem}]({stem}.png)", ""]
+            index += ["Final models: normalized reward mean (20th / 80th percentile over seeds and episodes).", "",
+                      final_table(name, rs)]
+    path = out / "index.md"
+    storage.write_text(path, "\n".join(index) + "\n")
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m warpmb.report", description=__doc__.split("\n\n")[0])
+    p.add_argument("store", type=Path, help="the results store of python -m warpmb.ablate (its --out)")
+    p.add_argument("--out", type=Path, default=None, help="where figures go (default STORE/report)")
+    args = p.parse_args(argv)
+    if not (args.store / "records").is_dir():
+        p.error(f"{args.store} is not an ablation store: {args.store / 'records'} is missing")
+    try:
+        _plt()
+    except ImportError:
+        p.error("the report needs matplotlib: pip install 'warpmb[report]'")
+    path = report(args.store, args.out)
+    print(f"warpmb.report: {path}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
