@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -124,7 +125,10 @@ def test_a_killed_run_resumes_without_redoing_finished_jobs(tmp_path, data_root)
     done = finals()
     assert len(done) >= 2, proc.stderr.read()[-3000:]
     before = {p: p.stat().st_mtime_ns for p in _final_records(out)}
-    models = {p: p.stat().st_mtime_ns for p in (out / "models").glob("*/*.pt")}
+    finished_models = {Path(json.loads(p.read_text())["model_path"]).parent for p in done
+                       if json.loads(p.read_text())["model_path"]}
+    models = {p: p.stat().st_mtime_ns for d in finished_models for p in d.glob("*.pt")}
+    assert models
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     n_done = len({p.parent for p in done})
@@ -132,9 +136,8 @@ def test_a_killed_run_resumes_without_redoing_finished_jobs(tmp_path, data_root)
     after = {p: p.stat().st_mtime_ns for p in _final_records(out)}
     assert all(after[p] == t for p, t in before.items())  # finished jobs' records are not rewritten
     assert len(finals()) == 3
-    for p, t in models.items():  # nor are their models trained again (snapshots stay as they were)
-        if p.name.endswith(".pt") and ".u" in p.name:
-            assert p.stat().st_mtime_ns == t
+    for p, t in models.items():  # nor are their models trained again
+        assert p.stat().st_mtime_ns == t, p
 
 
 def test_a_process_pool_shares_the_store(tmp_path, data_root, capsys):

@@ -125,7 +125,7 @@ def test_plan_and_estimate(tmp_path):
     est = estimate(jobs)
     assert est["jobs"] == 2 * 2 * 12 and est["done"] == 0
     assert est["datasets"] == 2 and est["models"] == 2 * 2 * 2  # tasks x model types x seeds
-    assert est["updates"] == est["models"] * 10_000
+    assert est["updates"] == est["models"] * 20_000
     # final model only: one evaluation per job, 3 full episodes each
     assert est["eval_episodes"] == 48 * 3
     steps = 2 * 12 * 3 * (1000 + 2000)
