@@ -4,7 +4,6 @@ process pool, a local Ray instance, the report of the store, and refused command
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys

@@ -3,14 +3,12 @@ snapshots, job settings and hashes, and a job whose training diverges."""
 
 from __future__ import annotations
 
-import json
 
 import pytest
 import torch
 
 from tests.test_train import synthetic_dataset, tiny
 from warpmb import train as T
-from warpmb.data import Dataset
 from warpmb.experiments import (EXPERIMENTS, SCALES, Setting, get_experiment, get_scale, horizon_for_span,
                                 width_for_budget)
 from warpmb.jobs import Job, estimate, plan_jobs, run_job

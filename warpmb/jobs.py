@@ -43,7 +43,8 @@ DATA_SEED = 0
 """Seed of the collected datasets: one dataset per (task, scale), whatever the job's seed (as the
 paper trains every seed on the same data)."""
 HIST_EDGES = np.linspace(-1.0, 1.0, 101)
-"""Bins of the reward-discrepancy histogram in a record (per-step rewards are in [0, 1])."""
+"""(101,) bin edges of a record's reward-discrepancy histogram, 0.02 wide (per-step rewards are in
+[0, 1], so a finite discrepancy is in [-1, 1]); the record keeps the (100,) counts."""
 METRICS = ("normalized_reward_mean", "normalized_reward_p20", "normalized_reward_p80", "dmc_return_mean",
            "reward_discrepancy_mean", "reward_discrepancy_abs_mean", "n_diverged", "mse", "mse_nonfinite_rollouts")
 """What a record copies from evaluate's summary.json."""
