@@ -107,6 +107,44 @@ class TileConfig:
         return f"{self.rows}x{self.chunk}x{self.block_dim}"
 
 
+AUTO_ROWS: tuple[int, ...] = (64, 32, 16, 8)
+"""Rows per block that auto_tiling chooses from, largest first."""
+
+
+def auto_tiling(params: EnsembleMLPParams, seqs_per_member: int) -> TileConfig:
+    """Tile sizes for a rollout of ``seqs_per_member`` sequences per ensemble member.
+
+    On CUDA: the largest rows of AUTO_ROWS whose E * ceil(seqs / rows) blocks still cover every SM and
+    whose block fits the shared memory (chunk 32, or 16 where 32 does not divide the width;
+    block_dim 256 from 32 rows up, else 128); when no choice covers the SMs, the smallest that fits.
+    Few sequences (latency) thus get many small blocks, many sequences (throughput) large blocks
+    that reuse each streamed weight chunk for more rows. Measured on an H100 (2026-12-13, bench):
+    cartpole B = 1 8x32x128 1.77 ms against 16x16x128 2.08 ms; B = 64 64x32x256 26.0 against
+    35.3 ms; walker B = 64 73.7 against 104.6 ms. On the CPU (one lane per block): TileConfig().
+    """
+    device = wp.get_device(params.device)
+    if not device.is_cuda:
+        return TileConfig()
+    return pick_tiling(params, seqs_per_member, device.sm_count)
+
+
+def pick_tiling(params: EnsembleMLPParams, seqs_per_member: int, n_sm: int) -> TileConfig:
+    """auto_tiling's rule for a device of ``n_sm`` SMs and params.device's shared memory."""
+    width = params.hidden_widths[0]
+    chunk = 32 if width % 32 == 0 else 16
+    fitting = []
+    for rows in AUTO_ROWS:
+        tiling = TileConfig(rows, chunk, 256 if rows >= 32 else 128)
+        try:
+            check_rollout_tiled(params, tiling)
+        except ValueError:
+            continue
+        fitting.append(tiling)
+        if params.ensemble_size * -(-seqs_per_member // rows) >= n_sm:
+            return tiling
+    return fitting[-1] if fitting else TileConfig()
+
+
 def input_chunk(chunk: int) -> int:
     """Weight rows per streamed chunk of the input layer: at most 16, so the input (obs + act, often
     under 32 wide) is padded little while the hidden layers stream in larger chunks."""

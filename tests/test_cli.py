@@ -121,7 +121,7 @@ def test_bench_refuses_cuda_graphs_on_the_cpu(tmp_path, capsys):
 def test_warmup_compiles_the_paper_network(capsys):
     from warpmb import warmup
     assert warmup.main(["--device", "cpu", "--tasks", "cartpole-swingup", "--models", "det", "--no-true"]) == 0
-    assert "learned/warp det   16x16x128   tiled" in capsys.readouterr().err
+    assert "learned/warp det   auto B=5    tiled" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
         warmup.main(["--device", "cpu", "--models", "bayes"])
     assert e.value.code == 2
@@ -140,4 +140,4 @@ def test_bench_runs_as_a_fresh_process_with_the_warp_planner(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     recs = json.loads((out / "bench.json").read_text())["records"]
     assert [x["impl"] for x in recs] == ["learned/warp-graph"] and recs[0]["latency_ms"] > 0
-    assert recs[0]["tiling"] == "16x16x128"
+    assert recs[0]["tiling"] == "auto:16x16x128"  # on the CPU "auto" is the default TileConfig

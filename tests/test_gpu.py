@@ -10,11 +10,14 @@ from warpmb.tasks import TASK_NAMES, get_task
 from .helpers import advanced_env, random_actions, start_of
 
 # float32 mujoco-warp vs float64 C MuJoCo after 10 plan steps (absolute, in observation units).
-# Walker velocities drift by ~1e-3 rad/s over 40 contact-rich physics steps in float32 (3.5e-4
-# measured on Warp's CPU device); humanoid contacts are chaotic in float32 (NOTES), so the
-# humanoid is compared over its first 3 plan steps only.
-OBS_ATOL = {"walker-stand": 5e-3, "walker-walk": 5e-3, "walker-run": 5e-3, "humanoid-stand": 5e-3}
+# Measured on an H100 (2026-12-13): max error 5e-7 cartpole / ball_in_cup, 4e-6 finger, 1.8e-4
+# walker (contacts, 40 physics steps), 3.6e-4 humanoid over its first 3 plan steps (its contacts
+# are chaotic in float32, NOTES).
+OBS_ATOL = {"humanoid-stand": 2e-3}
 DEFAULT_ATOL = 1e-3
+# Two replays of the captured graph differ in the last bits where mujoco-warp accumulates with float
+# atomics (contacts; measured 1.1e-5 on walker-walk); worlds that were not reset would differ by O(1).
+REPLAY_ATOL = 1e-4
 
 
 @pytest.mark.gpu
@@ -30,7 +33,7 @@ def test_mujoco_warp_cuda_graph_matches_c_rollout(name):
     out = mw.rollout(start, acts.cuda(), need_obs=True)
     assert mw._graph is not None
     again = mw.rollout(start, acts.cuda(), need_obs=True)  # replaying the graph resets every world
-    torch.testing.assert_close(again.obs, out.obs, rtol=0, atol=0)
+    torch.testing.assert_close(again.obs, out.obs, rtol=0, atol=REPLAY_ATOL)
     err = (out.obs.cpu() - ref.obs).abs().amax(dim=(0, 1, 3))
     print(f"{name}: max |obs error| per plan step {err.tolist()}")
     torch.testing.assert_close(out.obs.cpu(), ref.obs, rtol=0, atol=OBS_ATOL.get(name, DEFAULT_ATOL))

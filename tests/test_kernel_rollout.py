@@ -400,3 +400,20 @@ def test_wide_chunks_stream_the_input_layer_in_its_own_chunks():
     kernel = rollout._fused_kernel(fn, task.obs_dim, task.act_dim, 256, 3, False, tiling.rows, tiling.chunk)
     kernel.module.load(wp.get_device("cpu"), block_dim=1)
     assert rollout.rollout_shared_bytes(params, tiling) == _warp_shared_bytes(kernel)
+
+
+@pytest.mark.parametrize("case,seqs,expect", [
+    ("cartpole-2x128-det", 200, (8, 32, 128)),      # B = 1 x 200 particles: 125 blocks of 8 rows
+    ("cartpole-2x128-det", 3200, (64, 32, 256)),    # B = 16: 250 blocks of 64 rows cover 132 SMs
+    ("walker-3x256-det", 1000, (32, 32, 256)),      # B = 5 (evaluate): 160 blocks of 32 rows
+    ("walker-3x512-gauss", 12800, (16, 32, 128)),   # 32 or 64 rows of 512-wide tiles exceed shared memory
+])
+def test_auto_tiling_rule(case, seqs, expect):
+    """The largest block (rows) that still gives every one of 132 SMs (an H100) a block and fits; on
+    the CPU device auto_tiling itself keeps the default."""
+    model, _ = _model(case)
+    params = ensemble_mlp.params_from_torch(model)
+    got = rollout.pick_tiling(params, seqs, n_sm=132)
+    assert (got.rows, got.chunk, got.block_dim) == expect
+    rollout.check_rollout_tiled(params, got)
+    assert rollout.auto_tiling(params, seqs) == rollout.TileConfig()

@@ -6,11 +6,14 @@ set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
 cd /tmp/pkg
-echo quit | CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe nvidia-cuda-mps-control 2>/dev/null; sleep 1
-python "$R/tools/summarize_runs.py" /tmp/runs --out "$OUT/runs.md" > /dev/null
-(cd /tmp && tar czf "$OUT/results.tgz" runs/eval/*/summary.json runs/data/*/meta.json runs/models/*.losses.json \
-  runs/models/*.png runs/stage 2>/dev/null)
-{ for f in /tmp/runs/logs/*.log /tmp/logs/*.log; do echo "== $f"; tail -c 800 "$f"; echo; done; } > "$OUT/logs.txt"
+# The run's files first: a later step that hangs or runs out of time must not cost them.
+bash "$R/tools/gpu_collect_files.sh"
+# Quitting MPS waits for its clients: only when the pipeline's processes are gone, and never for long.
+if ! pgrep -f "warpmb\.(collect|train|evaluate)" > /dev/null; then
+  echo quit | CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe timeout 10 nvidia-cuda-mps-control 2>/dev/null; sleep 1
+else
+  echo "pipeline processes still running: the bench shares the GPU with them (timings not clean)"
+fi
 timeout ${BENCH_TIMEOUT:-400} python -m warpmb.bench --device cuda --tasks ${BENCH_TASKS:-cartpole-swingup walker-walk} \
   --envs 1 16 64 --tiling ${TILINGS:-16,16,128 8,32,128 64,32,256 8,64,128 8,128,256 16,64,256 64,64,256} \
   --impls learned/warp-graph learned/torch-compile learned/torch-graph learned/torch-eager --out "$OUT/bench" 2>&1 \

@@ -7,7 +7,7 @@
 # Scale (environment variables, defaults in brackets): TASKS [cartpole-swingup finger-spin
 # ball_in_cup-catch walker-walk], PER_LEVEL episodes per level [20], MAX_STEPS control steps per
 # collected episode [500], UPDATES [20000], MODELS [det stoch], DET_SEEDS / STOCH_SEEDS training seeds
-# [0 1 2 / 0], EVAL_EPISODES [5], EVAL_STEPS
+# [0 1 2 / 0], EVAL_EPISODES [5], EVAL_CONCURRENCY [4], EVAL_STEPS
 # [full episode], BACKEND of the learned planner [warp-graph], COLLECT_BACKEND [mujoco-warp], DEVICE [cuda].
 # Progress: RUNS_DIR/stage (collect | train | evaluate | done) and RUNS_DIR/logs/*.log.
 set -u
@@ -20,6 +20,7 @@ MODELS=${MODELS:-det stoch}
 DET_SEEDS=${DET_SEEDS:-0 1 2}
 STOCH_SEEDS=${STOCH_SEEDS:-0}
 EVAL_EPISODES=${EVAL_EPISODES:-5}
+EVAL_CONCURRENCY=${EVAL_CONCURRENCY:-4}
 DEVICE=${DEVICE:-cuda}
 BACKEND=${BACKEND:-warp-graph}
 COLLECT_BACKEND=${COLLECT_BACKEND:-mujoco-warp}
@@ -77,11 +78,15 @@ done
 run_all "${logs[@]}"
 
 stage evaluate
+# Planning with the big networks is GPU-throughput bound (finger's 4x512 x 500 particles: ~0.5 TFLOP per
+# planning step of 5 envs), so the evaluations share the GPU with at most EVAL_CONCURRENCY processes, in
+# the order of MODELS, seeds, TASKS: the first seed of every task's first model finishes first.
 logs=()
-for t in $TASKS; do
-  for m in $MODELS; do
-    for s in $(seeds_of "$m"); do
+for m in $MODELS; do
+  for s in $(seeds_of "$m"); do
+    for t in $TASKS; do
       [ -e "$runs/models/$t-$m-s$s.pt" ] || continue
+      while [ "$(jobs -rp | wc -l)" -ge "$EVAL_CONCURRENCY" ]; do sleep 2; done
       log="$runs/logs/eval-$t-$m-s$s.log"; logs+=("$log")
       python -m warpmb.evaluate --task "$t" --model "$runs/models/$t-$m-s$s.pt" --backend "$BACKEND" \
         --data "$runs/data/$t" --episodes "$EVAL_EPISODES" $steps_arg --device "$DEVICE" --seed 0 \

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Waits up to SECONDS for RUNS_DIR/stage to reach STAGE (default done), then prints the stage, failed
-# logs and the tail of the newest logs. For polling a detached tools/gpu_pipeline.sh run:
+# logs and the tail of the newest logs, and (with $OUT set, on the device) copies the results into $OUT
+# (tools/gpu_collect_files.sh). For polling a detached tools/gpu_pipeline.sh run:
 #   bash tools/gpu_wait.sh RUNS_DIR SECONDS [STAGE]
 runs=${1:?usage: gpu_wait.sh RUNS_DIR SECONDS [STAGE]}
 end=$((SECONDS + ${2:-60}))
@@ -10,3 +11,5 @@ echo "== stages:"; cat "$runs/stage" 2>/dev/null
 grep -lE "Traceback|Error" "$runs"/logs/*.log 2>/dev/null | while read -r f; do
   echo "== FAILED $f"; tail -c 1500 "$f"; done
 for f in $(ls -t "$runs"/logs/*.log 2>/dev/null | head -6); do echo "== $f"; tail -c 300 "$f"; echo; done
+# Every poll brings back what is finished so far (a lease can end between polls).
+[ -n "${OUT:-}" ] && RUNS="$runs" R="$(cd "$(dirname "$0")/.." && pwd)" bash "$(dirname "$0")/gpu_collect_files.sh" > /dev/null 2>&1

@@ -92,7 +92,7 @@ def paper_ensemble(task_name: str, device: torch.device, seed: int = 0) -> Ensem
 def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,
               tiling: TileConfig | None = None) -> tuple[Dynamics, torch.device]:
     """The dynamics of implementation ``impl`` (one of ``IMPLS``) and the device it runs on; ``tiling``
-    sets the Warp rollout's tile sizes (None: its default)."""
+    sets the Warp rollout's tile sizes (None: "auto", chosen per batch shape)."""
     task = get_task(task_name)
     if impl.startswith("true/"):
         backend = impl.removeprefix("true/")
@@ -101,9 +101,7 @@ def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,
     model = paper_ensemble(task_name, device)
     if impl in ("learned/warp", "learned/warp-graph"):
         from .backends.learned_warp import WarpEnsembleDynamics
-        dyn = WarpEnsembleDynamics(model, task, tiling=tiling or TileConfig())
-        dyn.warm_up()  # compiles the network's kernels (minutes on a fresh GPU machine), outside the timing
-        return dyn, device
+        return WarpEnsembleDynamics(model, task, tiling=tiling or "auto"), device
     if impl in ("learned/torch-eager", "learned/torch-graph", "learned/torch-compile"):
         return TorchEnsembleDynamics(model, task, cuda_graph=impl != "learned/torch-eager",
                                      compile=impl == "learned/torch-compile"), device
@@ -133,6 +131,8 @@ def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.dev
         cfg = cfg.replace(n_particles=particles, n_elites=max(2, min(cfg.n_elites, particles // 10)))
     warp = impl in WARP_IMPLS
     dynamics, dyn_device = make_impl(impl, task_name, cfg.plan_dt, device, tiling if warp else None)
+    if warp:  # compiles the network's kernels (minutes on a fresh GPU machine), outside the timing
+        dynamics.warm_up(n_envs, cfg.n_particles)
     agent = MPCAgent(task, cfg, dynamics, n_envs, dyn_device, warp_planner=impl == "learned/warp-graph")
     start = agent.start_states(_reset_envs(task_name, n_envs))
     for _ in range(warmup):
@@ -154,7 +154,8 @@ def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.dev
         extra = dict(flop_per_s=None, physics_steps_per_s=rows * task.substeps(cfg.plan_dt) / lat,
                      precision="fp32" if impl == "true/mujoco-warp" else "fp64")
     return dict(task=task_name, impl=impl, device=str(dyn_device), device_name=device_name(dyn_device),
-                n_envs=n_envs, n_particles=cfg.n_particles, tiling=str(tiling or TileConfig()) if warp else None,
+                n_envs=n_envs, n_particles=cfg.n_particles,
+                tiling=(str(tiling) if tiling else f"auto:{dynamics.tiling_for(n_envs, cfg.n_particles)}") if warp else None,
                 tiled=dynamics.tiled if warp else None,  # False: the network did not fit, the fallback ran
                 horizon_steps=cfg.n_steps, repeats=repeats,
                 latency_ms=1e3 * lat, latency_p90_ms=1e3 * float(np.percentile(times, 90)),
@@ -194,8 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=None, help="timed planning steps (default: 20 on CUDA, 5 on the CPU)")
     p.add_argument("--particles", type=int, default=None, help="override the paper's particle count")
     p.add_argument("--tiling", nargs="+", default=None, metavar="R,C,BD",
-                   help="tile sizes rows,chunk,block_dim of the Warp rollout to time, e.g. 16,16,128 32,32,256 "
-                        "(default: its default)")
+                   help="tile sizes rows,chunk,block_dim of the Warp rollout to time, e.g. 16,16,128 32,32,256, "
+                        "or auto (default: auto, kernels.rollout.auto_tiling per batch shape)")
     p.add_argument("--out", type=Path, default=Path("runs/bench"))
     args = p.parse_args(argv)
     try:
@@ -208,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         repeats = args.repeats or (20 if gpu and not args.quick else 5)
         particles = args.particles or (50 if args.quick else None)
         impls = args.impls or default_impls(device)
-        tilings = [TileConfig.parse(x) for x in args.tiling] if args.tiling else [None]
+        tilings = [None if x == "auto" else TileConfig.parse(x) for x in args.tiling] if args.tiling else [None]
         for name, vals in (("--envs", envs), ("--repeats", [repeats]), ("--particles", [particles or 1])):
             if min(vals) < 1:
                 raise ValueError(f"{name} {vals} must be >= 1")

@@ -209,7 +209,7 @@ class WarpCEMPlanner:
         if entry is None or entry.params is not dyn._params:  # new dynamics, or refresh() rebound its views
             cfg = self.cfg
             ws = allocate_rollout_workspace(dyn._params, self.n_envs, cfg.n_particles, cfg.n_steps,
-                                            dyn.member_mode, dyn.path, dyn.tiling)
+                                            dyn.member_mode, dyn.path, dyn.tiling_for(self.n_envs, cfg.n_particles))
             buf = torch.zeros(self.n_envs, dyn.model.obs_dim, dtype=torch.float32, device=self.device)
             entry = _WarpRollout(dyn._params, ws, buf, wp.from_torch(buf))
             self._rollouts[id(dyn)] = entry

@@ -39,13 +39,16 @@ def warm_up_true(task_name: str, device: torch.device) -> None:
     dyn.rollout(StartStates(obs, state[None], warm[None]), torch.zeros(1, 1, 1, task.act_dim, device=device))
 
 
-def warm_up_learned(task_name: str, kind: str, device: torch.device, tiling: TileConfig | None = None) -> bool:
-    """Compiles the fused rollout of the paper's ``kind`` network for the task; returns whether it is tiled."""
+def warm_up_learned(task_name: str, kind: str, device: torch.device, tiling: TileConfig | None = None,
+                    n_envs: int = 5) -> bool:
+    """Compiles the fused rollout of the paper's ``kind`` network for the task, in ``tiling`` or the tiling
+    "auto" picks for n_envs x the paper's particles; returns whether it is tiled."""
     task = get_task(task_name)
     m = paper_model(task.domain, kind)
     model = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=m.ensemble_size, hidden_layers=m.hidden_layers,
                         hidden_units=m.hidden_units, activation=m.activation, head=m.head, dt=m.dt).to(device)
-    return WarpEnsembleDynamics(model, task, tiling=tiling or TileConfig()).warm_up()
+    dyn = WarpEnsembleDynamics(model, task, tiling=tiling or "auto")
+    return dyn.warm_up(n_envs, paper_planner(task.domain).n_particles)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -57,7 +60,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="learned networks: det, stoch (none: only mujoco-warp)")
     p.add_argument("--no-true", action="store_true", help="skip mujoco-warp")
     p.add_argument("--tiling", nargs="+", default=None, metavar="R,C,BD",
-                   help="tile sizes rows,chunk,block_dim of the fused rollout (default: its default)")
+                   help="tile sizes rows,chunk,block_dim of the fused rollout (default: the one 'auto' picks "
+                        "for --envs)")
+    p.add_argument("--envs", nargs="+", type=int, default=[5],
+                   help="batch sizes whose auto tiling to compile (default: 5, evaluate's batch)")
     args = p.parse_args(argv)
     try:
         device = resolve_device(args.device)
@@ -67,6 +73,8 @@ def main(argv: list[str] | None = None) -> int:
             if k not in MODEL_TYPES:
                 raise ValueError(f"--models {k!r} is not known; allowed: {', '.join(MODEL_TYPES)}")
         tilings = [TileConfig.parse(x) for x in args.tiling] if args.tiling else [None]
+        if min(args.envs) < 1:
+            raise ValueError(f"--envs {args.envs} must be >= 1")
     except ValueError as e:
         p.error(str(e))
     for t in args.tasks:
@@ -75,10 +83,11 @@ def main(argv: list[str] | None = None) -> int:
             warm_up_true(t, device)
             print(f"{t:18s} true/mujoco-warp      {time.perf_counter() - t0:7.1f} s", file=sys.stderr)
         for k in args.models:
-            for tl in tilings:
+            for tl, b in [(tl, b) for tl in tilings for b in (args.envs if tl is None else [1])]:
                 t0 = time.perf_counter()
-                tiled = warm_up_learned(t, k, device, tl)
-                print(f"{t:18s} learned/warp {k:5s} {str(tl or TileConfig()):11s} {'tiled' if tiled else 'fallback':8s} "
+                tiled = warm_up_learned(t, k, device, tl, b)
+                name = str(tl) if tl else f"auto B={b}"
+                print(f"{t:18s} learned/warp {k:5s} {name:11s} {'tiled' if tiled else 'fallback':8s} "
                       f"{time.perf_counter() - t0:7.1f} s", file=sys.stderr)
     return 0
 

@@ -36,6 +36,7 @@ from ..kernels.rollout import (
     PATHS,
     TileConfig,
     allocate_rollout_workspace,
+    auto_tiling,
     ensemble_rollout,
     warm_up_rollout,
 )
@@ -68,13 +69,14 @@ class WarpEnsembleDynamics:
       seed: first value of the device seed of the Gaussian head's noise and the random member draw.
       path: "auto" (tiled when it fits, else the per-step fallback), "tiled" (ValueError when the
         block does not fit the device's shared memory) or "fallback".
-      tiling: tile sizes of the tiled path (each distinct TileConfig compiles its own module).
+      tiling: tile sizes of the tiled path (each distinct TileConfig compiles its own module), or
+        "auto": kernels.rollout.auto_tiling per batch shape (on the CPU always TileConfig()).
     """
 
     name = "warp"
 
     def __init__(self, model: EnsembleMLP, task: Task, member_mode: str = "fixed", seed: int = 0, *,
-                 path: str = "auto", tiling: TileConfig = TileConfig()):
+                 path: str = "auto", tiling: TileConfig | str = "auto"):
         if member_mode not in MEMBER_MODES:
             raise ValueError(f"member_mode={member_mode!r} must be one of {MEMBER_MODES}")
         if path not in PATHS:
@@ -82,6 +84,8 @@ class WarpEnsembleDynamics:
         if model.obs_dim != task.obs_dim or model.act_dim != task.act_dim:
             raise ValueError(f"model maps obs {model.obs_dim} / act {model.act_dim}, task {task.name} has "
                              f"obs {task.obs_dim} / act {task.act_dim}")
+        if not (isinstance(tiling, TileConfig) or tiling == "auto"):
+            raise ValueError(f"tiling={tiling!r} must be a TileConfig or 'auto'")
         check_task_arrays(task.name, model.obs_dim, model.act_dim)
         self.model, self.task, self.member_mode = model, task, member_mode
         self.path, self.tiling = path, tiling
@@ -98,10 +102,20 @@ class WarpEnsembleDynamics:
         self._seed_wp = wp.from_torch(self._seed)
         self._buffers.clear()
 
-    def warm_up(self) -> bool:
-        """Compile or load this model's kernels now (outside any timed region); returns whether the
-        tiled path runs. A first CUDA compile takes minutes; Warp's kernel cache keeps it."""
-        return warm_up_rollout(self._params, self.task.name, self.path, self.tiling)
+    def tiling_for(self, n_envs: int, n_particles: int) -> TileConfig:
+        """The tile sizes a rollout of n_envs x n_particles sequences runs with."""
+        if isinstance(self.tiling, TileConfig):
+            return self.tiling
+        per_member = n_envs * n_particles
+        if self.member_mode == "random":
+            per_member = -(-per_member // self.model.ensemble_size)
+        return auto_tiling(self._params, per_member)
+
+    def warm_up(self, n_envs: int = 1, n_particles: int = 1) -> bool:
+        """Compile or load the kernels of an n_envs x n_particles rollout now (outside any timed
+        region); returns whether the tiled path runs. A first CUDA compile takes minutes per tiling;
+        Warp's kernel cache keeps it."""
+        return warm_up_rollout(self._params, self.task.name, self.path, self.tiling_for(n_envs, n_particles))
 
     @property
     def tiled(self) -> bool | None:
@@ -113,7 +127,7 @@ class WarpEnsembleDynamics:
         if key not in self._buffers:
             e, d = self.model.ensemble_size, self.model.obs_dim
             planes = e if self.member_mode == "fixed" else 1
-            ws = allocate_rollout_workspace(self._params, b, p, t, self.member_mode, self.path, self.tiling)
+            ws = allocate_rollout_workspace(self._params, b, p, t, self.member_mode, self.path, self.tiling_for(b, p))
             z = lambda *shape: torch.empty(shape, dtype=torch.float32, device=self.device)  # noqa: E731
             returns, rewards = z(b, p), z(b, p, t)
             member_returns = z(e, b, p) if self.member_mode == "fixed" else None
