@@ -123,10 +123,10 @@ def test_plan_and_estimate(tmp_path):
     est = estimate(jobs)
     assert est["jobs"] == 2 * 2 * 12 and est["done"] == 0
     assert est["datasets"] == 2 and est["models"] == 2 * 2 * 2  # tasks x model types x seeds
-    assert est["updates"] == est["models"] * 20_000
-    # final model only: one evaluation per job, 3 full episodes each
-    assert est["eval_episodes"] == 48 * 3
-    steps = 2 * 12 * 3 * (1000 + 2000)
+    assert est["updates"] == est["models"] * 12_000
+    # final model only: one evaluation per job, 2 episodes of 1000 steps each
+    assert est["eval_episodes"] == 48 * 2
+    steps = 2 * 12 * 2 * (1000 + 1000)
     assert est["eval_env_steps"] == steps
     dl = plan_jobs(get_experiment("dataset-level"), ("cartpole-swingup",), 1, SCALES["smoke"], tmp_path, "cpu")
     assert sorted(j.setting.label for j in dl) == ["det level 0", "det level 1", "stoch level 0", "stoch level 1"]

@@ -6,7 +6,7 @@
 #   bash tools/gpu_pipeline.sh RUNS_DIR                 # after `source tools/device_setup.sh && cd /tmp/pkg`
 # Scale (environment variables, defaults in brackets): TASKS [cartpole-swingup finger-spin
 # ball_in_cup-catch walker-walk], PER_LEVEL episodes per level [20], MAX_STEPS control steps per
-# collected episode [500], UPDATES [20000], MODELS [det stoch], DET_SEEDS / STOCH_SEEDS training seeds
+# collected episode [500], UPDATES [12000], MODELS [det stoch], DET_SEEDS / STOCH_SEEDS training seeds
 # [0 1 2 / 0], EVAL_EPISODES [5], EVAL_CONCURRENCY [4], EVAL_STEPS
 # [full episode], BACKEND of the learned planner [warp-graph], COLLECT_BACKEND [mujoco-warp], DEVICE [cuda].
 # Progress: RUNS_DIR/stage (collect | train | evaluate | done) and RUNS_DIR/logs/*.log.
@@ -15,7 +15,7 @@ runs=${1:?usage: gpu_pipeline.sh RUNS_DIR}
 TASKS=${TASKS:-cartpole-swingup finger-spin ball_in_cup-catch walker-walk}
 PER_LEVEL=${PER_LEVEL:-20}
 MAX_STEPS=${MAX_STEPS:-500}
-UPDATES=${UPDATES:-20000}
+UPDATES=${UPDATES:-12000}
 MODELS=${MODELS:-det stoch}
 DET_SEEDS=${DET_SEEDS:-0 1 2}
 STOCH_SEEDS=${STOCH_SEEDS:-0}
