@@ -176,6 +176,8 @@ def test_the_ray_backend_on_a_local_instance(tmp_path, data_root, capsys):
     (["det-vs-stoch", "--learned-backend", "jax"], "--learned-backend 'jax' is not known; allowed:"),
     (["det-vs-stoch", "--data-root", "/nonexistent/data"], "--data-root /nonexistent/data is not a directory"),
     (["det-vs-stoch", "--tasks", "cartpole-swingup", "cartpole-swingup"], "lists a task twice"),
+    (["det-vs-stoch", "--settings", "bayes"], "--settings 'bayes' is not a setting of det-vs-stoch for these "
+                                              "tasks; allowed: true, det, stoch"),
 ])
 def test_bad_command_lines_are_refused_before_any_job_starts(tmp_path, capsys, argv, message):
     out = tmp_path / "store"
@@ -220,3 +222,10 @@ def test_paper_scale_prints_its_compute_before_it_starts(tmp_path, capsys):
     assert "det-vs-stoch at paper scale: 75 jobs (0 done, 75 to run)" in err
     assert "5 datasets to collect" in err and "50 models (5,000,000 updates)" in err
     assert not (tmp_path / "s").exists()
+
+
+def test_settings_selects_part_of_the_grid(tmp_path, capsys):
+    assert ablate.main(["det-vs-stoch", "--tasks", "cartpole-swingup", "--seeds", "2", "--settings", "det", "stoch",
+                        "--device", "cpu", "--dry-run", "--out", str(tmp_path / "s")]) == 0
+    err = capsys.readouterr().err
+    assert "4 jobs (0 done, 4 to run)" in err and "-true-" not in err

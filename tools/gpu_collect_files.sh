@@ -15,4 +15,5 @@ for m in ${MODELS_BACK:-walker-walk-det-s0}; do
   [ -e "$RUNS/models/$m.pt" ] && back="$back $(basename "$RUNS")/models/$m.pt"
 done
 [ -n "$back" ] && (cd "$(dirname "$RUNS")" && tar czf - $back | split -b 15M - "$OUT/models.tgz.")
+[ -e "$RUNS/report.tgz" ] && cp "$RUNS/report.tgz" "$OUT/"  # tools/gpu_ablate.sh's report and records
 ls -la "$OUT"

@@ -8,7 +8,8 @@
 # ball_in_cup-catch walker-walk], PER_LEVEL episodes per level [20], MAX_STEPS control steps per
 # collected episode [500], UPDATES [12000], MODELS [det stoch], DET_SEEDS / STOCH_SEEDS training seeds
 # [0 1 2 / 0], EVAL_EPISODES [5], EVAL_CONCURRENCY [4], EVAL_STEPS
-# [full episode], BACKEND of the learned planner [warp-graph], COLLECT_BACKEND [mujoco-warp], DEVICE [cuda].
+# [full episode], BACKEND of the learned planner [warp-graph], COLLECT_BACKEND [mujoco-warp], DEVICE [cuda],
+# STAGES [collect train evaluate] (a subset runs only those; "collect" includes the compile stage).
 # Progress: RUNS_DIR/stage (collect | train | evaluate | done) and RUNS_DIR/logs/*.log.
 set -u
 runs=${1:?usage: gpu_pipeline.sh RUNS_DIR}
@@ -24,6 +25,7 @@ EVAL_CONCURRENCY=${EVAL_CONCURRENCY:-4}
 DEVICE=${DEVICE:-cuda}
 BACKEND=${BACKEND:-warp-graph}
 COLLECT_BACKEND=${COLLECT_BACKEND:-mujoco-warp}
+STAGES=${STAGES:-collect train evaluate}
 steps_arg=${EVAL_STEPS:+--max-steps $EVAL_STEPS}
 mkdir -p "$runs/logs" "$runs/data" "$runs/models" "$runs/eval"
 export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log
@@ -37,6 +39,9 @@ run_all() {  # waits for the background jobs; prints one line per failed log
   return 0
 }
 
+want() { case " $STAGES " in *" $1 "*) return 0;; *) return 1;; esac; }
+
+if want collect; then
 stage warm  # one process compiles mujoco-warp's kernels into the cache; the collectors then load them
 logs=()
 for t in $TASKS; do
@@ -61,9 +66,11 @@ for t in $TASKS; do
   done
 done
 run_all "${logs[@]}"
+fi
 
 seeds_of() { if [ "$1" = det ]; then echo "$DET_SEEDS"; else echo "$STOCH_SEEDS"; fi; }
 
+if want train; then
 stage train
 logs=()
 for t in $TASKS; do
@@ -76,7 +83,9 @@ for t in $TASKS; do
   done
 done
 run_all "${logs[@]}"
+fi
 
+if want evaluate; then
 stage evaluate
 # Planning with the big networks is GPU-throughput bound (finger's 4x512 x 500 particles: ~0.5 TFLOP per
 # planning step of 5 envs), so the evaluations share the GPU with at most EVAL_CONCURRENCY processes, in
@@ -95,4 +104,5 @@ for m in $MODELS; do
   done
 done
 run_all "${logs[@]}"
-stage done
+fi
+stage "${DONE_STAGE:-done}"

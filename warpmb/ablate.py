@@ -61,6 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="datasets collected elsewhere: ROOT/<task> (python -m warpmb.collect --out ROOT/<task>)")
     p.add_argument("--learned-backend", default=None, help="learned-model planning backend (default: evaluate's)")
     p.add_argument("--true-backend", default=None, help="true-model planning backend (default: evaluate's)")
+    p.add_argument("--settings", nargs="+", default=None, metavar="LABEL",
+                   help="run only these settings of the experiment's grid (labels as --dry-run lists them)")
     p.add_argument("--dry-run", action="store_true", help="print the jobs and their estimated compute, run nothing")
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -147,6 +149,13 @@ def main(argv: list[str] | None = None) -> int:
                          args.learned_backend, args.true_backend)
     except ValueError as e:
         p.error(str(e))
+    if args.settings:
+        labels = list(dict.fromkeys(j.setting.label for j in jobs))
+        unknown = [x for x in args.settings if x not in labels]
+        if unknown:
+            p.error(f"--settings {unknown[0]!r} is not a setting of {exp.name} for these tasks; "
+                    f"allowed: {', '.join(labels)}")
+        jobs = [j for j in jobs if j.setting.label in args.settings]
     _print_plan(exp, scale, jobs, device, args.out)
     if args.dry_run:
         for j in jobs:
