@@ -1,5 +1,6 @@
 """GPU checks: mujoco-warp on CUDA (horizon loop in a CUDA graph) agrees with C MuJoCo's rollout."""
 
+import numpy as np
 import pytest
 import torch
 
@@ -38,3 +39,24 @@ def test_mujoco_warp_cuda_graph_matches_c_rollout(name):
     print(f"{name}: max |obs error| per plan step {err.tolist()}")
     torch.testing.assert_close(out.obs.cpu(), ref.obs, rtol=0, atol=OBS_ATOL.get(name, DEFAULT_ATOL))
     torch.testing.assert_close(out.rewards.cpu(), ref.rewards, rtol=0, atol=1e-3)
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("model_type,extra", [("det", {"input_noise": 0.05}), ("stoch", {}), ("det", {"schedule": True})])
+def test_cuda_graph_training_equals_eager(tmp_path, model_type, extra):
+    """train(cuda_graph=True) replays each update from a CUDA graph (warm-up updates undone): the same
+    losses and weights as the eager loop on the same device, also across horizons of the schedule
+    and a resume."""
+    from warpmb import train as T
+
+    from .test_train import synthetic_dataset, tiny
+    data = synthetic_dataset(tmp_path / "data", obs_noise=0.05)
+    cfg = tiny(model_type=model_type, **extra)
+    eager, _ = T.train(cfg, data, tmp_path / "eager.pt", device="cuda", progress=False)
+    T.train(cfg, data, tmp_path / "graph.pt", device="cuda", progress=False, cuda_graph=True, stop_after=30)
+    graphed, _ = T.train(cfg, data, tmp_path / "graph.pt", device="cuda", progress=False, cuda_graph=True)
+    le = [r["loss"] for r in T.load_checkpoint(tmp_path / "eager.pt")[1]["history"]]
+    lg = [r["loss"] for r in T.load_checkpoint(tmp_path / "graph.pt")[1]["history"]]
+    np.testing.assert_allclose(lg, le, rtol=1e-4, atol=1e-6)
+    for a, b in zip(graphed.parameters(), eager.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)

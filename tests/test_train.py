@@ -361,6 +361,7 @@ def test_cli_defaults_come_from_the_paper_table():
     (["--model", "stoch", "--standardize"], "--standardize applies to --model det only"),
     (["--horizon", "51"], "--horizon 51 needs episodes of >= 51 steps of 0.02 s; the dataset's have 50"),
     (["--device", "tpu"], "--device 'tpu' is not valid"),
+    (["--cuda-graph"], "--cuda-graph needs CUDA; this run is on cpu"),
 ])
 def test_cli_bad_input_exits_2_naming_the_value(data_dir, tmp_path, capsys, extra, message):
     argv = _cli(data_dir, tmp_path, *extra)

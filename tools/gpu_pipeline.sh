@@ -9,7 +9,8 @@
 # collected episode [500], UPDATES [12000], MODELS [det stoch], DET_SEEDS / STOCH_SEEDS training seeds
 # [0 1 2 / 0], EVAL_EPISODES [5], EVAL_CONCURRENCY [4], EVAL_STEPS
 # [full episode], BACKEND of the learned planner [warp-graph], COLLECT_BACKEND [mujoco-warp], DEVICE [cuda],
-# STAGES [collect train evaluate] (a subset runs only those; "collect" includes the compile stage).
+# STAGES [collect train evaluate] (a subset runs only those; "collect" includes the compile stage),
+# TRAIN_FLAGS [--cuda-graph on CUDA; a failed graphed run is resumed eagerly].
 # Progress: RUNS_DIR/stage (collect | train | evaluate | done) and RUNS_DIR/logs/*.log.
 set -u
 runs=${1:?usage: gpu_pipeline.sh RUNS_DIR}
@@ -26,6 +27,8 @@ DEVICE=${DEVICE:-cuda}
 BACKEND=${BACKEND:-warp-graph}
 COLLECT_BACKEND=${COLLECT_BACKEND:-mujoco-warp}
 STAGES=${STAGES:-collect train evaluate}
+TRAIN_FLAGS=${TRAIN_FLAGS---cuda-graph}
+[ "$DEVICE" = cpu ] && TRAIN_FLAGS=""
 steps_arg=${EVAL_STEPS:+--max-steps $EVAL_STEPS}
 mkdir -p "$runs/logs" "$runs/data" "$runs/models" "$runs/eval"
 export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log
@@ -77,8 +80,11 @@ for t in $TASKS; do
   for m in $MODELS; do
     for s in $(seeds_of "$m"); do
       log="$runs/logs/train-$t-$m-s$s.log"; logs+=("$log")
-      python -m warpmb.train --task "$t" --data "$runs/data/$t" --model "$m" --updates "$UPDATES" --seed "$s" \
-        --device "$DEVICE" --out "$runs/models/$t-$m-s$s.pt" --no-progress > "$log" 2>&1 &
+      targs=(--task "$t" --data "$runs/data/$t" --model "$m" --updates "$UPDATES" --seed "$s" --device "$DEVICE"
+             --out "$runs/models/$t-$m-s$s.pt" --no-progress)
+      # CUDA-graph updates first; should they fail, the eager loop resumes from the last checkpoint
+      { python -m warpmb.train "${targs[@]}" $TRAIN_FLAGS || { echo "retrying without $TRAIN_FLAGS";
+        python -m warpmb.train "${targs[@]}"; }; } > "$log" 2>&1 &
     done
   done
 done

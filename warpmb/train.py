@@ -299,6 +299,77 @@ def multistep_loss(model: EnsembleMLP, obs_w: torch.Tensor, act_w: torch.Tensor,
     return torch.stack(per_step).mean(0)
 
 
+class GraphedUpdate:
+    """One update (gather the windows, multi-step loss, backward, Adam step) replayed from a CUDA graph.
+
+    The host then only draws the indices and noise (the same CPU random stream as the eager loop) and
+    copies them into static device tensors, instead of launching ~10^3 small kernels per update. One
+    graph per horizon (the schedule grows it). Capturing needs warm-up updates; they run on the
+    current batch and are undone afterwards (parameters and Adam state restored in place), so the
+    sequence of updates is the eager loop's. The optimizer must be Adam(capturable=True).
+
+    Args:
+      obs: (N, K+1, D) and act: (N, K, A) training episodes on the CUDA device; e, b: members, batch.
+    """
+
+    def __init__(self, model: EnsembleMLP, opt: torch.optim.Optimizer, obs: torch.Tensor, act: torch.Tensor,
+                 state_weight: torch.Tensor | None, e: int, b: int, with_noise: bool):
+        if obs.device.type != "cuda":
+            raise ValueError(f"CUDA-graph training needs CUDA; the data is on {obs.device}")
+        self.model, self.opt, self.obs, self.act, self.state_weight = model, opt, obs, act, state_weight
+        self.episode = torch.zeros((e, b), dtype=torch.long, device=obs.device)
+        self.start = torch.zeros((e, b), dtype=torch.long, device=obs.device)
+        self.noise = torch.zeros((e, b, obs.shape[-1]), device=obs.device) if with_noise else None
+        self._graphs: dict[int, tuple[torch.cuda.CUDAGraph, torch.Tensor]] = {}
+
+    def _update(self, h: int) -> torch.Tensor:
+        obs_w, act_w = gather_windows(self.obs, self.act, self.episode, self.start, h)
+        loss_e = multistep_loss(self.model, obs_w, act_w, state_weight=self.state_weight, noise=self.noise)
+        loss_e.sum().backward()
+        self.opt.step()
+        return loss_e.detach()
+
+    def _capture(self, h: int) -> tuple[torch.cuda.CUDAGraph, torch.Tensor]:
+        params = [p.detach().clone() for p in self.model.parameters()]
+        state = {id(p): {k: v.clone() for k, v in self.opt.state[p].items()} if p in self.opt.state else None
+                 for p in self.model.parameters()}
+        side = torch.cuda.Stream(self.obs.device)
+        side.wait_stream(torch.cuda.current_stream(self.obs.device))
+        with torch.cuda.stream(side):
+            for _ in range(3):
+                self.opt.zero_grad(set_to_none=True)
+                self._update(h)
+        torch.cuda.current_stream(self.obs.device).wait_stream(side)
+        graph = torch.cuda.CUDAGraph()
+        self.opt.zero_grad(set_to_none=True)
+        with torch.cuda.graph(graph):
+            loss = self._update(h)
+        with torch.no_grad():  # undo the warm-up updates: the capture itself ran nothing
+            for p, saved in zip(self.model.parameters(), params):
+                p.copy_(saved)
+            for p in self.model.parameters():
+                old = state[id(p)]
+                for k, v in self.opt.state[p].items():
+                    if old is None:
+                        v.zero_()  # a fresh Adam state: step 0, zero moments
+                    else:
+                        v.copy_(old[k])
+        return graph, loss
+
+    def __call__(self, h: int, episode: torch.Tensor, start: torch.Tensor,
+                 noise: torch.Tensor | None) -> torch.Tensor:
+        """Runs one update on windows (episode, start) (E, B) of h steps; returns the (E,) losses."""
+        self.episode.copy_(episode, non_blocking=True)
+        self.start.copy_(start, non_blocking=True)
+        if self.noise is not None:
+            self.noise.copy_(noise, non_blocking=True)
+        if h not in self._graphs:
+            self._graphs[h] = self._capture(h)
+        graph, loss = self._graphs[h]
+        graph.replay()
+        return loss.clone()
+
+
 # --------------------------------------------------------------------------------------------------
 # Checkpoints
 
@@ -401,7 +472,8 @@ def model_step_multiple(dt: float, base_dt: float) -> int:
 
 def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | str = "cpu",
           progress: bool = True, stop_after: int | None = None,
-          dataset_path: str | None = None, snapshot_every: int | None = None) -> tuple[EnsembleMLP, dict]:
+          dataset_path: str | None = None, snapshot_every: int | None = None,
+          cuda_graph: bool = False) -> tuple[EnsembleMLP, dict]:
     """Trains (or continues training) ``cfg`` on ``dataset`` and writes the checkpoint ``out``.
 
     Args:
@@ -417,6 +489,8 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
         after the last update, each in its own file ``snapshot_path(out, u)`` (a checkpoint without the
         optimizer and random state, loadable by load_checkpoint), for planner-in-the-loop learning
         curves. A snapshot is written atomically and never changed by later updates.
+      cuda_graph: replay each update from a CUDA graph (GraphedUpdate; CUDA only). An execution
+        option: a run may be resumed with or without it.
 
     Returns:
       (model, info): the trained model (on ``device``) and the checkpoint's info as load_checkpoint
@@ -480,7 +554,9 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
                             torch.cat([norm_t["obs_std"], norm_t["act_std"]]),
                             norm_t["delta_mean"], norm_t["delta_std"])
     model.to(device)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate)
+    if cuda_graph and device.type != "cuda":
+        raise ValueError(f"--cuda-graph needs a CUDA device, not {device}")
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, capturable=cuda_graph)
     gen = torch.Generator().manual_seed(cfg.seed + _RNG_OFFSET)
     history: list[dict] = []
     done, train_time = 0, 0.0
@@ -505,6 +581,8 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
             return load_checkpoint(out, device)
         model.load_state_dict(ck["state_dict"])
         opt.load_state_dict(ck["optimizer"])
+        for group in opt.param_groups:  # the checkpoint may come from a run with the other execution mode
+            group["capturable"] = cuda_graph
         gen.set_state(ck["rng"].cpu())
         history, done, train_time = list(ck["history"]), int(ck["updates_done"]), float(ck["train_time_s"])
         print(f"warpmb.train: resuming {out} at update {done} of {cfg.updates}", file=sys.stderr)
@@ -518,6 +596,7 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
     else:
         state_weight = None
     e, b = cfg.ensemble_size, cfg.batch_size
+    graphed = GraphedUpdate(model, opt, obs_t, act_t, state_weight, e, b, cfg.input_noise > 0) if cuda_graph else None
     end = cfg.updates if stop_after is None else min(cfg.updates, max(stop_after, done))
 
     def state(n_done: int) -> dict:
@@ -550,13 +629,17 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
         for uu in range(u, chunk_end):
             h = horizon_at(uu, cfg.horizon, cfg.updates, cfg.schedule)
             ep, st_idx = sample_windows(n_ep, k_steps, h, e, b, gen)
-            noise = sample_input_noise(chol, cfg.input_noise, (e, b), gen).to(device) if cfg.input_noise > 0 else None
-            obs_w, act_w = gather_windows(obs_t, act_t, ep.to(device), st_idx.to(device), h)
-            loss_e = multistep_loss(model, obs_w, act_w, state_weight=state_weight, noise=noise)
-            opt.zero_grad(set_to_none=True)
-            loss_e.sum().backward()
-            opt.step()
-            losses.append(loss_e.detach())
+            noise = sample_input_noise(chol, cfg.input_noise, (e, b), gen) if cfg.input_noise > 0 else None
+            if graphed is not None:
+                losses.append(graphed(h, ep, st_idx, noise))
+            else:
+                obs_w, act_w = gather_windows(obs_t, act_t, ep.to(device), st_idx.to(device), h)
+                loss_e = multistep_loss(model, obs_w, act_w, state_weight=state_weight,
+                                        noise=None if noise is None else noise.to(device))
+                opt.zero_grad(set_to_none=True)
+                loss_e.sum().backward()
+                opt.step()
+                losses.append(loss_e.detach())
             horizons.append(h)
         lc = torch.stack(losses).cpu().double()  # (n, E): one synchronisation per record
         train_time += time.perf_counter() - t0
@@ -657,6 +740,8 @@ def main(argv: list[str] | None = None) -> int:
                    help=f"updates per loss-history record (default {DEFAULT_LOG_EVERY})")
     p.add_argument("--snapshot-every", type=int, default=None,
                    help="also keep the model every N updates in CKPT.u<N>.pt (for learning curves)")
+    p.add_argument("--cuda-graph", action="store_true",
+                   help="replay each update from a CUDA graph (CUDA only; far less host work per update)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     try:
@@ -672,6 +757,8 @@ def main(argv: list[str] | None = None) -> int:
             levels=None if args.levels is None else tuple(args.levels), seed=args.seed,
             checkpoint_every=ckpt_every, log_every=log_every)
         device = resolve_device(args.device)
+        if args.cuda_graph and device.type != "cuda":
+            raise ValueError(f"--cuda-graph needs CUDA; this run is on {device}")
         from .data import Dataset
         try:
             dataset = Dataset.load(args.data, task=cfg.task)
@@ -681,7 +768,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(e))
     try:
         _, info = train(cfg, dataset, args.out, device=device, progress=not args.no_progress,
-                     dataset_path=str(args.data), snapshot_every=args.snapshot_every)
+                     dataset_path=str(args.data), snapshot_every=args.snapshot_every, cuda_graph=args.cuda_graph)
     except ValueError as e:
         p.error(str(e))
     except TrainingDiverged as e:
