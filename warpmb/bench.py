@@ -51,8 +51,11 @@ WARP_IMPLS = ("learned/warp-graph", "learned/warp")
 
 
 def default_impls(device: torch.device) -> list[str]:
-    """Every implementation on CUDA; on the CPU the ones that run well there."""
-    return list(IMPLS) if device.type == "cuda" else ["true/mujoco-c", "learned/torch-eager"]
+    """On CUDA every implementation but learned/torch-compile (its inductor compile, tens of seconds per
+    task and batch size, is opt-in: --impls); on the CPU the ones that run well there."""
+    if device.type == "cuda":
+        return [i for i in IMPLS if i != "learned/torch-compile"]
+    return ["true/mujoco-c", "learned/torch-eager"]
 
 
 def _sync(device: torch.device) -> None:
@@ -190,8 +193,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--envs", nargs="+", type=int, default=None,
                    help="batch sizes B (default: 1 16 64 on CUDA, 1 4 on the CPU)")
     p.add_argument("--impls", nargs="+", default=None,
-                   help=f"implementations to time, of {', '.join(IMPLS)} (default: all on CUDA; "
-                        "true/mujoco-c and learned/torch-eager on the CPU)")
+                   help=f"implementations to time, of {', '.join(IMPLS)} (default: all but learned/torch-compile "
+                        "on CUDA; true/mujoco-c and learned/torch-eager on the CPU)")
     p.add_argument("--repeats", type=int, default=None, help="timed planning steps (default: 20 on CUDA, 5 on the CPU)")
     p.add_argument("--particles", type=int, default=None, help="override the paper's particle count")
     p.add_argument("--tiling", nargs="+", default=None, metavar="R,C,BD",
