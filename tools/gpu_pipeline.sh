@@ -11,7 +11,7 @@
 # [full episode], BACKEND of the learned planner [warp-graph], COLLECT_BACKEND [mujoco-warp], DEVICE [cuda],
 # STAGES [collect train evaluate] (a subset runs only those; "collect" includes the compile stage),
 # TRAIN_FLAGS [--cuda-graph on CUDA; a failed graphed run is resumed eagerly].
-# Progress: RUNS_DIR/stage (collect | train | evaluate | done) and RUNS_DIR/logs/*.log.
+# Progress: RUNS_DIR/stage (warm | collect | train | evaluate | done) and RUNS_DIR/logs/*.log.
 set -u
 runs=${1:?usage: gpu_pipeline.sh RUNS_DIR}
 TASKS=${TASKS:-cartpole-swingup finger-spin ball_in_cup-catch walker-walk}
@@ -56,8 +56,13 @@ done
 for t in $TASKS; do
   python -m warpmb.warmup --device "$DEVICE" --tasks "$t" --models $MODELS --no-true > "$runs/logs/warmup-$t.log" 2>&1 &
 done
-if [ "$COLLECT_BACKEND" = mujoco-warp ]; then
-  python -m warpmb.warmup --device "$DEVICE" --tasks $TASKS --models > "$runs/logs/warmup-true.log" 2>&1
+if [ "$COLLECT_BACKEND" = mujoco-warp ]; then  # one process per task: part of the kernels is per model
+  pids=()  # (H100, 2026-12-13, one process for all four: cartpole 73 s, finger 102 s, ball 15 s, walker 18 s)
+  for t in $TASKS; do
+    python -m warpmb.warmup --device "$DEVICE" --tasks "$t" --models > "$runs/logs/warmup-true-$t.log" 2>&1 &
+    pids+=($!)
+  done
+  wait "${pids[@]}"
 fi
 
 stage collect
