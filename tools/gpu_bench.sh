@@ -15,6 +15,6 @@ else
   echo "pipeline processes still running: the bench shares the GPU with them (timings not clean)"
 fi
 timeout ${BENCH_TIMEOUT:-400} python -m warpmb.bench --device cuda --tasks ${BENCH_TASKS:-cartpole-swingup walker-walk} \
-  --envs 1 16 64 --tiling ${TILINGS:-16,16,128 8,32,128 64,32,256 8,64,128 8,128,256 16,64,256 64,64,256} \
+  --envs 1 16 64 --tiling ${TILINGS:-auto 8,64,128 8,128,256 16,64,256} \
   --impls learned/warp-graph learned/torch-compile learned/torch-graph learned/torch-eager --out "$OUT/bench" 2>&1 \
   | grep -v "^bench:" | tail -90

@@ -13,7 +13,9 @@ export PER_LEVEL=${PER_LEVEL:-20} MAX_STEPS=${MAX_STEPS:-500} UPDATES=${UPDATES:
 setsid nohup bash "$R/tools/gpu_pipeline.sh" $RUNS > $RUNS/pipeline.log 2>&1 < /dev/null &
 sleep 20  # let the mujoco-warp compile start first: it is on the critical path
 for t in ${BENCH_TASKS:-cartpole-swingup walker-walk}; do
-  for tl in ${NEW_TILINGS:-8,64,128 8,128,256 16,64,256 64,64,256}; do
+  setsid nohup nice -n 10 python -m warpmb.warmup --device cuda --tasks "$t" --models det --no-true --envs 1 16 64 \
+    > "/tmp/logs/warm-$t-auto.log" 2>&1 < /dev/null &
+  for tl in ${NEW_TILINGS:-8,64,128 8,128,256 16,64,256}; do
     setsid nohup nice -n 10 python -m warpmb.warmup --device cuda --tasks "$t" --models det --no-true \
       --tiling "$tl" > "/tmp/logs/warm-$t-$tl.log" 2>&1 < /dev/null &
   done
