@@ -417,3 +417,31 @@ def test_auto_tiling_rule(case, seqs, expect):
     assert (got.rows, got.chunk, got.block_dim) == expect
     rollout.check_rollout_tiled(params, got)
     assert rollout.auto_tiling(params, seqs) == rollout.TileConfig()
+
+
+PAPER_TASKS = {"cartpole": "cartpole-swingup", "finger": "finger-spin", "ball_in_cup": "ball_in_cup-catch",
+               "walker": "walker-walk", "humanoid": "humanoid-stand"}
+
+
+@pytest.mark.parametrize("kind", ["det", "stoch"])
+@pytest.mark.parametrize("domain", list(PAPER_TASKS))
+def test_every_paper_network_rolls_out_tiled_like_torch(domain, kind):
+    """Each task's paper network (appendix table: width, depth, activation, head, time step), 5 members,
+    a small batch: the tiled path runs (the block fits) and equals the torch loop at the stated tolerances."""
+    from warpmb.config import paper_model
+    task = get_task(PAPER_TASKS[domain])
+    m = paper_model(domain, kind)
+    start, mean, std = _task_data(task.name)
+    torch.manual_seed(1)
+    model = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=m.ensemble_size, hidden_layers=m.hidden_layers,
+                        hidden_units=m.hidden_units, activation=m.activation, head=m.head, dt=m.dt,
+                        s_min=0.01, s_max=0.8)
+    model.set_normalization(torch.cat([mean, torch.zeros(task.act_dim)]), torch.cat([std, torch.ones(task.act_dim)]),
+                            torch.zeros(task.obs_dim), 5.0 * std)
+    actions = random_actions(task, (B, 2, 3), seed=2).contiguous()
+    xi = None
+    if model.gaussian:
+        xi = torch.randn(m.ensemble_size, B * 2, 3, task.obs_dim, generator=torch.Generator().manual_seed(3))
+    got, ws = _run(model, task, start, actions, "fixed", "tiled", xi=xi)
+    assert ws.tiled
+    _assert_matches(got, _reference(model, task, start, actions, xi=xi))
