@@ -383,3 +383,39 @@ def test_cli_refuses_a_missing_or_corrupt_dataset(tmp_path, capsys):
         assert e.value.code == 2
     err = capsys.readouterr().err
     assert "corrupt or truncated" in err and "is not a warpmb dataset" in err
+
+
+def test_undone_updates_leave_no_trace():
+    """What train --cuda-graph relies on to capture (tests/test_gpu.py runs the graphs themselves): updates
+    inside undone_updates are undone in place, for an optimizer with state and for a fresh one."""
+    import copy
+    torch.manual_seed(0)
+    model = EnsembleMLP(5, 1, ensemble_size=2, hidden_layers=2, hidden_units=8, activation="swish",
+                        head="deterministic", dt=0.02)
+    x, u, y = torch.randn(2, 16, 5), torch.randn(2, 16, 1), torch.randn(2, 16, 5)
+
+    def update(m, opt):
+        opt.zero_grad(set_to_none=True)
+        (m(x, u)[0] - y).square().mean().backward()
+        opt.step()
+
+    fresh_model = copy.deepcopy(model)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    with T.undone_updates(model, opt):
+        for _ in range(3):
+            update(model, opt)
+    update(model, opt)  # must equal the first update of a fresh model and optimizer
+    fresh_opt = torch.optim.Adam(fresh_model.parameters(), lr=1e-2)
+    update(fresh_model, fresh_opt)
+    for a, b in zip(model.parameters(), fresh_model.parameters()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    before = [p.detach().clone() for p in model.parameters()]
+    moments = [opt.state[p]["exp_avg"].clone() for p in model.parameters()]
+    ids = [id(p) for p in model.parameters()]
+    with T.undone_updates(model, opt):
+        update(model, opt)
+        assert any(not torch.equal(p, q) for p, q in zip(model.parameters(), before))
+    assert [id(p) for p in model.parameters()] == ids
+    for p, q, m in zip(model.parameters(), before, moments):
+        assert torch.equal(p, q) and torch.equal(opt.state[p]["exp_avg"], m)
+    assert all(int(opt.state[p]["step"]) == 1 for p in model.parameters())

@@ -52,6 +52,7 @@ errors exit with code 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -299,6 +300,31 @@ def multistep_loss(model: EnsembleMLP, obs_w: torch.Tensor, act_w: torch.Tensor,
     return torch.stack(per_step).mean(0)
 
 
+@contextlib.contextmanager
+def undone_updates(model: torch.nn.Module, opt: torch.optim.Optimizer):
+    """Puts the parameters and the optimizer's state back in place on exit, so updates made inside
+    leave no trace (state created inside is reset to a fresh Adam state: step 0, zero moments). The
+    tensors keep their identity, as a captured CUDA graph needs."""
+    params = [p.detach().clone() for p in model.parameters()]
+    state = {id(p): {k: v.clone() for k, v in opt.state[p].items()} if p in opt.state else None
+             for p in model.parameters()}
+    try:
+        yield
+    finally:
+        with torch.no_grad():
+            for p, saved in zip(model.parameters(), params):
+                p.copy_(saved)
+            for p in model.parameters():
+                old = state[id(p)]
+                for k, v in opt.state[p].items():
+                    if not torch.is_tensor(v):
+                        continue
+                    if old is None:
+                        v.zero_()
+                    else:
+                        v.copy_(old[k])
+
+
 class GraphedUpdate:
     """One update (gather the windows, multi-step loss, backward, Adam step) replayed from a CUDA graph.
 
@@ -330,30 +356,18 @@ class GraphedUpdate:
         return loss_e.detach()
 
     def _capture(self, h: int) -> tuple[torch.cuda.CUDAGraph, torch.Tensor]:
-        params = [p.detach().clone() for p in self.model.parameters()]
-        state = {id(p): {k: v.clone() for k, v in self.opt.state[p].items()} if p in self.opt.state else None
-                 for p in self.model.parameters()}
-        side = torch.cuda.Stream(self.obs.device)
-        side.wait_stream(torch.cuda.current_stream(self.obs.device))
-        with torch.cuda.stream(side):
-            for _ in range(3):
-                self.opt.zero_grad(set_to_none=True)
-                self._update(h)
-        torch.cuda.current_stream(self.obs.device).wait_stream(side)
-        graph = torch.cuda.CUDAGraph()
-        self.opt.zero_grad(set_to_none=True)
-        with torch.cuda.graph(graph):
-            loss = self._update(h)
-        with torch.no_grad():  # undo the warm-up updates: the capture itself ran nothing
-            for p, saved in zip(self.model.parameters(), params):
-                p.copy_(saved)
-            for p in self.model.parameters():
-                old = state[id(p)]
-                for k, v in self.opt.state[p].items():
-                    if old is None:
-                        v.zero_()  # a fresh Adam state: step 0, zero moments
-                    else:
-                        v.copy_(old[k])
+        with undone_updates(self.model, self.opt):  # the warm-up updates leave no trace; capturing runs nothing
+            side = torch.cuda.Stream(self.obs.device)
+            side.wait_stream(torch.cuda.current_stream(self.obs.device))
+            with torch.cuda.stream(side):
+                for _ in range(3):
+                    self.opt.zero_grad(set_to_none=True)
+                    self._update(h)
+            torch.cuda.current_stream(self.obs.device).wait_stream(side)
+            graph = torch.cuda.CUDAGraph()
+            self.opt.zero_grad(set_to_none=True)
+            with torch.cuda.graph(graph):
+                loss = self._update(h)
         return graph, loss
 
     def __call__(self, h: int, episode: torch.Tensor, start: torch.Tensor,
