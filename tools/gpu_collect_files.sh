@@ -4,7 +4,7 @@
 # checkpoints named in MODELS_BACK [walker-walk-det-s0], in 15 MB pieces: checkpoints hold Adam's
 # state too, a finger 4x512 ensemble ~48 MB, so only a few fit the 64 MB that may come back).
 set -u
-R=${R:-$PWD}
+R=$(cd "$(dirname "$0")/.." && pwd)
 RUNS=${RUNS:-/tmp/runs}
 python "$R/tools/summarize_runs.py" "$RUNS" --out "$OUT/runs.md" > /dev/null 2>&1
 (cd "$(dirname "$RUNS")" && tar czf "$OUT/results.tgz" --ignore-failed-read "$(basename "$RUNS")"/eval/*/summary.json \

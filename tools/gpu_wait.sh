@@ -12,4 +12,4 @@ grep -lE "Traceback|Error" "$runs"/logs/*.log 2>/dev/null | while read -r f; do
   echo "== FAILED $f"; tail -c 1500 "$f"; done
 for f in $(ls -t "$runs"/logs/*.log 2>/dev/null | head -6); do echo "== $f"; tail -c 300 "$f"; echo; done
 # Every poll brings back what is finished so far (a lease can end between polls).
-[ -n "${OUT:-}" ] && RUNS="$runs" R="$(cd "$(dirname "$0")/.." && pwd)" bash "$(dirname "$0")/gpu_collect_files.sh" > /dev/null 2>&1
+[ -n "${OUT:-}" ] && RUNS="$runs" bash "$(dirname "$0")/gpu_collect_files.sh" > /dev/null 2>&1
