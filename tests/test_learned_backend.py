@@ -122,3 +122,7 @@ def test_compiled_steps_equal_eager():
     torch.testing.assert_close(compiled.rewards, eager.rewards, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(compiled.member_returns, eager.member_returns, rtol=1e-5, atol=1e-5)
     assert float(eager.rewards.std()) > 1e-3  # the comparison discriminates
+    gauss = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=2, hidden_layers=2, hidden_units=16,
+                        activation="swish", head="gaussian", dt=0.01)
+    with pytest.raises(ValueError, match="deterministic head only"):
+        TorchEnsembleDynamics(gauss, task, compile=True)

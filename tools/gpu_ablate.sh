@@ -4,7 +4,8 @@
 # draw the report. Then waits up to WAIT seconds; poll with `bash tools/gpu_wait.sh /tmp/abl-runs S`,
 # which also brings RUNS_DIR's results back. From the repo root on the GPU machine, after staging:
 #   bash tools/gpu_ablate.sh            # EXPERIMENT [det-vs-stoch], TASKS, SEEDS [3], SCALE [small],
-#                                       # SETTINGS [det stoch], WORKERS [6], DEVICE [cuda]
+#                                       # SETTINGS [det stoch] (labels without spaces), WORKERS [6],
+#                                       # DEVICE [cuda]
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"

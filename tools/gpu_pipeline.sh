@@ -36,64 +36,70 @@ mkdir -p $CUDA_MPS_PIPE_DIRECTORY $CUDA_MPS_LOG_DIRECTORY
 pgrep -f nvidia-cuda-mps-control >/dev/null || nvidia-cuda-mps-control -d || echo "no MPS: processes time-slice"
 
 stage() { echo "$1 $(date +%s)" >> "$runs/stage"; echo "== $1 $(date)"; }
-run_all() {  # waits for the background jobs; prints one line per failed log
-  wait
-  for f in "$@"; do grep -qE "Traceback|Error" "$f" && echo "FAILED: $f: $(grep -E 'Error' "$f" | tail -1)"; done
-  return 0
+pids=(); logs=()
+bg() {  # bg LOG CMD...: runs CMD in the background with its output in LOG, for run_all
+  local log=$1; shift
+  "$@" > "$log" 2>&1 &
+  pids+=($!); logs+=("$log")
 }
-
+run_all() {  # waits for the bg jobs (and any other); one line per job that exited non-zero
+  local i
+  for i in "${!pids[@]}"; do
+    wait "${pids[$i]}" || echo "FAILED: ${logs[$i]}: $(grep -E 'Error' "${logs[$i]}" | tail -1)"
+  done
+  wait
+  pids=(); logs=()
+}
+train_one() {  # CUDA-graph updates first; should they fail, the eager loop resumes from the last checkpoint
+  python -m warpmb.train "$@" $TRAIN_FLAGS && return 0
+  [ -n "$TRAIN_FLAGS" ] || return 1
+  echo "warpmb pipeline: retrying without $TRAIN_FLAGS"
+  python -m warpmb.train "$@"
+}
 want() { case " $STAGES " in *" $1 "*) return 0;; *) return 1;; esac; }
 
 if want collect; then
-stage warm  # one process compiles mujoco-warp's kernels into the cache; the collectors then load them
-logs=()
-for t in $TASKS; do
-  log="$runs/logs/collect-$t-0.log"; logs+=("$log")  # random actions need no GPU: start them now
-  python -m warpmb.collect --task "$t" --levels 0 --episodes "$PER_LEVEL" --max-steps "$MAX_STEPS" \
-    --device "$DEVICE" --out "$runs/data/$t" --no-progress > "$log" 2>&1 &
+stage warm  # mujoco-warp's kernels are compiled into the cache first; the collectors then load them
+for t in $TASKS; do  # random actions need no GPU: start them now
+  bg "$runs/logs/collect-$t-0.log" python -m warpmb.collect --task "$t" --levels 0 --episodes "$PER_LEVEL" \
+    --max-steps "$MAX_STEPS" --device "$DEVICE" --out "$runs/data/$t" --no-progress
 done
 # The fused rollouts of every network the later stages use compile on the CPU meanwhile.
 for t in $TASKS; do
   python -m warpmb.warmup --device "$DEVICE" --tasks "$t" --models $MODELS --no-true > "$runs/logs/warmup-$t.log" 2>&1 &
 done
 if [ "$COLLECT_BACKEND" = mujoco-warp ]; then  # one process per task: part of the kernels is per model
-  pids=()  # (H100, 2026-12-13, one process for all four: cartpole 73 s, finger 102 s, ball 15 s, walker 18 s)
+  warm=()  # (H100, 2026-12-13, one process for all four: cartpole 73 s, finger 102 s, ball 15 s, walker 18 s)
   for t in $TASKS; do
     python -m warpmb.warmup --device "$DEVICE" --tasks "$t" --models > "$runs/logs/warmup-true-$t.log" 2>&1 &
-    pids+=($!)
+    warm+=($!)
   done
-  wait "${pids[@]}"
+  wait "${warm[@]}"
 fi
 
 stage collect
 for t in $TASKS; do
   for lv in 1 2 3 4; do
-    log="$runs/logs/collect-$t-$lv.log"; logs+=("$log")
-    python -m warpmb.collect --task "$t" --levels "$lv" --episodes "$PER_LEVEL" --max-steps "$MAX_STEPS" \
-      --device "$DEVICE" --backend "$COLLECT_BACKEND" --out "$runs/data/$t" --no-progress > "$log" 2>&1 &
+    bg "$runs/logs/collect-$t-$lv.log" python -m warpmb.collect --task "$t" --levels "$lv" --episodes "$PER_LEVEL" \
+      --max-steps "$MAX_STEPS" --device "$DEVICE" --backend "$COLLECT_BACKEND" --out "$runs/data/$t" --no-progress
   done
 done
-run_all "${logs[@]}"
+run_all
 fi
 
 seeds_of() { if [ "$1" = det ]; then echo "$DET_SEEDS"; else echo "$STOCH_SEEDS"; fi; }
 
 if want train; then
 stage train
-logs=()
 for t in $TASKS; do
   for m in $MODELS; do
     for s in $(seeds_of "$m"); do
-      log="$runs/logs/train-$t-$m-s$s.log"; logs+=("$log")
-      targs=(--task "$t" --data "$runs/data/$t" --model "$m" --updates "$UPDATES" --seed "$s" --device "$DEVICE"
-             --out "$runs/models/$t-$m-s$s.pt" --no-progress)
-      # CUDA-graph updates first; should they fail, the eager loop resumes from the last checkpoint
-      { python -m warpmb.train "${targs[@]}" $TRAIN_FLAGS || { echo "retrying without $TRAIN_FLAGS";
-        python -m warpmb.train "${targs[@]}"; }; } > "$log" 2>&1 &
+      bg "$runs/logs/train-$t-$m-s$s.log" train_one --task "$t" --data "$runs/data/$t" --model "$m" \
+        --updates "$UPDATES" --seed "$s" --device "$DEVICE" --out "$runs/models/$t-$m-s$s.pt" --no-progress
     done
   done
 done
-run_all "${logs[@]}"
+run_all
 fi
 
 if want evaluate; then
@@ -101,19 +107,17 @@ stage evaluate
 # Planning with the big networks is GPU-throughput bound (finger's 4x512 x 500 particles: ~0.5 TFLOP per
 # planning step of 5 envs), so the evaluations share the GPU with at most EVAL_CONCURRENCY processes, in
 # the order of MODELS, seeds, TASKS: the first seed of every task's first model finishes first.
-logs=()
 for m in $MODELS; do
   for s in $(seeds_of "$m"); do
     for t in $TASKS; do
       [ -e "$runs/models/$t-$m-s$s.pt" ] || continue
       while [ "$(jobs -rp | wc -l)" -ge "$EVAL_CONCURRENCY" ]; do sleep 2; done
-      log="$runs/logs/eval-$t-$m-s$s.log"; logs+=("$log")
-      python -m warpmb.evaluate --task "$t" --model "$runs/models/$t-$m-s$s.pt" --backend "$BACKEND" \
-        --data "$runs/data/$t" --episodes "$EVAL_EPISODES" $steps_arg --device "$DEVICE" --seed 0 \
-        --out "$runs/eval/$t-$m-s$s" --no-progress > "$log" 2>&1 &
+      bg "$runs/logs/eval-$t-$m-s$s.log" python -m warpmb.evaluate --task "$t" --model "$runs/models/$t-$m-s$s.pt" \
+        --backend "$BACKEND" --data "$runs/data/$t" --episodes "$EVAL_EPISODES" $steps_arg --device "$DEVICE" \
+        --seed 0 --out "$runs/eval/$t-$m-s$s" --no-progress
     done
   done
 done
-run_all "${logs[@]}"
+run_all
 fi
 stage "${DONE_STAGE:-done}"

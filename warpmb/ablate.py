@@ -62,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--learned-backend", default=None, help="learned-model planning backend (default: evaluate's)")
     p.add_argument("--true-backend", default=None, help="true-model planning backend (default: evaluate's)")
     p.add_argument("--settings", nargs="+", default=None, metavar="LABEL",
-                   help="run only these settings of the experiment's grid (labels as --dry-run lists them)")
+                   help="run only these settings of the experiment's grid (their labels, as --dry-run lists them)")
     p.add_argument("--dry-run", action="store_true", help="print the jobs and their estimated compute, run nothing")
     p.add_argument("--no-progress", action="store_true")
     return p
@@ -159,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     _print_plan(exp, scale, jobs, device, args.out)
     if args.dry_run:
         for j in jobs:
-            print(f"  {'done' if j.done() else 'todo'}  {j.job_id}", file=sys.stderr)
+            print(f"  {'done' if j.done() else 'todo'}  {j.job_id}  (setting {j.setting.label!r})", file=sys.stderr)
         return 0
     todo = [j for j in jobs if not j.done()]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="job", desc=exp.name, file=sys.stderr,

@@ -105,6 +105,8 @@ def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,
     if impl in ("learned/warp", "learned/warp-graph"):
         from .backends.learned_warp import WarpEnsembleDynamics
         return WarpEnsembleDynamics(model, task, tiling=tiling or "auto"), device
+    if impl == "learned/torch-compile":
+        torch._dynamo.reset()  # a fresh recompile budget per configuration (tasks x batch sizes exceed it)
     if impl in ("learned/torch-eager", "learned/torch-graph", "learned/torch-compile"):
         return TorchEnsembleDynamics(model, task, cuda_graph=impl != "learned/torch-eager",
                                      compile=impl == "learned/torch-compile"), device

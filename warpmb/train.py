@@ -330,7 +330,7 @@ class GraphedUpdate:
 
     The host then only draws the indices and noise (the same CPU random stream as the eager loop) and
     copies them into static device tensors, instead of launching ~10^3 small kernels per update. One
-    graph per horizon (the schedule grows it). Capturing needs warm-up updates; they run on the
+    graph for the current horizon (the schedule grows it; a new horizon replaces the graph). Capturing needs warm-up updates; they run on the
     current batch and are undone afterwards (parameters and Adam state restored in place), so the
     sequence of updates is the eager loop's. The optimizer must be Adam(capturable=True).
 
@@ -378,6 +378,7 @@ class GraphedUpdate:
         if self.noise is not None:
             self.noise.copy_(noise, non_blocking=True)
         if h not in self._graphs:
+            self._graphs.clear()  # the horizon only grows (schedule): free the old graph's memory pool
             self._graphs[h] = self._capture(h)
         graph, loss = self._graphs[h]
         graph.replay()
@@ -597,6 +598,10 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
         opt.load_state_dict(ck["optimizer"])
         for group in opt.param_groups:  # the checkpoint may come from a run with the other execution mode
             group["capturable"] = cuda_graph
+        if not cuda_graph:  # eager Adam keeps its step counts on the host (on the device it would sync per update)
+            for state in opt.state.values():
+                if torch.is_tensor(state.get("step")):
+                    state["step"] = state["step"].cpu()
         gen.set_state(ck["rng"].cpu())
         history, done, train_time = list(ck["history"]), int(ck["updates_done"]), float(ck["train_time_s"])
         print(f"warpmb.train: resuming {out} at update {done} of {cfg.updates}", file=sys.stderr)

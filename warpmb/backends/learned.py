@@ -45,6 +45,11 @@ class TorchEnsembleDynamics:
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(seed)
         self._graphs: dict[tuple[int, ...], tuple] = {}
+        if compile and model.gaussian:
+            raise ValueError("compile=True supports the deterministic head only (torch.compile cannot trace "
+                             "the Gaussian head's seeded torch.randn(generator=...))")
+        # One compiled function per instance shape; Dynamo allows a limited number of recompiles of
+        # _one_step's code object per process (bench resets it between configurations).
         self._step = (torch.compile(self._one_step, fullgraph=True, dynamic=False) if compile
                       else self._one_step)
 
