@@ -20,9 +20,7 @@ batches of a level are kept under ``DIR/.parts`` so a killed run resumes where i
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
-import fcntl
 import json
 import shutil
 import sys
@@ -145,17 +143,6 @@ def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: i
     return meta
 
 
-@contextlib.contextmanager
-def _locked(path: Path):
-    """An exclusive advisory lock (flock) on ``path`` for the with-block; released if the process dies."""
-    with open(path, "a") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
-
-
 def present_level_metas(out: Path) -> dict[str, dict]:
     """{level: metadata} of every ``level_<k>.npz`` in ``out`` (as written by collect_level)."""
     metas = {}
@@ -217,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
                                  progress=not args.no_progress)
     # meta.json lists every level in DIR, read back from the level files themselves, so processes that
     # collect different levels into one DIR at the same time leave a complete meta.json behind.
-    with _locked(args.out / ".meta.lock"):  # list the level files and write meta.json as one step
+    with storage.file_lock(args.out / ".meta.lock"):  # list the level files and write meta.json as one step
         metas = present_level_metas(args.out)
         write_meta(args.out, task.name, task.base_dt, dict(levels=metas, level_rules={str(k): dataclasses.asdict(v)
                                                                                       for k, v in LEVELS.items()}))

@@ -14,14 +14,12 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import fcntl
 import json
 import os
 import socket
 import sys
 import time
 import traceback
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from . import storage
+from .storage import file_lock
 from .backends import LEARNED_IMPLS, default_true_backend
 from .config import PlannerConfig, paper_planner
 from .data import Dataset
@@ -48,18 +47,6 @@ HIST_EDGES = np.linspace(-1.0, 1.0, 101)
 METRICS = ("normalized_reward_mean", "normalized_reward_p20", "normalized_reward_p80", "dmc_return_mean",
            "reward_discrepancy_mean", "reward_discrepancy_abs_mean", "n_diverged", "mse", "mse_nonfinite_rollouts")
 """What a record copies from evaluate's summary.json."""
-
-
-@contextlib.contextmanager
-def file_lock(path: Path) -> Iterator[None]:
-    """An exclusive lock on ``path`` (flock: released when the holder exits, also when it is killed)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 # --------------------------------------------------------------------------------------------------
