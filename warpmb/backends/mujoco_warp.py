@@ -8,7 +8,6 @@ written in place into the captured arrays. On Warp's CPU device the same loop ru
 from __future__ import annotations
 
 import mujoco
-import numpy as np
 import torch
 
 from ..tasks import Task
