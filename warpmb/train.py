@@ -300,6 +300,19 @@ def multistep_loss(model: EnsembleMLP, obs_w: torch.Tensor, act_w: torch.Tensor,
     return torch.stack(per_step).mean(0)
 
 
+def gradient_update(model: EnsembleMLP, opt: torch.optim.Optimizer, obs: torch.Tensor, act: torch.Tensor,
+                    episode: torch.Tensor, start: torch.Tensor, h: int, *, state_weight: torch.Tensor | None = None,
+                    noise: torch.Tensor | None = None) -> torch.Tensor:
+    """One update on the windows (episode, start) (E, B) of h steps of obs (N, K+1, D) / act (N, K, A):
+    the multi-step loss, backward, an optimizer step. Returns the (E,) per-member losses (detached)."""
+    opt.zero_grad(set_to_none=True)
+    obs_w, act_w = gather_windows(obs, act, episode, start, h)
+    loss_e = multistep_loss(model, obs_w, act_w, state_weight=state_weight, noise=noise)
+    loss_e.sum().backward()
+    opt.step()
+    return loss_e.detach()
+
+
 @contextlib.contextmanager
 def undone_updates(model: torch.nn.Module, opt: torch.optim.Optimizer):
     """Puts the parameters and the optimizer's state back in place on exit, so updates made inside
@@ -349,11 +362,8 @@ class GraphedUpdate:
         self._graphs: dict[int, tuple[torch.cuda.CUDAGraph, torch.Tensor]] = {}
 
     def _update(self, h: int) -> torch.Tensor:
-        obs_w, act_w = gather_windows(self.obs, self.act, self.episode, self.start, h)
-        loss_e = multistep_loss(self.model, obs_w, act_w, state_weight=self.state_weight, noise=self.noise)
-        loss_e.sum().backward()
-        self.opt.step()
-        return loss_e.detach()
+        return gradient_update(self.model, self.opt, self.obs, self.act, self.episode, self.start, h,
+                               state_weight=self.state_weight, noise=self.noise)
 
     def _capture(self, h: int) -> tuple[torch.cuda.CUDAGraph, torch.Tensor]:
         with undone_updates(self.model, self.opt):  # the warm-up updates leave no trace; capturing runs nothing
@@ -361,11 +371,10 @@ class GraphedUpdate:
             side.wait_stream(torch.cuda.current_stream(self.obs.device))
             with torch.cuda.stream(side):
                 for _ in range(3):
-                    self.opt.zero_grad(set_to_none=True)
                     self._update(h)
             torch.cuda.current_stream(self.obs.device).wait_stream(side)
             graph = torch.cuda.CUDAGraph()
-            self.opt.zero_grad(set_to_none=True)
+            self.opt.zero_grad(set_to_none=True)  # backward in the capture then writes graph-owned grads
             with torch.cuda.graph(graph):
                 loss = self._update(h)
         return graph, loss
@@ -652,13 +661,9 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
             if graphed is not None:
                 losses.append(graphed(h, ep, st_idx, noise))
             else:
-                obs_w, act_w = gather_windows(obs_t, act_t, ep.to(device), st_idx.to(device), h)
-                loss_e = multistep_loss(model, obs_w, act_w, state_weight=state_weight,
-                                        noise=None if noise is None else noise.to(device))
-                opt.zero_grad(set_to_none=True)
-                loss_e.sum().backward()
-                opt.step()
-                losses.append(loss_e.detach())
+                losses.append(gradient_update(model, opt, obs_t, act_t, ep.to(device), st_idx.to(device), h,
+                                              state_weight=state_weight,
+                                              noise=None if noise is None else noise.to(device)))
             horizons.append(h)
         lc = torch.stack(losses).cpu().double()  # (n, E): one synchronisation per record
         train_time += time.perf_counter() - t0
