@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Issues 4 and 5 in one lease, detached: collect the small-scale datasets (tools/gpu_pipeline.sh,
+# STAGES=collect); run `det-vs-stoch` at the small scale on them (process pool under CUDA MPS), with
+# the true model beside it (one seed); and evaluate each final learned model on full episodes as
+# soon as it exists (tools/eval_finals.py, seeds 0 first). Then waits up to WAIT seconds; poll with
+# `bash tools/gpu_wait.sh /tmp/study S`, which brings the results back each time (records, eval
+# summaries, dataset metadata, logs; draw the report from the records with python -m warpmb.report).
+# From the repo root on the GPU machine, after staging. Environment: TASKS [cartpole-swingup
+# finger-spin ball_in_cup-catch walker-walk], SEEDS [3], WORKERS [12], FINAL_SEEDS [0 1 2],
+# FINAL_EPISODES [5], FINAL_STEPS [full episode], FINAL_CONCURRENCY [4], SCALE [small], DEVICE [cuda],
+# WAIT [500].
+set -u
+R=$PWD
+source "$R/tools/device_setup.sh"
+cd /tmp/pkg
+RUNS=${RUNS:-/tmp/study}
+export TASKS=${TASKS:-cartpole-swingup finger-spin ball_in_cup-catch walker-walk}
+mkdir -p "$RUNS/logs"
+cat > "$RUNS/run.sh" <<EOS
+set -u
+STAGES=collect DONE_STAGE=collected DEVICE=${DEVICE:-cuda} bash "$R/tools/gpu_pipeline.sh" "$RUNS" > "$RUNS/logs/pipeline.log" 2>&1
+echo "ablate \$(date +%s)" >> "$RUNS/stage"
+export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log OMP_NUM_THREADS=2
+python -m warpmb.ablate det-vs-stoch --tasks $TASKS --seeds ${SEEDS:-3} --scale ${SCALE:-small} --settings det stoch \\
+  --device ${DEVICE:-cuda} --workers ${WORKERS:-12} --data-root "$RUNS/data" --out "$RUNS/ablate" --no-progress \\
+  > "$RUNS/logs/ablate.log" 2>&1 &
+apid=\$!
+python -m warpmb.ablate det-vs-stoch --tasks $TASKS --seeds 1 --scale ${SCALE:-small} --settings true --device ${DEVICE:-cuda} \\
+  --workers 4 --out "$RUNS/ablate" --no-progress > "$RUNS/logs/ablate-true.log" 2>&1 &
+tpid=\$!
+python "$R/tools/eval_finals.py" "$RUNS/ablate" "$RUNS" --data-root "$RUNS/data" --seeds ${FINAL_SEEDS:-0 1 2} \\
+  --episodes ${FINAL_EPISODES:-5} ${FINAL_STEPS:+--max-steps $FINAL_STEPS} --device ${DEVICE:-cuda} --concurrency ${FINAL_CONCURRENCY:-4} --wait-pid \$apid > "$RUNS/logs/eval_finals.log" 2>&1 &
+epid=\$!
+wait \$apid \$tpid
+echo "ablated \$(date +%s)" >> "$RUNS/stage"
+wait \$epid
+echo "done \$(date +%s)" >> "$RUNS/stage"
+EOS
+# RUNS/stage: warm, collect, collected (the pipeline), ablate, ablated, done.
+setsid nohup bash "$RUNS/run.sh" > "$RUNS/logs/run.log" 2>&1 < /dev/null &
+sleep 5
+bash "$R/tools/gpu_wait.sh" "$RUNS" "${WAIT:-500}" ablate
