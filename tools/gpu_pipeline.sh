@@ -10,7 +10,8 @@
 # [0 1 2 / 0], EVAL_EPISODES [5], EVAL_CONCURRENCY [4], EVAL_STEPS
 # [full episode], BACKEND of the learned planner [warp-graph], COLLECT_BACKEND [mujoco-warp], DEVICE [cuda],
 # STAGES [collect train evaluate] (a subset runs only those; "collect" includes the compile stage),
-# TRAIN_FLAGS [--cuda-graph on CUDA; a failed graphed run is resumed eagerly].
+# TRAIN_FLAGS [--cuda-graph on CUDA; a failed graphed run is resumed eagerly], WARM_ENVS batch sizes whose
+# tilings the compile stage builds [5].
 # Progress: RUNS_DIR/stage (warm | collect | train | evaluate | done) and RUNS_DIR/logs/*.log.
 set -u
 runs=${1:?usage: gpu_pipeline.sh RUNS_DIR}
@@ -66,7 +67,8 @@ for t in $TASKS; do  # random actions need no GPU: start them now
 done
 # The fused rollouts of every network the later stages use compile on the CPU meanwhile.
 for t in $TASKS; do
-  python -m warpmb.warmup --device "$DEVICE" --tasks "$t" --models $MODELS --no-true > "$runs/logs/warmup-$t.log" 2>&1 &
+  python -m warpmb.warmup --device "$DEVICE" --tasks "$t" --models $MODELS --no-true --envs ${WARM_ENVS:-5} \
+    > "$runs/logs/warmup-$t.log" 2>&1 &
 done
 if [ "$COLLECT_BACKEND" = mujoco-warp ]; then  # one process per task: part of the kernels is per model
   warm=()  # (H100, 2026-12-13, one process for all four: cartpole 73 s, finger 102 s, ball 15 s, walker 18 s)

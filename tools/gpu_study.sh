@@ -18,7 +18,7 @@ export TASKS=${TASKS:-cartpole-swingup finger-spin ball_in_cup-catch walker-walk
 mkdir -p "$RUNS/logs"
 cat > "$RUNS/run.sh" <<EOS
 set -u
-STAGES=collect DONE_STAGE=collected DEVICE=${DEVICE:-cuda} bash "$R/tools/gpu_pipeline.sh" "$RUNS" > "$RUNS/logs/pipeline.log" 2>&1
+STAGES=collect DONE_STAGE=collected WARM_ENVS="2 5" DEVICE=${DEVICE:-cuda} bash "$R/tools/gpu_pipeline.sh" "$RUNS" > "$RUNS/logs/pipeline.log" 2>&1
 echo "ablate \$(date +%s)" >> "$RUNS/stage"
 export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log OMP_NUM_THREADS=2
 python -m warpmb.ablate det-vs-stoch --tasks $TASKS --seeds ${SEEDS:-3} --scale ${SCALE:-small} --settings det stoch \\
