@@ -148,6 +148,11 @@ def test_a_process_pool_shares_the_store(tmp_path, data_root, capsys):
     # the two learned model types are trained once each and shared by the four replan intervals
     assert len(list((out / "models").iterdir())) == 2
     assert len({r["host"] + str(r.get("model_path")) for r in recs if r["model"] == "det"}) == 1
+    # every model was trained before the first record (the true model's too) was written
+    models = [p.stat().st_mtime_ns for p in (out / "models").glob("*/model.pt")]
+    records = [p.stat().st_mtime_ns for p in (out / "records").glob("**/*.json")]
+    assert len(models) == 2 and max(models) <= min(records)
+    assert capsys.readouterr().err.count(": model trained (") == 2
 
 
 def test_the_ray_backend_on_a_local_instance(tmp_path, data_root, capsys):
@@ -172,6 +177,8 @@ def test_the_ray_backend_on_a_local_instance(tmp_path, data_root, capsys):
     (["det-vs-stoch", "--backend", "ray", "--workers", "2"], "--workers goes with --backend local"),
     (["det-vs-stoch", "--gpu-share", "0.5"], "--gpu-share goes with --backend ray"),
     (["det-vs-stoch", "--workers", "0"], "--workers 0 is not allowed"),
+    (["det-vs-stoch", "--train-workers", "4"], "--train-workers goes with a pool (--workers N, N > 1)"),
+    (["det-vs-stoch", "--train-cuda-graph"], "--train-cuda-graph needs --device cuda, not cpu"),
     (["det-vs-stoch", "--device", "tpu"], "--device 'tpu' is not valid; allowed: cpu, cuda, cuda:N"),
     (["det-vs-stoch", "--learned-backend", "jax"], "--learned-backend 'jax' is not known; allowed:"),
     (["det-vs-stoch", "--data-root", "/nonexistent/data"], "--data-root /nonexistent/data is not a directory"),

@@ -2,11 +2,12 @@
 # Issues 4 and 5 in one lease, detached: collect the small-scale datasets (tools/gpu_pipeline.sh,
 # STAGES=collect); run `det-vs-stoch` at the small scale on them (process pool under CUDA MPS), with
 # the true model beside it (one seed); and evaluate each final learned model on full episodes as
-# soon as it exists (tools/eval_finals.py, seeds 0 first). Then waits up to WAIT seconds; poll with
+# soon as it exists (tools/eval_finals.py, seeds 0 first). The ablation trains every model first
+# (TRAIN_WORKERS at once), from CUDA graphs if tests/test_gpu.py finds them equal to eager training. Then waits up to WAIT seconds; poll with
 # `bash tools/gpu_wait.sh /tmp/study S`, which brings the results back each time (records, eval
 # summaries, dataset metadata, logs; draw the report from the records with python -m warpmb.report).
 # From the repo root on the GPU machine, after staging. Environment: TASKS [cartpole-swingup
-# finger-spin ball_in_cup-catch walker-walk], SEEDS [3], WORKERS [12], FINAL_SEEDS [0 1 2],
+# finger-spin ball_in_cup-catch walker-walk], SEEDS [3], WORKERS [12], TRAIN_WORKERS [24], FINAL_SEEDS [0 1 2],
 # FINAL_EPISODES [5], FINAL_STEPS [full episode], FINAL_CONCURRENCY [4], SCALE [small], DEVICE [cuda],
 # WAIT [500].
 set -u
@@ -18,11 +19,16 @@ export TASKS=${TASKS:-cartpole-swingup finger-spin ball_in_cup-catch walker-walk
 mkdir -p "$RUNS/logs"
 cat > "$RUNS/run.sh" <<EOS
 set -u
+# CUDA-graph training for the ablation only if it equals eager training here (tests/test_gpu.py).
+(timeout 420 python -m pytest tests/test_gpu.py -q -k cuda_graph_training > "$RUNS/logs/test-graph-training.log" 2>&1 \
+  && touch "$RUNS/graph-training-ok") &
 STAGES=collect DONE_STAGE=collected WARM_ENVS="2 5" DEVICE=${DEVICE:-cuda} bash "$R/tools/gpu_pipeline.sh" "$RUNS" > "$RUNS/logs/pipeline.log" 2>&1
-echo "ablate \$(date +%s)" >> "$RUNS/stage"
+wait
+TG=""; [ -e "$RUNS/graph-training-ok" ] && ! grep -q skipped "$RUNS/logs/test-graph-training.log" && TG=--train-cuda-graph
+echo "ablate \$(date +%s) \$TG" >> "$RUNS/stage"
 export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log OMP_NUM_THREADS=2
 python -m warpmb.ablate det-vs-stoch --tasks $TASKS --seeds ${SEEDS:-3} --scale ${SCALE:-small} --settings det stoch \\
-  --device ${DEVICE:-cuda} --workers ${WORKERS:-12} --data-root "$RUNS/data" --out "$RUNS/ablate" --no-progress \\
+  --device ${DEVICE:-cuda} --workers ${WORKERS:-12} --train-workers ${TRAIN_WORKERS:-24} \$TG --data-root "$RUNS/data" --out "$RUNS/ablate" --no-progress \\
   > "$RUNS/logs/ablate.log" 2>&1 &
 apid=\$!
 python -m warpmb.ablate det-vs-stoch --tasks $TASKS --seeds 1 --scale ${SCALE:-small} --settings true --device ${DEVICE:-cuda} \\

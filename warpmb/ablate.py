@@ -14,7 +14,10 @@ Running the same command again skips finished jobs; a killed run loses at most t
 Backends: ``local`` runs the jobs one after another, or in a pool of ``--workers`` processes that
 share the device; ``ray`` submits every job as a Ray task (``--gpu-share`` of a GPU each) to the
 cluster at ``--address`` (a local Ray instance without it); the tasks write into ``--out``, which
-must then be on a filesystem every node sees, and warpmb must be installed on every node.
+must then be on a filesystem every node sees, and warpmb must be installed on every node. A pool
+or Ray run trains every model first (``--train-workers`` at once) and evaluates afterwards: a
+training's many small launches crawl beside the evaluations' saturating rollout kernels (H200,
+2026-12-13: 285 updates/s alone, 9 beside them).
 """
 
 from __future__ import annotations
@@ -54,6 +57,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", default="local", help=f"one of {', '.join(BACKENDS)} (default local)")
     p.add_argument("--address", default=None, help="ray: the cluster's address (default: a local Ray instance)")
     p.add_argument("--workers", type=int, default=None, help="local: jobs at once in a process pool (default 1)")
+    p.add_argument("--train-workers", type=int, default=None,
+                   help="local: trainings at once in the pool's first phase (default: --workers)")
+    p.add_argument("--train-cuda-graph", action="store_true",
+                   help="replay each training update from a CUDA graph (python -m warpmb.train --cuda-graph)")
     p.add_argument("--gpu-share", type=float, default=None,
                    help="ray: the fraction of a GPU each job asks for (default 1 with --device cuda, else 0)")
     p.add_argument("--out", type=Path, default=Path("runs/ablations"), help="the results store (default runs/ablations)")
@@ -94,9 +101,15 @@ def _check(p: argparse.ArgumentParser, args: argparse.Namespace):
             p.error(f"--address {args.address} goes with --backend ray, not --backend local")
         if args.gpu_share is not None:
             p.error("--gpu-share goes with --backend ray; the local backend shares the device between --workers")
-        if args.workers is not None and args.workers < 1:
-            p.error(f"--workers {args.workers} is not allowed; it must be an integer >= 1")
+        for name in ("workers", "train_workers"):
+            v = getattr(args, name)
+            if v is not None and v < 1:
+                p.error(f"--{name.replace('_', '-')} {v} is not allowed; it must be an integer >= 1")
+        if args.train_workers is not None and (args.workers or 1) == 1:
+            p.error("--train-workers goes with a pool (--workers N, N > 1); one worker runs each job whole")
     else:
+        if args.train_workers is not None:
+            p.error("--train-workers goes with --backend local; with --backend ray the cluster's resources decide")
         if args.workers is not None:
             p.error("--workers goes with --backend local; with --backend ray the cluster's resources decide")
         if args.gpu_share is not None and not 0 <= args.gpu_share <= 1:
@@ -123,6 +136,8 @@ def _check(p: argparse.ArgumentParser, args: argparse.Namespace):
             args.gpu_share = 1.0 if device.startswith("cuda") else 0.0
         elif device.startswith("cuda") and args.gpu_share == 0:
             p.error("--gpu-share 0 with --device cuda: a job on the GPU must ask Ray for a share of one")
+    if args.train_cuda_graph and not (device or "").startswith("cuda"):
+        p.error(f"--train-cuda-graph needs --device cuda, not {device}")
     if args.learned_backend == "torch-graph" and not device.startswith("cuda"):
         p.error("--learned-backend torch-graph needs --device cuda")
     return exp, scale, tasks, device
@@ -146,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     from .jobs import plan_jobs, run_job
     try:
         jobs = plan_jobs(exp, tasks, args.seeds, scale, args.out, device, args.data_root,
-                         args.learned_backend, args.true_backend)
+                         args.learned_backend, args.true_backend, args.train_cuda_graph)
     except ValueError as e:
         p.error(str(e))
     if args.settings:
@@ -180,6 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     def running(n: int) -> None:
         bar.set_postfix(running=n, left=len(jobs) - bar.n - n)
 
+    trainings = _distinct_models(todo)
+    if trainings and (args.backend == "ray" or (args.workers or 1) > 1):
+        _train_first(trainings, args)
     if args.backend == "ray":
         _run_ray(todo, args.address, args.gpu_share, finished, running)
     elif (args.workers or 1) == 1:
@@ -205,6 +223,39 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _distinct_models(jobs) -> list:
+    """One job per model still to train (jobs sharing a model train it once)."""
+    seen, out = set(), []
+    for j in jobs:
+        if j.learned and j.model_path() not in seen:
+            seen.add(j.model_path())
+            out.append(j)
+    return out
+
+
+def _train_first(trainings, args) -> None:
+    """The first phase of a pool or Ray run: every model trained (and its dataset collected)."""
+    from .jobs import train_job
+    bar = tqdm(total=len(trainings), unit="model", desc="training", file=sys.stderr, disable=args.no_progress,
+               dynamic_ncols=True)
+
+    def trained(job, result=None, error=None) -> None:
+        bar.update(1)
+        if error is not None:  # the job's own run retries the training and reports it
+            tqdm.write(f"warpmb.ablate: training for {job.job_id} FAILED ({type(error).__name__}: {error}); "
+                       f"log: {_log(job)}", file=sys.stderr)
+        else:
+            tqdm.write(f"warpmb.ablate: {job.job_id}: model {result['status']} ({result['wall_s']:.1f} s)",
+                       file=sys.stderr)
+
+    running = lambda n: bar.set_postfix(running=n)  # noqa: E731
+    if args.backend == "ray":
+        _run_ray(trainings, args.address, args.gpu_share, trained, running, fn=train_job)
+    else:
+        _run_pool(trainings, args.train_workers or args.workers, trained, running, fn=train_job)
+    bar.close()
+
+
 def _log(job) -> Path:
     from .results import Store
     return Store(job.store).log_path(job.experiment, job.job_id)
@@ -215,14 +266,15 @@ def _init_worker(threads: int) -> None:
     torch.set_num_threads(threads)
 
 
-def _run_pool(todo, workers: int, finished, running) -> None:
-    """Jobs in a pool of spawned processes (each with its own CUDA context on the shared device), the
-    CPU's cores split between them."""
+def _run_pool(todo, workers: int, finished, running, fn=None) -> None:
+    """``fn(job)`` (default run_job) for every job in a pool of spawned processes (each with its own
+    CUDA context on the shared device), the CPU's cores split between them."""
     from .jobs import run_job
+    fn = fn or run_job
     threads = max(1, (os.cpu_count() or 1) // workers)
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                              initializer=_init_worker, initargs=(threads,)) as pool:
-        futures = {pool.submit(run_job, j): j for j in todo}
+        futures = {pool.submit(fn, j): j for j in todo}
         running(min(workers, len(futures)))
         for fut in as_completed(futures):
             job = futures[fut]
@@ -233,16 +285,18 @@ def _run_pool(todo, workers: int, finished, running) -> None:
             running(min(workers, sum(not f.done() for f in futures)))
 
 
-def _run_ray(todo, address: str | None, gpu_share: float, finished, running) -> None:
-    """Every job a Ray task; the tasks write their records into the (shared) store themselves."""
+def _run_ray(todo, address: str | None, gpu_share: float, finished, running, fn=None) -> None:
+    """Every job a Ray task running ``fn`` (default run_job); the tasks write their records into the
+    (shared) store themselves."""
     import ray
 
     from .jobs import run_job
+    fn = fn or run_job
     started = not ray.is_initialized()
     if started:
         ray.init(address=address, log_to_driver=False)
     try:
-        task = ray.remote(num_cpus=1, num_gpus=gpu_share, max_retries=0)(run_job)
+        task = ray.remote(num_cpus=1, num_gpus=gpu_share, max_retries=0)(fn)
         refs = {task.remote(j): j for j in todo}
         pending = list(refs)
         while pending:
@@ -251,7 +305,7 @@ def _run_ray(todo, address: str | None, gpu_share: float, finished, running) -> 
             job = refs[ready[0]]
             try:
                 result = ray.get(ready[0])
-                if not job.done():
+                if fn is run_job and not job.done():
                     raise RuntimeError(f"the Ray task finished but {job.store} has no final record of it: is the "
                                        "store on a filesystem that every node sees?")
                 finished(job, result)

@@ -134,6 +134,9 @@ class Job:
     """Collect the dataset into the store if it is not there (False: it was given with --data-root)."""
     learned_backend: str | None = None
     true_backend: str | None = None
+    train_cuda_graph: bool = False
+    """Replay each training update from a CUDA graph (warpmb.train's cuda_graph; an execution option,
+    not part of the job hash)."""
 
     # ------------------------------------------------------------------ what the job is
     @property
@@ -221,7 +224,7 @@ class Job:
 
 def plan_jobs(experiment: Experiment, tasks: tuple[str, ...], seeds: int, scale: Scale, store: Path, device: str,
               data_root: Path | None = None, learned_backend: str | None = None,
-              true_backend: str | None = None) -> list[Job]:
+              true_backend: str | None = None, train_cuda_graph: bool = False) -> list[Job]:
     """The jobs of ``experiment`` over ``tasks`` x seeds 0 .. seeds-1 at ``scale``, in run order.
 
     Settings that train on levels the scale does not collect are left out. Raises ValueError when a
@@ -244,7 +247,7 @@ def plan_jobs(experiment: Experiment, tasks: tuple[str, ...], seeds: int, scale:
         for s, t in pairs:
             path, ident = data.get(s.train_task or t, (None, None)) if s.model != "true" else (None, None)
             jobs.append(Job(experiment.name, s, t, seed, scale, experiment.curves, str(store), device, path, ident,
-                            data_root is None, learned_backend, true_backend))
+                            data_root is None, learned_backend, true_backend, train_cuda_graph))
     for j in jobs:
         j.train_config()  # a setting that does not fit the task fails here, before any job starts
     return jobs
@@ -289,21 +292,65 @@ def run_job(job: Job, progress: bool = False) -> dict:
     Returns:
       dict(job_id, status ('done', 'diverged' or 'skipped'), records written, wall_s).
     """
-    store = Store(job.store)
     if job.done():
         return dict(job_id=job.job_id, status="skipped", records=0, wall_s=0.0)
-    log = store.log_path(job.experiment, job.job_id)
-    log.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    with _job_log(job, "run"):
+        status, n = _run(job, Store(job.store), t0, progress)
+    return dict(job_id=job.job_id, status=status, records=n, wall_s=time.perf_counter() - t0)
+
+
+def train_job(job: Job, progress: bool = False) -> dict:
+    """The first part of ``job`` alone: its dataset and its trained model with every snapshot (what
+    run_job then finds done and evaluates). Lets a runner train every model before the evaluations
+    fill the GPU: a training's many small launches crawl beside a saturating rollout kernel.
+
+    Returns:
+      dict(job_id, status ('trained', 'diverged' or 'skipped': done, or the true model), records 0, wall_s).
+    """
+    if job.done() or not job.learned:
+        return dict(job_id=job.job_id, status="skipped", records=0, wall_s=0.0)
+    t0 = time.perf_counter()
+    with _job_log(job, "train"):
+        diverged = _train(job, Store(job.store), dict(collect_s=0.0), progress)
+    return dict(job_id=job.job_id, status="trained" if diverged is None else "diverged", records=0,
+                wall_s=time.perf_counter() - t0)
+
+
+@contextlib.contextmanager
+def _job_log(job: Job, what: str):
+    """Sends what the job prints to its log file (appended), with a header line; tracebacks too."""
+    log = Store(job.store).log_path(job.experiment, job.job_id)
+    log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
-        print(f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} {job.job_id} pid {os.getpid()} on {socket.gethostname()}",
-              flush=True)
+        print(f"=== {time.strftime('%Y-%m-%d %H:%M:%S')} {what} {job.job_id} pid {os.getpid()} on "
+              f"{socket.gethostname()}", flush=True)
         try:
-            status, n = _run(job, store, t0, progress)
+            yield
         except BaseException:
             traceback.print_exc()
             raise
-    return dict(job_id=job.job_id, status=status, records=n, wall_s=time.perf_counter() - t0)
+
+
+def _train(job: Job, store: Store, timings: dict, progress: bool) -> str | None:
+    """Collects (if the job does) and trains the job's model with its snapshots, under the model's
+    lock (a finished model returns at once). Returns the divergence message, or None."""
+    if job.collect:
+        timings["collect_s"] = ensure_dataset(store, job.train_task, job.scale, job.device)
+    dataset = Dataset.load(job.data_path, task=job.train_task)
+    ckpt = job.model_path()
+    device = resolve_device(job.device, announce=False)
+    t_train = time.perf_counter()
+    diverged = None
+    with file_lock(store.lock_path(f"model-{ckpt.parent.name}")):
+        try:
+            train(job.train_config(), dataset, ckpt, device=device, progress=progress, dataset_path=job.data_path,
+                  snapshot_every=job.scale.snapshot_every, cuda_graph=job.train_cuda_graph)
+        except TrainingDiverged as e:
+            diverged = str(e)
+            print(f"warpmb.ablate: {e}")
+    timings["train_wall_s"] = time.perf_counter() - t_train
+    return diverged
 
 
 def _run(job: Job, store: Store, t0: float, progress: bool) -> tuple[str, int]:
@@ -340,21 +387,8 @@ def _run(job: Job, store: Store, t0: float, progress: bool) -> tuple[str, int]:
         record(None, None, final=True)
         return "done", written
 
-    if job.collect:
-        timings["collect_s"] = ensure_dataset(store, job.train_task, job.scale, job.device)
-    dataset = Dataset.load(job.data_path, task=job.train_task)
-    cfg = job.train_config()
+    diverged = _train(job, store, timings, progress)
     ckpt = job.model_path()
-    diverged = None
-    t_train = time.perf_counter()
-    with file_lock(store.lock_path(f"model-{ckpt.parent.name}")):
-        try:
-            train(cfg, dataset, ckpt, device=device, progress=progress, dataset_path=job.data_path,
-                  snapshot_every=job.scale.snapshot_every)
-        except TrainingDiverged as e:
-            diverged = str(e)
-            print(f"warpmb.ablate: {e}")
-    timings["train_wall_s"] = time.perf_counter() - t_train
     snaps = list_snapshots(ckpt)
     wanted = job.checkpoints()
     for u in wanted:
