@@ -851,7 +851,6 @@ def ensemble_rollout(
     actions2 = actions.reshape((n, t_steps * a))
     xi2 = xi.reshape((e * n, t_steps * d)) if xi is not None else ws.placeholder_f2
     obs2 = obs_out.reshape((planes * n, t_steps * d)) if obs_out is not None else ws.placeholder_f2
-    random_mode = int(random)
 
     if random:
         members = members_out.reshape((n,)) if members_out is not None else ws.members

@@ -9,7 +9,7 @@ cd /tmp/pkg
 # The run's files first: a later step that hangs or runs out of time must not cost them.
 bash "$R/tools/gpu_collect_files.sh"
 # Quitting MPS waits for its clients: only when the pipeline's processes are gone, and never for long.
-if ! pgrep -f "warpmb\.(collect|train|evaluate)" > /dev/null; then
+if ! pgrep -f "warpmb\.(collect|train|evaluate|ablate)" > /dev/null; then
   echo quit | CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe timeout 10 nvidia-cuda-mps-control 2>/dev/null; sleep 1
 else
   echo "pipeline processes still running: the bench shares the GPU with them (timings not clean)"

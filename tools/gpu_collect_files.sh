@@ -22,5 +22,5 @@ if [ "${DATA_BACK:-0}" = 1 ] && [ -d "$RUNS/data" ] && [ ! -e "$OUT/data.tgz.aa"
   (cd "$(dirname "$RUNS")" && tar czf /tmp/data-back.tgz "$(basename "$RUNS")"/data)
   [ "$(stat -c %s /tmp/data-back.tgz)" -le 47185920 ] && split -b 15M /tmp/data-back.tgz "$OUT/data.tgz."
 fi
-[ -e "$RUNS/report.tgz" ] && cp "$RUNS/report.tgz" "$OUT/"  # tools/gpu_ablate.sh's report and records
+[ -e "$RUNS/report.tgz" ] && cp "$RUNS/report.tgz" "$OUT/"  # a drawn report, if a run made one
 ls -la "$OUT"

@@ -1,15 +1,18 @@
 #!/usr/bin/env bash
-# Issues 4 and 5 in one lease, detached: collect the small-scale datasets (tools/gpu_pipeline.sh,
-# STAGES=collect); run `det-vs-stoch` at the small scale on them (process pool under CUDA MPS), with
-# the true model beside it (one seed); and evaluate each final learned model on full episodes as
-# soon as it exists (tools/eval_finals.py, seeds 0 first). The ablation trains every model first
-# (TRAIN_WORKERS at once), from CUDA graphs if tests/test_gpu.py finds them equal to eager training. Then waits up to WAIT seconds; poll with
-# `bash tools/gpu_wait.sh /tmp/study S`, which brings the results back each time (records, eval
-# summaries, dataset metadata, logs; draw the report from the records with python -m warpmb.report).
-# From the repo root on the GPU machine, after staging. Environment: TASKS [cartpole-swingup
-# finger-spin ball_in_cup-catch walker-walk], SEEDS [3], WORKERS [12], TRAIN_WORKERS [24], FINAL_SEEDS [0 1 2],
-# FINAL_EPISODES [5], FINAL_STEPS [full episode], FINAL_CONCURRENCY [4], SCALE [small], DEVICE [cuda],
-# WAIT [500].
+# The learning study in one lease, detached (issues 4 and 5): collect the small-scale datasets
+# (tools/gpu_pipeline.sh, STAGES=collect; levels already in RUNS/data are kept, so datasets brought
+# along with `carry` skip it: `mkdir -p /tmp/study && cp -r .data /tmp/study/data` in an earlier
+# call); run an ablation (EXPERIMENT [det-vs-stoch], SETTINGS [det stoch]) at the small scale on them
+# with a process pool under CUDA MPS, the true model beside it (TRUE_SETTING [true], one seed; empty:
+# none); and plan with each final learned model on full episodes as soon as it exists
+# (tools/eval_finals.py, seed 0 first). The ablation trains every model first (TRAIN_WORKERS at
+# once), from CUDA graphs if tests/test_gpu.py finds them equal to eager training here. Then waits up
+# to WAIT seconds; poll with `bash tools/gpu_wait.sh /tmp/study S`, which brings the results back each
+# time (records, eval summaries, dataset metadata, logs; DATA_BACK=1 the datasets too); draw the
+# report here from the records with python -m warpmb.report. From the repo root on the GPU machine,
+# after staging. Environment: TASKS [cartpole-swingup finger-spin ball_in_cup-catch walker-walk],
+# SEEDS [3], WORKERS [12], TRAIN_WORKERS [24], FINAL_SEEDS [0 1 2], FINAL_EPISODES [5], FINAL_STEPS
+# [full episode], FINAL_CONCURRENCY [4], SCALE [small], DEVICE [cuda], WAIT [500].
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
@@ -27,11 +30,11 @@ wait
 TG=""; [ -e "$RUNS/graph-training-ok" ] && ! grep -q skipped "$RUNS/logs/test-graph-training.log" && TG=--train-cuda-graph
 echo "ablate \$(date +%s) \$TG" >> "$RUNS/stage"
 export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log OMP_NUM_THREADS=2
-python -m warpmb.ablate det-vs-stoch --tasks $TASKS --seeds ${SEEDS:-3} --scale ${SCALE:-small} --settings det stoch \\
+python -m warpmb.ablate ${EXPERIMENT:-det-vs-stoch} --tasks $TASKS --seeds ${SEEDS:-3} --scale ${SCALE:-small} --settings ${SETTINGS:-det stoch} \\
   --device ${DEVICE:-cuda} --workers ${WORKERS:-12} --train-workers ${TRAIN_WORKERS:-24} \$TG --data-root "$RUNS/data" --out "$RUNS/ablate" --no-progress \\
   > "$RUNS/logs/ablate.log" 2>&1 &
 apid=\$!
-python -m warpmb.ablate det-vs-stoch --tasks $TASKS --seeds 1 --scale ${SCALE:-small} --settings true --device ${DEVICE:-cuda} \\
+[ -n "${TRUE_SETTING-true}" ] && python -m warpmb.ablate ${EXPERIMENT:-det-vs-stoch} --tasks $TASKS --seeds 1 --scale ${SCALE:-small} --settings ${TRUE_SETTING-true} --device ${DEVICE:-cuda} \\
   --workers 4 --out "$RUNS/ablate" --no-progress > "$RUNS/logs/ablate-true.log" 2>&1 &
 tpid=\$!
 python "$R/tools/eval_finals.py" "$RUNS/ablate" "$RUNS" --data-root "$RUNS/data" --seeds ${FINAL_SEEDS:-0 1 2} \\

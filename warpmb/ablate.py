@@ -17,7 +17,7 @@ cluster at ``--address`` (a local Ray instance without it); the tasks write into
 must then be on a filesystem every node sees, and warpmb must be installed on every node. A pool
 or Ray run trains every model first (``--train-workers`` at once) and evaluates afterwards: a
 training's many small launches crawl beside the evaluations' saturating rollout kernels (H200,
-2026-12-13: 285 updates/s alone, 9 beside them).
+2026-12-13: 285 updates/s beside other trainings, 9 beside finger and walker evaluations).
 """
 
 from __future__ import annotations
