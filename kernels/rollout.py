@@ -64,6 +64,9 @@ from .rewards import check_task_arrays, clamp_unit, reward_of, task_reward_func
 
 wp.set_module_options({"enable_backward": False})
 
+PRECISIONS: tuple[str, ...] = ("fp32", "tf32")
+"""Matmul precisions of the tiled path (TileConfig.precision)."""
+
 MEMBER_MODES: tuple[str, ...] = ("fixed", "random")
 """How sequences meet members: every member for every sequence, or one seeded member per sequence."""
 
@@ -80,11 +83,15 @@ class TileConfig:
         chunk: weight rows streamed through shared memory per matmul; must divide the hidden width.
         block_dim: threads per block on CUDA (Warp runs 1 per block on the CPU unless
             wp.config.enable_cpu_blocks is set).
+        precision: "fp32", or "tf32": the matmuls take TF32 inputs with fp32 accumulation (tensor
+            cores; Warp's cuBLASDx GEMM on compute capability >= 8.0, elsewhere fp32 with a warning
+            at compile time). Storage, activations, the Euler step and the rewards stay fp32.
     """
 
     rows: int = 16
     chunk: int = 16
     block_dim: int = 128
+    precision: str = "fp32"
 
     def __post_init__(self) -> None:
         for name in ("rows", "chunk", "block_dim"):
@@ -93,25 +100,31 @@ class TileConfig:
                 raise ValueError(f"TileConfig.{name} must be an int >= 1, got {value!r}")
         if self.block_dim > 1024:
             raise ValueError(f"TileConfig.block_dim must be <= 1024, got {self.block_dim}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"TileConfig.precision {self.precision!r} is not known; allowed: {', '.join(PRECISIONS)}")
 
     @classmethod
     def parse(cls, text: str) -> "TileConfig":
-        """``"rows,chunk,block_dim"`` (e.g. ``"16,32,128"``) -> TileConfig; ValueError names the text."""
+        """``"rows,chunk,block_dim[,precision]"`` (e.g. ``"16,32,128"``, ``"8,32,128,tf32"``) ->
+        TileConfig; ValueError names the text."""
+        parts = text.replace("x", ",").replace("-", ",").split(",")
+        precision = parts.pop() if len(parts) == 4 else "fp32"
         try:
-            rows, chunk, block_dim = (int(x) for x in text.replace("x", ",").split(","))
+            rows, chunk, block_dim = (int(x) for x in parts)
         except ValueError:
-            raise ValueError(f"tiling {text!r} must be three integers rows,chunk,block_dim, e.g. 16,32,128") from None
-        return cls(rows, chunk, block_dim)
+            raise ValueError(f"tiling {text!r} must be three integers rows,chunk,block_dim and an optional "
+                             f"precision ({', '.join(PRECISIONS)}), e.g. 16,32,128 or 8,32,128,tf32") from None
+        return cls(rows, chunk, block_dim, precision)
 
     def __str__(self) -> str:
-        return f"{self.rows}x{self.chunk}x{self.block_dim}"
+        return f"{self.rows}x{self.chunk}x{self.block_dim}" + ("" if self.precision == "fp32" else f"-{self.precision}")
 
 
 AUTO_ROWS: tuple[int, ...] = (64, 32, 16, 8)
 """Rows per block that auto_tiling chooses from, largest first."""
 
 
-def auto_tiling(params: EnsembleMLPParams, seqs_per_member: int) -> TileConfig:
+def auto_tiling(params: EnsembleMLPParams, seqs_per_member: int, precision: str = "fp32") -> TileConfig:
     """Tile sizes for a rollout of ``seqs_per_member`` sequences per ensemble member.
 
     On CUDA: the largest rows of AUTO_ROWS whose E * ceil(seqs / rows) blocks still cover every SM and
@@ -124,8 +137,8 @@ def auto_tiling(params: EnsembleMLPParams, seqs_per_member: int) -> TileConfig:
     """
     device = wp.get_device(params.device)
     if not device.is_cuda:
-        return TileConfig()
-    return pick_tiling(params, seqs_per_member, device.sm_count)
+        return TileConfig(precision=precision)
+    return dataclasses.replace(pick_tiling(params, seqs_per_member, device.sm_count), precision=precision)
 
 
 def pick_tiling(params: EnsembleMLPParams, seqs_per_member: int, n_sm: int) -> TileConfig:
@@ -376,15 +389,30 @@ def _fallback_reward(
 
 
 # ------------------------------------------------------------------------------ tiled kernel
+@wp.func
+def _matmul_fp32(a: Any, b: Any, out: Any):
+    """out += a @ b in fp32."""
+    wp.tile_matmul(a, b, out)
+
+
+@wp.func
+def _matmul_tf32(a: Any, b: Any, out: Any):
+    """out += a @ b with TF32 inputs and fp32 accumulation."""
+    wp.tile_matmul(a, b, out, precision="tf32")
+
+
+_MATMULS = {"fp32": _matmul_fp32, "tf32": _matmul_tf32}
 _FUSED_KERNELS: dict[tuple, wp.Kernel] = {}
 
 
 def _fused_kernel(
-    reward_fn: wp.Function, d: int, a: int, h: int, depth: int, gaussian: bool, rows: int, chunk: int
+    reward_fn: wp.Function, d: int, a: int, h: int, depth: int, gaussian: bool, rows: int, chunk: int,
+    precision: str = "fp32",
 ) -> wp.Kernel:
-    key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk)
+    key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision)
     if key in _FUSED_KERNELS:
         return _FUSED_KERNELS[key]
+    matmul = _MATMULS[precision]
     in_chunk = input_chunk(chunk)
     in_pad = _round_up(d + a, in_chunk)
     out = 2 * d if gaussian else d
@@ -495,30 +523,30 @@ def _fused_kernel(
             for c in range(n_in_chunks):
                 if wp.static(in_chunk == chunk):
                     wp.tile_assign(w_chunk, wp.tile_load(w0_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
-                    wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
+                    matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
                 else:
                     wp.tile_assign(w_in, wp.tile_load(w0_in[e], shape=(in_chunk, h), offset=(c * in_chunk, 0)))
-                    wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, h_a)
+                    matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, h_a)
             wp.tile_assign(h_a, wp.tile_map(_activate, h_a, activation))
 
             # Layer 1: h_a -> h_b.
             wp.tile_assign(h_b, bias1)
             for c in range(n_h_chunks):
                 wp.tile_assign(w_chunk, wp.tile_load(w1_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
-                wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b)
+                matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b)
             wp.tile_assign(h_b, wp.tile_map(_activate, h_b, activation))
 
             if wp.static(depth >= 3):  # layer 2: h_b -> h_a
                 wp.tile_assign(h_a, bias2)
                 for c in range(n_h_chunks):
                     wp.tile_assign(w_chunk, wp.tile_load(w2_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
-                    wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
+                    matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
                 wp.tile_assign(h_a, wp.tile_map(_activate, h_a, activation))
             if wp.static(depth >= 4):  # layer 3: h_a -> h_b
                 wp.tile_assign(h_b, bias3)
                 for c in range(n_h_chunks):
                     wp.tile_assign(w_chunk, wp.tile_load(w3_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
-                    wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b)
+                    matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b)
                 wp.tile_assign(h_b, wp.tile_map(_activate, h_b, activation))
 
             # Head: the last hidden activation is h_b for even depth, h_a for odd depth.
@@ -526,9 +554,9 @@ def _fused_kernel(
             for c in range(n_h_chunks):
                 wp.tile_assign(w_head, wp.tile_load(w_head_in[e], shape=(chunk, out), offset=(c * chunk, 0)))
                 if wp.static(depth % 2 == 0):
-                    wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
+                    matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
                 else:
-                    wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
+                    matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
 
             # Euler step of the state, in place.
             mu = wp.tile_view(acc_head, offset=(0, 0), shape=(rows, d))
@@ -893,7 +921,8 @@ def _launch_tiled(
     depth = len(params.hidden_widths)
     reward_fn, task_param = task_reward_func(task_name)
     kernel = _fused_kernel(
-        reward_fn, params.obs_dim, params.act_dim, h, depth, params.gaussian, tiling.rows, tiling.chunk
+        reward_fn, params.obs_dim, params.act_dim, h, depth, params.gaussian, tiling.rows, tiling.chunk,
+        tiling.precision,
     )
     hidden_w = list(params.weights[1:-1]) + [params.weights[1]] * (3 - (depth - 1))  # unread fillers
     hidden_b = list(params.biases[1:-1]) + [params.biases[1]] * (3 - (depth - 1))

@@ -53,6 +53,8 @@ def test_evaluate_writes_summary_and_episodes_and_resumes(tmp_path, capsys):
     (["--task", "walker-walk", "--backend", "brax"], "--backend 'brax' is not known"),
     (["--task", "walker-walk", "--device", "tpu"], "--device 'tpu' is not valid; allowed: cpu, cuda, cuda:N"),
     (["--task", "walker-walk", "--model", "ckpt.pt"], "--model 'ckpt.pt'"),
+    (["--task", "walker-walk", "--precision", "tf32"], "--precision tf32 applies to a learned model"),
+    (["--task", "walker-walk", "--precision", "fp16"], "argument --precision: invalid choice: 'fp16'"),
 ])
 def test_evaluate_usage_errors_exit_2_with_a_clear_message(tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit) as e:
@@ -96,6 +98,19 @@ def test_bench_writes_records_and_a_table(tmp_path):
     assert learned["flop_per_s"] == pytest.approx(flops / (learned["latency_ms"] / 1e3))
     md = (out / "bench.md").read_text()
     assert "| cartpole-swingup | true/mujoco-c |" in md and data["device_name"] in md
+
+
+def test_bench_times_learned_models_at_each_precision(tmp_path):
+    out = tmp_path / "b"
+    assert bench.main(["--device", "cpu", "--tasks", "cartpole-swingup", "--envs", "1", "--repeats", "1",
+                       "--particles", "4", "--impls", "true/mujoco-c", "learned/warp", "--precision", "fp32", "tf32",
+                       "--out", str(out)]) == 0
+    data = json.loads((out / "bench.json").read_text())
+    assert data["matmul_peak_tf32_tflops"] > 0
+    got = [(r["impl"], r["precision"], r["tiling"]) for r in data["records"]]
+    assert got == [("true/mujoco-c", "fp64", None), ("learned/warp", "fp32", "auto:16x16x128"),
+                   ("learned/warp", "tf32", "auto:16x16x128-tf32")]
+    assert "TF32 matmul peak" in (out / "bench.md").read_text()
 
 
 @pytest.mark.parametrize("argv,message", [

@@ -1,4 +1,5 @@
-"""GPU checks: mujoco-warp on CUDA (horizon loop in a CUDA graph) agrees with C MuJoCo's rollout."""
+"""GPU checks: mujoco-warp on CUDA (horizon loop in a CUDA graph) agrees with C MuJoCo's rollout; CUDA-graph
+training equals eager training; the TF32 rollout is honoured and close to torch."""
 
 import numpy as np
 import pytest
@@ -60,3 +61,33 @@ def test_cuda_graph_training_equals_eager(tmp_path, model_type, extra):
     np.testing.assert_allclose(lg, le, rtol=1e-4, atol=1e-6)
     for a, b in zip(graphed.parameters(), eager.parameters()):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.gpu
+def test_tf32_rollout_is_honoured_and_close_to_torch():
+    """The tiled rollout with TileConfig(precision="tf32") on CUDA: it differs from the fp32 kernel
+    (TF32 is really used) and stays within TF32 tolerances of the fp32 torch loop over 20 steps of
+    the paper's walker network; the fp32 kernel stays within fp32 ones."""
+    import warp as wp
+
+    from warpmb.kernels import ensemble_mlp, rollout
+
+    from .test_kernel_rollout import _actions, _model, _reference, _task_data
+    model, task = _model("walker-3x256-det")
+    start, actions = _task_data(task.name)[0], _actions(task, t=20)
+    ref = _reference(model, task, start, actions)
+    params = ensemble_mlp.params_from_torch(model.to("cuda"))
+    b, p, t, _ = actions.shape
+    got = {}
+    for precision in rollout.PRECISIONS:
+        ws = rollout.allocate_rollout_workspace(params, b, p, t, "fixed", "tiled", rollout.TileConfig(8, 32, 128, precision))
+        ret = torch.zeros((b, p), device="cuda")
+        obs = torch.zeros((model.ensemble_size, b * p, t, task.obs_dim), device="cuda")
+        rollout.ensemble_rollout(params, task.name, wp.from_torch(start.cuda()), wp.from_torch(actions.cuda()),
+                                 wp.from_torch(ret), ws, obs_out=wp.from_torch(obs))
+        got[precision] = dict(returns=ret.cpu(), obs=obs.cpu())
+    scale = float(ref["obs"].abs().max())
+    torch.testing.assert_close(got["fp32"]["obs"], ref["obs"], rtol=0, atol=1e-4 * scale)
+    torch.testing.assert_close(got["tf32"]["obs"], ref["obs"], rtol=0, atol=2e-2 * scale)
+    torch.testing.assert_close(got["tf32"]["returns"], ref["returns"], rtol=2e-2, atol=2e-2)
+    assert float((got["tf32"]["obs"] - got["fp32"]["obs"]).abs().max()) > 1e-6 * scale

@@ -445,3 +445,27 @@ def test_every_paper_network_rolls_out_tiled_like_torch(domain, kind):
     got, ws = _run(model, task, start, actions, "fixed", "tiled", xi=xi)
     assert ws.tiled
     _assert_matches(got, _reference(model, task, start, actions, xi=xi))
+
+
+def test_tile_config_precision_parses_and_names_itself():
+    tc = rollout.TileConfig.parse("8,32,128,tf32")
+    assert (tc.rows, tc.chunk, tc.block_dim, tc.precision) == (8, 32, 128, "tf32")
+    assert str(tc) == "8x32x128-tf32" and rollout.TileConfig.parse(str(tc)) == tc
+    assert rollout.TileConfig.parse("8x32x128") == rollout.TileConfig(8, 32, 128, "fp32")
+    with pytest.raises(ValueError, match="TileConfig.precision 'bf8' is not known; allowed: fp32, tf32"):
+        rollout.TileConfig.parse("8,32,128,bf8")
+
+
+def test_tf32_rollout_compiles_and_on_the_cpu_computes_in_fp32():
+    """The TF32 variant is its own module with the same results where TF32 is not honoured (the CPU;
+    tests/test_gpu.py compares it with torch on CUDA at TF32 tolerances)."""
+    model, task = _model("walker-3x512-gauss")
+    start, actions = _task_data(task.name)[0], _actions(task)
+    xi = torch.randn(model.ensemble_size, B * P, T, task.obs_dim, generator=torch.Generator().manual_seed(5))
+    fp32, _ = _run(model, task, start, actions, xi=xi)
+    tf32, ws = _run(model, task, start, actions, xi=xi, tiling=rollout.TileConfig(precision="tf32"))
+    assert ws.tiled and ws.tiling.precision == "tf32"
+    for k in fp32:
+        torch.testing.assert_close(tf32[k], fp32[k], rtol=0.0, atol=0.0, equal_nan=True)
+    params = ensemble_mlp.params_from_torch(model)
+    assert rollout.auto_tiling(params, 10, "tf32") == rollout.TileConfig(precision="tf32")

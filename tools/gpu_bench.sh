@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The closing benchmark of a GPU session (quiet GPU: run it after tools/gpu_full.sh's pipeline is done)
 # plus the session's files: $OUT/bench/{bench.json,bench.md}, $OUT/runs.md (tools/summarize_runs.py),
-# $OUT/logs.txt, $OUT/results.tgz (summaries, level metadata, loss curves).
+# $OUT/logs.txt, $OUT/results.tgz (summaries, level metadata, loss curves); then TF32 into $OUT/bench_tf32.
+# RUNS [/tmp/runs]: the run whose files come first (tools/gpu_study.sh: RUNS=/tmp/study).
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
@@ -18,3 +19,8 @@ timeout ${BENCH_TIMEOUT:-400} python -m warpmb.bench --device cuda --tasks ${BEN
   --envs 1 16 64 --tiling ${TILINGS:-auto 8,64,128 8,128,256 16,64,256} \
   --impls learned/warp-graph learned/torch-compile learned/torch-graph learned/torch-eager --out "$OUT/bench" 2>&1 \
   | grep -v "^bench:" | tail -90
+# TF32 (issue 3's lower-precision option), Warp against torch at the same precision; BENCH_TF32=0 skips it.
+[ "${BENCH_TF32:-1}" = 1 ] && timeout ${BENCH_TF32_TIMEOUT:-200} python -m warpmb.bench --device cuda \
+  --tasks ${BENCH_TASKS:-cartpole-swingup walker-walk} --envs 1 16 64 --precision tf32 \
+  --impls learned/warp-graph learned/torch-compile learned/torch-graph --out "$OUT/bench_tf32" 2>&1 \
+  | grep -v "^bench:" | tail -30

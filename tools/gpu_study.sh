@@ -13,7 +13,8 @@
 # after staging. Environment: TASKS [cartpole-swingup finger-spin ball_in_cup-catch walker-walk],
 # SEEDS [3], WORKERS [12], TRAIN_WORKERS [24], FINAL_SEEDS [0 1 2], FINAL_MODELS [det stoch],
 # FINAL_EPISODES [5], FINAL_STEPS
-# [full episode], FINAL_CONCURRENCY [4], SCALE [small], DEVICE [cuda], WAIT [500].
+# [full episode], FINAL_CONCURRENCY [4], SCALE [small], DEVICE [cuda], WAIT [500]; BENCH_WARM [1]
+# compiles tools/gpu_bench.sh's kernels (BENCH_TASKS, NEW_TILINGS, both precisions) niced beside it.
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
@@ -28,6 +29,23 @@ set -u
   && touch "$RUNS/graph-training-ok") &
 STAGES=collect DONE_STAGE=collected WARM_ENVS="2 5" DEVICE=${DEVICE:-cuda} bash "$R/tools/gpu_pipeline.sh" "$RUNS" > "$RUNS/logs/pipeline.log" 2>&1
 wait
+if [ "${BENCH_WARM:-1}" = 1 ] && [ "${DEVICE:-cuda}" = cuda ]; then  # niced: compile what tools/gpu_bench.sh times later (fresh machines compile all)
+  for t in ${BENCH_TASKS:-cartpole-swingup walker-walk}; do
+    for pr in fp32 tf32; do
+      nice -n 10 python -m warpmb.warmup --device cuda --tasks \$t --models det --no-true --envs 1 16 64 \
+        --precision \$pr > "$RUNS/logs/benchwarm-\$t-\$pr.log" 2>&1 &
+    done
+    for tl in ${NEW_TILINGS:-8,64,128 8,128,256 16,64,256}; do
+      nice -n 10 python -m warpmb.warmup --device cuda --tasks \$t --models det --no-true --tiling \$tl \
+        > "$RUNS/logs/benchwarm-\$t-\$tl.log" 2>&1 &
+    done
+  done
+  for pr in fp32 tf32; do  # torch.compile's shapes into inductor's disk cache
+    nice -n 10 python -m warpmb.bench --device cuda --tasks ${BENCH_TASKS:-cartpole-swingup walker-walk} --envs 1 16 64 \
+      --repeats 1 --impls learned/torch-compile --precision \$pr --out /tmp/prebench-\$pr \
+      > "$RUNS/logs/benchwarm-torch-compile-\$pr.log" 2>&1 &
+  done
+fi
 TG=""; [ -e "$RUNS/graph-training-ok" ] && ! grep -q skipped "$RUNS/logs/test-graph-training.log" && TG=--train-cuda-graph
 echo "ablate \$(date +%s) \$TG" >> "$RUNS/stage"
 export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log OMP_NUM_THREADS=2
@@ -44,9 +62,18 @@ epid=\$!
 wait \$apid \$tpid
 echo "ablated \$(date +%s)" >> "$RUNS/stage"
 wait \$epid
+echo "finals \$(date +%s)" >> "$RUNS/stage"
+for m in ${TF32_EVAL-walker-walk-det-s0 cartpole-swingup-det-s0}; do  # the same models planned with TF32 matmuls
+  t=\$(echo \$m | sed -E 's/-(det|stoch)-s[0-9]+\$//')
+  [ -e "$RUNS/models/\$m.pt" ] && python -m warpmb.evaluate --task \$t --model "$RUNS/models/\$m.pt" --precision tf32 \
+    --data "$RUNS/data/\$t" --episodes ${FINAL_EPISODES:-5} --device ${DEVICE:-cuda} --seed 0 --no-progress \
+    --out "$RUNS/eval/\$m-tf32" > "$RUNS/logs/eval-\$m-tf32.log" 2>&1 &
+done
+wait
 echo "done \$(date +%s)" >> "$RUNS/stage"
 EOS
-# RUNS/stage: warm, collect, collected (the pipeline), ablate, ablated, done.
+# RUNS/stage: warm, collect, collected (the pipeline), ablate, ablated, finals, done (after the TF32 evaluations
+# of TF32_EVAL [walker-walk-det-s0 cartpole-swingup-det-s0]).
 setsid nohup bash "$RUNS/run.sh" > "$RUNS/logs/run.log" 2>&1 < /dev/null &
 sleep 5
 bash "$R/tools/gpu_wait.sh" "$RUNS" "${WAIT:-500}" ablate

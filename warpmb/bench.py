@@ -21,6 +21,7 @@ versions and date); the device's measured fp32 matmul peak is recorded beside th
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import statistics
 import sys
@@ -39,7 +40,7 @@ from .config import paper_model, paper_planner
 from .ensemble import EnsembleMLP
 from .devices import device_name, resolve_device
 from .evaluate import episode_seed
-from .kernels.rollout import TileConfig
+from .kernels.rollout import PRECISIONS, TileConfig
 from .tasks import TASK_NAMES, get_task
 
 QUICK_TASKS = ("cartpole-swingup", "walker-walk")
@@ -63,12 +64,22 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def matmul_peak_flops(device: torch.device, n: int | None = None, repeats: int = 10) -> float:
-    """Measured fp32 matmul throughput [FLOP/s] (TF32 off) of an n x n product on ``device``."""
-    n = n or (8192 if device.type == "cuda" else 1024)
-    prev = torch.backends.cuda.matmul.allow_tf32
-    torch.backends.cuda.matmul.allow_tf32 = False
+@contextlib.contextmanager
+def torch_matmul_precision(precision: str):
+    """torch's CUDA matmuls in ``precision`` ("fp32": TF32 off, "tf32": on) inside the block."""
+    prev = torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32
+    torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = precision == "tf32"
     try:
+        yield
+    finally:
+        torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32 = prev
+
+
+def matmul_peak_flops(device: torch.device, n: int | None = None, repeats: int = 10, precision: str = "fp32") -> float:
+    """Measured matmul throughput [FLOP/s] of an n x n fp32 product on ``device``, with TF32 off
+    (``precision`` "fp32") or on ("tf32")."""
+    n = n or (8192 if device.type == "cuda" else 1024)
+    with torch_matmul_precision(precision):
         a = torch.randn(n, n, device=device)
         b = torch.randn(n, n, device=device)
         for _ in range(2):
@@ -79,8 +90,6 @@ def matmul_peak_flops(device: torch.device, n: int | None = None, repeats: int =
             a @ b
         _sync(device)
         return 2 * n**3 * repeats / (time.perf_counter() - t0)
-    finally:
-        torch.backends.cuda.matmul.allow_tf32 = prev
 
 
 def paper_ensemble(task_name: str, device: torch.device, seed: int = 0) -> EnsembleMLP:
@@ -93,9 +102,10 @@ def paper_ensemble(task_name: str, device: torch.device, seed: int = 0) -> Ensem
 
 
 def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,
-              tiling: TileConfig | None = None) -> tuple[Dynamics, torch.device]:
+              tiling: TileConfig | None = None, precision: str = "fp32") -> tuple[Dynamics, torch.device]:
     """The dynamics of implementation ``impl`` (one of ``IMPLS``) and the device it runs on; ``tiling``
-    sets the Warp rollout's tile sizes (None: "auto", chosen per batch shape)."""
+    sets the Warp rollout's tile sizes (None: "auto", chosen per batch shape), ``precision`` its
+    matmuls' (torch's follow torch_matmul_precision)."""
     task = get_task(task_name)
     if impl.startswith("true/"):
         backend = impl.removeprefix("true/")
@@ -104,7 +114,7 @@ def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,
     model = paper_ensemble(task_name, device)
     if impl in ("learned/warp", "learned/warp-graph"):
         from .backends.learned_warp import WarpEnsembleDynamics
-        return WarpEnsembleDynamics(model, task, tiling=tiling or "auto"), device
+        return WarpEnsembleDynamics(model, task, tiling=tiling or "auto", precision=precision), device
     if impl == "learned/torch-compile":
         torch._dynamo.reset()  # a fresh recompile budget per configuration (tasks x batch sizes exceed it)
     if impl in ("learned/torch-eager", "learned/torch-graph", "learned/torch-compile"):
@@ -124,9 +134,16 @@ def _reset_envs(task_name: str, n_envs: int) -> tuple:
 
 
 def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.device, repeats: int,
-                       warmup: int = 2, particles: int | None = None, tiling: TileConfig | None = None) -> dict:
+                       warmup: int = 2, particles: int | None = None, tiling: TileConfig | None = None,
+                       precision: str = "fp32") -> dict:
     """Times ``repeats`` planning steps of ``impl`` for ``n_envs`` environments (paper MPC settings);
-    ``tiling`` applies to the Warp implementations."""
+    ``tiling`` applies to the Warp implementations, ``precision`` ("fp32" or "tf32") to the learned
+    models' matmuls."""
+    with torch_matmul_precision(precision):
+        return _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, particles, tiling, precision)
+
+
+def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, particles, tiling, precision) -> dict:
     task = get_task(task_name)
     cfg = paper_planner(task.domain)
     learned = impl.startswith("learned/")
@@ -135,7 +152,7 @@ def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.dev
     if particles:
         cfg = cfg.replace(n_particles=particles, n_elites=max(2, min(cfg.n_elites, particles // 10)))
     warp = impl in WARP_IMPLS
-    dynamics, dyn_device = make_impl(impl, task_name, cfg.plan_dt, device, tiling if warp else None)
+    dynamics, dyn_device = make_impl(impl, task_name, cfg.plan_dt, device, tiling if warp else None, precision)
     if warp:  # compiles the network's kernels (minutes on a fresh GPU machine), outside the timing
         dynamics.warm_up(n_envs, cfg.n_particles)
     agent = MPCAgent(task, cfg, dynamics, n_envs, dyn_device, warp_planner=impl == "learned/warp-graph")
@@ -154,13 +171,14 @@ def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.dev
     if learned:
         m = paper_model(task.domain, "det")
         flops = rows * m.ensemble_size * m.flops_per_row_step(task.obs_dim, task.act_dim)
-        extra = dict(flop_per_s=flops / lat, physics_steps_per_s=None, precision="fp32")
+        extra = dict(flop_per_s=flops / lat, physics_steps_per_s=None, precision=precision)
     else:
         extra = dict(flop_per_s=None, physics_steps_per_s=rows * task.substeps(cfg.plan_dt) / lat,
                      precision="fp32" if impl == "true/mujoco-warp" else "fp64")
     return dict(task=task_name, impl=impl, device=str(dyn_device), device_name=device_name(dyn_device),
                 n_envs=n_envs, n_particles=cfg.n_particles,
-                tiling=(str(tiling) if tiling else f"auto:{dynamics.tiling_for(n_envs, cfg.n_particles)}") if warp else None,
+                tiling=(str(dynamics.tiling) if tiling else f"auto:{dynamics.tiling_for(n_envs, cfg.n_particles)}")
+                if warp else None,
                 tiled=dynamics.tiled if warp else None,  # False: the network did not fit, the fallback ran
                 horizon_steps=cfg.n_steps, repeats=repeats,
                 latency_ms=1e3 * lat, latency_p90_ms=1e3 * float(np.percentile(times, 90)),
@@ -168,18 +186,22 @@ def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.dev
 
 
 def to_markdown(records: list[dict], header: dict) -> str:
+    peaks = {"fp32": header["matmul_peak_tflops"], "tf32": header.get("matmul_peak_tf32_tflops")}
     lines = [f"# warpmb bench: {header['device_name']} ({header['date']})", "",
-             f"fp32 matmul peak (measured, TF32 off): {header['matmul_peak_tflops']:.1f} TFLOP/s  ",
-             "versions: " + ", ".join(f"{k} {v}" for k, v in header["versions"].items()), "",
-             "| task | impl | tiling | device | B | particles | latency [ms] | planning steps/s | physics steps/s | "
-             "TFLOP/s (% of peak) |",
-             "|---|---|---|---|---:|---:|---:|---:|---:|---:|"]
-    peak = header["matmul_peak_tflops"]
+             f"fp32 matmul peak (measured, TF32 off): {peaks['fp32']:.1f} TFLOP/s  "]
+    if peaks["tf32"]:
+        lines.append(f"TF32 matmul peak (measured, torch with TF32 on): {peaks['tf32']:.1f} TFLOP/s; a learned "
+                     "model's % is of the peak at its precision  ")
+    lines += ["versions: " + ", ".join(f"{k} {v}" for k, v in header["versions"].items()), "",
+              "| task | impl | precision | tiling | device | B | particles | latency [ms] | planning steps/s | "
+              "physics steps/s | TFLOP/s (% of peak) |",
+              "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|"]
     for r in records:
         phys = f"{r['physics_steps_per_s']:.3g}" if r["physics_steps_per_s"] else "-"
+        peak = peaks.get(r.get("precision")) or peaks["fp32"]
         fl = f"{r['flop_per_s'] / 1e12:.3g} ({100 * r['flop_per_s'] / 1e12 / peak:.0f}%)" if r["flop_per_s"] else "-"
         tiling = (r.get("tiling") or "-") + (" (fallback)" if r.get("tiled") is False else "")
-        lines.append(f"| {r['task']} | {r['impl']} | {tiling} | {r['device_name']} | "
+        lines.append(f"| {r['task']} | {r['impl']} | {r.get('precision', '-')} | {tiling} | {r['device_name']} | "
                      f"{r['n_envs']} | {r['n_particles']} | "
                      f"{r['latency_ms']:.2f} | {r['steps_per_s']:.1f} | {phys} | {fl} |")
     return "\n".join(lines) + "\n"
@@ -202,6 +224,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tiling", nargs="+", default=None, metavar="R,C,BD",
                    help="tile sizes rows,chunk,block_dim of the Warp rollout to time, e.g. 16,16,128 32,32,256, "
                         "or auto (default: auto, kernels.rollout.auto_tiling per batch shape)")
+    p.add_argument("--precision", nargs="+", default=["fp32"], choices=PRECISIONS,
+                   help="matmul precisions of the learned models to time (default fp32): tf32 gives the Warp "
+                        "rollout TF32 tile matmuls and torch TF32 matmuls; the true model runs once")
     p.add_argument("--out", type=Path, default=Path("runs/bench"))
     args = p.parse_args(argv)
     try:
@@ -225,17 +250,19 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"--impls {i} needs CUDA; this run is on {device}")
     except ValueError as e:
         p.error(str(e))
-    torch.backends.cuda.matmul.allow_tf32 = False  # fp32 everywhere: the comparison is at equal precision
-    torch.backends.cudnn.allow_tf32 = False
+    precisions = list(dict.fromkeys(args.precision))
     header = dict(device=str(device), device_name=device_name(device), date=time.strftime("%Y-%m-%d"),
                   versions=storage.versions(), matmul_peak_tflops=matmul_peak_flops(device) / 1e12)
+    if "tf32" in precisions:
+        header["matmul_peak_tf32_tflops"] = matmul_peak_flops(device, precision="tf32") / 1e12
     print(f"warpmb bench on {header['device_name']}: fp32 matmul peak {header['matmul_peak_tflops']:.1f} TFLOP/s",
           file=sys.stderr)
     records = []
-    jobs = [(t, i, b, tl) for t in tasks for i in impls for b in envs
-            for tl in (tilings if i in WARP_IMPLS else [None])]
-    for t, impl, b, tl in tqdm(jobs, desc="bench", unit="config", file=sys.stderr):
-        r = time_planning_step(t, impl, b, device, repeats, particles=particles, tiling=tl)
+    jobs = [(t, i, b, tl, pr) for t in tasks for pr in precisions for i in impls for b in envs
+            for tl in (tilings if i in WARP_IMPLS else [None])
+            if i.startswith("learned/") or pr == precisions[0]]
+    for t, impl, b, tl, pr in tqdm(jobs, desc="bench", unit="config", file=sys.stderr):
+        r = time_planning_step(t, impl, b, device, repeats, particles=particles, tiling=tl, precision=pr)
         records.append(r)
         tqdm.write(f"{t:18s} {r['impl']:20s} {r['tiling'] or '':11s} B={b:3d}  {r['latency_ms']:9.2f} ms  "
                    f"{r['steps_per_s']:8.1f} plans/s", file=sys.stderr)

@@ -26,6 +26,7 @@ from .backends import LEARNED_IMPLS, TRUE_BACKENDS, default_true_backend, make_l
 from .config import EXECUTE_MODES, PlannerConfig, paper_planner
 from .devices import device_name, resolve_device
 from .episodes import run_episodes
+from .kernels.rollout import PRECISIONS
 from .tasks import TASK_NAMES, Task, get_task
 
 
@@ -155,8 +156,11 @@ def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
 
 def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed: int, max_steps: int | None,
              device: torch.device, model: ModelChoice, out: Path, progress: bool = True,
-             transfer: bool = False) -> dict:
+             transfer: bool = False, precision: str = "fp32") -> dict:
     """Runs (or resumes) the episodes and writes the summary; returns it.
+
+    ``precision`` "tf32" plans with TF32 matmuls (a learned model: the Warp rollout's tile matmuls,
+    torch's with ``allow_tf32``); it is part of the settings.
 
     ``transfer=True`` lets a checkpoint trained on another task of the same domain (same observation
     and action layout, e.g. walker-walk for walker-run) plan on ``task``, with ``task``'s reward; the
@@ -166,6 +170,10 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
     settings = dict(task=task.name, model="true" if not model.learned else str(model.checkpoint),
                     backend=model.backend, seed=seed, max_steps=max_steps, control_dt=task.control_dt,
                     planner=dataclasses.asdict(cfg))
+    if precision != "fp32":  # (fp32 runs keep the settings hash they had before the option existed)
+        if not model.learned:
+            raise ValueError(f"precision={precision!r} applies to learned models; the true model plans in fp32/fp64")
+        settings["precision"] = precision
     extra: dict = {}
     net = info = None
     if model.learned:
@@ -187,8 +195,39 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
     todo = [i for i in range(episodes) if i not in done]
     dynamics = None
     if todo:
-        dynamics = (make_learned_dynamics(net, task, model.backend, seed=seed) if model.learned
+        dynamics = (make_learned_dynamics(net, task, model.backend, seed=seed, precision=precision) if model.learned
                     else make_true_dynamics(model.backend, task, cfg.plan_dt, device))
+    tf32 = torch.backends.cuda.matmul.allow_tf32
+    torch.backends.cuda.matmul.allow_tf32 = precision == "tf32"
+    try:
+        wall = _run_batches(task, cfg, todo, done, n_envs, seed, max_steps, device, model, dynamics, out, h,
+                            progress)
+    finally:
+        torch.backends.cuda.matmul.allow_tf32 = tf32
+    eps = [done[i] for i in range(episodes)]
+    norm = np.array([e.normalized_reward for e in eps])
+    disc = np.concatenate([e.reward_discrepancy for e in eps])
+    summary = dict(
+        settings, settings_hash=h, device=str(device), device_name=device_name(device), n_envs=n_envs,
+        episodes=[dict(index=e.index, normalized_reward=e.normalized_reward, dmc_return=e.dmc_return,
+                       steps=len(e.rewards), reward_discrepancy_mean=float(e.reward_discrepancy.mean())
+                       if len(e.reward_discrepancy) else None, n_diverged=e.n_diverged) for e in eps],
+        normalized_reward_mean=float(norm.mean()), normalized_reward_p20=float(np.percentile(norm, 20)),
+        normalized_reward_p80=float(np.percentile(norm, 80)),
+        dmc_return_mean=float(np.mean([e.dmc_return for e in eps])),
+        reward_discrepancy_mean=float(disc.mean()) if disc.size else None,
+        reward_discrepancy_abs_mean=float(np.abs(disc).mean()) if disc.size else None,
+        n_diverged=int(sum(e.n_diverged for e in eps)),
+        wall_time_s=wall, versions=storage.versions(), date=time.strftime("%Y-%m-%d"), **extra)
+    storage.write_json(out / "summary.json", summary)
+    return summary
+
+
+def _run_batches(task: Task, cfg: PlannerConfig, todo: list[int], done: dict, n_envs: int, seed: int,
+                 max_steps: int, device: torch.device, model: ModelChoice, dynamics, out: Path, h: str,
+                 progress: bool) -> float:
+    """Runs episodes ``todo`` in batches of ``n_envs``, writing each finished one (atomically) and
+    adding it to ``done``; returns the seconds spent."""
     wall = 0.0
     for start in range(0, len(todo), n_envs):
         idx = todo[start:start + n_envs]
@@ -209,23 +248,7 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
             done[ep.index] = ep
         print(f"warpmb: episodes {idx}: normalized reward "
               f"{', '.join(f'{ep.normalized_reward:.1f}' for ep in batch)} ({dt:.1f} s)", file=sys.stderr)
-    eps = [done[i] for i in range(episodes)]
-    norm = np.array([e.normalized_reward for e in eps])
-    disc = np.concatenate([e.reward_discrepancy for e in eps])
-    summary = dict(
-        settings, settings_hash=h, device=str(device), device_name=device_name(device), n_envs=n_envs,
-        episodes=[dict(index=e.index, normalized_reward=e.normalized_reward, dmc_return=e.dmc_return,
-                       steps=len(e.rewards), reward_discrepancy_mean=float(e.reward_discrepancy.mean())
-                       if len(e.reward_discrepancy) else None, n_diverged=e.n_diverged) for e in eps],
-        normalized_reward_mean=float(norm.mean()), normalized_reward_p20=float(np.percentile(norm, 20)),
-        normalized_reward_p80=float(np.percentile(norm, 80)),
-        dmc_return_mean=float(np.mean([e.dmc_return for e in eps])),
-        reward_discrepancy_mean=float(disc.mean()) if disc.size else None,
-        reward_discrepancy_abs_mean=float(np.abs(disc).mean()) if disc.size else None,
-        n_diverged=int(sum(e.n_diverged for e in eps)),
-        wall_time_s=wall, versions=storage.versions(), date=time.strftime("%Y-%m-%d"), **extra)
-    storage.write_json(out / "summary.json", summary)
-    return summary
+    return wall
 
 
 def planner_from_args(task: Task, args: argparse.Namespace) -> PlannerConfig:
@@ -265,6 +288,9 @@ def main(argv: list[str] | None = None) -> int:
                    f"{', '.join(LEARNED_IMPLS)} (default: mujoco-warp / warp-graph on CUDA, mujoco-c / torch on the CPU)")
     p.add_argument("--data", type=Path, default=None, help="dataset for a checkpoint's multi-step MSE "
                    "(default: the one it was trained on)")
+    p.add_argument("--precision", default="fp32", choices=PRECISIONS,
+                   help="a learned model's matmul precision (default fp32); tf32: the Warp rollout's tile matmuls "
+                        "and torch's take TF32 inputs")
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--no-progress", action="store_true")
     add_planner_args(p)
@@ -288,6 +314,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--backend {backend!r} is not known for this model; allowed: {', '.join(allowed)}")
         if backend == "torch-graph" and device.type != "cuda":
             raise ValueError("--backend torch-graph needs CUDA")
+        if args.precision != "fp32" and not ckpt:
+            raise ValueError(f"--precision {args.precision} applies to a learned model (--model CKPT), not the true one")
         cfg = planner_from_args(task, args)
         if ckpt:
             from .train import load_checkpoint
@@ -297,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(e))
     summary = evaluate(task, cfg, episodes=args.episodes, n_envs=n_envs, seed=args.seed, max_steps=args.max_steps,
                        device=device, model=ModelChoice(backend, ckpt, args.data), out=args.out,
-                       progress=not args.no_progress)
+                       progress=not args.no_progress, precision=args.precision)
     print(json.dumps({k: summary[k] for k in ("task", "normalized_reward_mean", "dmc_return_mean", "wall_time_s",
                                                 "device_name")}, indent=1))
     return 0

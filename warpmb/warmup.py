@@ -22,7 +22,7 @@ from .backends.protocol import StartStates
 from .config import MODEL_TYPES, paper_model, paper_planner
 from .devices import resolve_device
 from .ensemble import EnsembleMLP
-from .kernels.rollout import TileConfig
+from .kernels.rollout import PRECISIONS, TileConfig
 from .tasks import TASK_NAMES, get_task
 
 
@@ -40,14 +40,15 @@ def warm_up_true(task_name: str, device: torch.device) -> None:
 
 
 def warm_up_learned(task_name: str, kind: str, device: torch.device, tiling: TileConfig | None = None,
-                    n_envs: int = 5) -> bool:
+                    n_envs: int = 5, precision: str | None = None) -> bool:
     """Compiles the fused rollout of the paper's ``kind`` network for the task, in ``tiling`` or the tiling
-    "auto" picks for n_envs x the paper's particles; returns whether it is tiled."""
+    "auto" picks for n_envs x the paper's particles (``precision``: see WarpEnsembleDynamics); returns
+    whether it is tiled."""
     task = get_task(task_name)
     m = paper_model(task.domain, kind)
     model = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=m.ensemble_size, hidden_layers=m.hidden_layers,
                         hidden_units=m.hidden_units, activation=m.activation, head=m.head, dt=m.dt).to(device)
-    dyn = WarpEnsembleDynamics(model, task, tiling=tiling or "auto")
+    dyn = WarpEnsembleDynamics(model, task, tiling=tiling or "auto", precision=precision)
     return dyn.warm_up(n_envs, paper_planner(task.domain).n_particles)
 
 
@@ -64,6 +65,8 @@ def main(argv: list[str] | None = None) -> int:
                         "for --envs)")
     p.add_argument("--envs", nargs="+", type=int, default=[5],
                    help="batch sizes whose auto tiling to compile (default: 5, evaluate's batch)")
+    p.add_argument("--precision", default=None, choices=PRECISIONS,
+                   help="matmul precision of the fused rollout (default: the tiling's, fp32 for auto)")
     args = p.parse_args(argv)
     try:
         device = resolve_device(args.device)
@@ -85,8 +88,8 @@ def main(argv: list[str] | None = None) -> int:
         for k in args.models:
             for tl, b in [(tl, b) for tl in tilings for b in (args.envs if tl is None else [1])]:
                 t0 = time.perf_counter()
-                tiled = warm_up_learned(t, k, device, tl, b)
-                name = str(tl) if tl else f"auto B={b}"
+                tiled = warm_up_learned(t, k, device, tl, b, args.precision)
+                name = (str(tl) if tl else f"auto B={b}") + (f" {args.precision}" if args.precision else "")
                 print(f"{t:18s} learned/warp {k:5s} {name:11s} {'tiled' if tiled else 'fallback':8s} "
                       f"{time.perf_counter() - t0:7.1f} s", file=sys.stderr)
     return 0

@@ -32,11 +32,15 @@ warp: the fused Warp rollout under the torch CEM; torch / torch-graph: the torch
 the horizon loop under a CUDA graph."""
 
 
-def make_learned_dynamics(model, task: Task, impl: str = "warp", member_mode: str = "fixed", seed: int = 0) -> Dynamics:
-    """A learned ensemble behind the protocol: the fused Warp kernels, or torch (eager / CUDA graph)."""
+def make_learned_dynamics(model, task: Task, impl: str = "warp", member_mode: str = "fixed", seed: int = 0,
+                          precision: str = "fp32") -> Dynamics:
+    """A learned ensemble behind the protocol: the fused Warp kernels, or torch (eager / CUDA graph).
+
+    ``precision`` "tf32" gives the Warp rollout TF32 matmuls; torch's follow
+    ``torch.backends.cuda.matmul.allow_tf32``, which the caller sets (it is process-wide)."""
     if impl in ("warp", "warp-graph"):  # warp-graph differs in the planner (MPCAgent(warp_planner=True))
         from .learned_warp import WarpEnsembleDynamics
-        return WarpEnsembleDynamics(model, task, member_mode=member_mode, seed=seed)
+        return WarpEnsembleDynamics(model, task, member_mode=member_mode, seed=seed, precision=precision)
     if impl in ("torch", "torch-graph"):
         from .learned import TorchEnsembleDynamics
         return TorchEnsembleDynamics(model, task, member_mode=member_mode, cuda_graph=impl == "torch-graph", seed=seed)

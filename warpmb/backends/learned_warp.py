@@ -34,6 +34,7 @@ from ..kernels.rewards import check_task_arrays
 from ..kernels.rollout import (
     MEMBER_MODES,
     PATHS,
+    PRECISIONS,
     TileConfig,
     allocate_rollout_workspace,
     auto_tiling,
@@ -71,12 +72,14 @@ class WarpEnsembleDynamics:
         block does not fit the device's shared memory) or "fallback".
       tiling: tile sizes of the tiled path (each distinct TileConfig compiles its own module), or
         "auto": kernels.rollout.auto_tiling per batch shape (on the CPU always TileConfig()).
+      precision: the tiled path's matmul precision, "fp32" or "tf32" (TileConfig.precision); None
+        keeps a given TileConfig's and is fp32 with "auto".
     """
 
     name = "warp"
 
     def __init__(self, model: EnsembleMLP, task: Task, member_mode: str = "fixed", seed: int = 0, *,
-                 path: str = "auto", tiling: TileConfig | str = "auto"):
+                 path: str = "auto", tiling: TileConfig | str = "auto", precision: str | None = None):
         if member_mode not in MEMBER_MODES:
             raise ValueError(f"member_mode={member_mode!r} must be one of {MEMBER_MODES}")
         if path not in PATHS:
@@ -86,6 +89,11 @@ class WarpEnsembleDynamics:
                              f"obs {task.obs_dim} / act {task.act_dim}")
         if not (isinstance(tiling, TileConfig) or tiling == "auto"):
             raise ValueError(f"tiling={tiling!r} must be a TileConfig or 'auto'")
+        if precision is not None and precision not in PRECISIONS:
+            raise ValueError(f"precision={precision!r} is not known; allowed: {', '.join(PRECISIONS)}")
+        if precision is not None and isinstance(tiling, TileConfig):
+            tiling = dataclasses.replace(tiling, precision=precision)
+        self.precision = precision or (tiling.precision if isinstance(tiling, TileConfig) else "fp32")
         check_task_arrays(task.name, model.obs_dim, model.act_dim)
         self.model, self.task, self.member_mode = model, task, member_mode
         self.path, self.tiling = path, tiling
@@ -109,7 +117,7 @@ class WarpEnsembleDynamics:
         per_member = n_envs * n_particles
         if self.member_mode == "random":
             per_member = -(-per_member // self.model.ensemble_size)
-        return auto_tiling(self._params, per_member)
+        return auto_tiling(self._params, per_member, self.precision)
 
     def warm_up(self, n_envs: int = 1, n_particles: int = 1) -> bool:
         """Compile or load the kernels of an n_envs x n_particles rollout now (outside any timed
