@@ -31,14 +31,10 @@ STAGES=collect DONE_STAGE=collected WARM_ENVS="2 5" DEVICE=${DEVICE:-cuda} bash 
 wait
 if [ "${BENCH_WARM:-1}" = 1 ] && [ "${DEVICE:-cuda}" = cuda ]; then  # niced: compile what tools/gpu_bench.sh times later (fresh machines compile all)
   for t in ${BENCH_TASKS:-cartpole-swingup walker-walk}; do
-    for pr in fp32 tf32; do
-      nice -n 10 python -m warpmb.warmup --device cuda --tasks \$t --models det --no-true --envs 1 16 64 \
-        --precision \$pr > "$RUNS/logs/benchwarm-\$t-\$pr.log" 2>&1 &
-    done
-    for tl in ${NEW_TILINGS:-8,64,128 8,128,256 16,64,256}; do
-      nice -n 10 python -m warpmb.warmup --device cuda --tasks \$t --models det --no-true --tiling \$tl \
-        > "$RUNS/logs/benchwarm-\$t-\$tl.log" 2>&1 &
-    done
+    nice -n 10 python -m warpmb.warmup --device cuda --tasks \$t --models det --no-true --envs 1 16 64 \
+      --tiling auto ${NEW_TILINGS:-8,64,128 8,128,256 16,64,256} > "$RUNS/logs/benchwarm-\$t-fp32.log" 2>&1 &
+    nice -n 10 python -m warpmb.warmup --device cuda --tasks \$t --models det --no-true --envs 1 16 64 \
+      --precision tf32 > "$RUNS/logs/benchwarm-\$t-tf32.log" 2>&1 &
   done
   for pr in fp32 tf32; do  # torch.compile's shapes into inductor's disk cache
     nice -n 10 python -m warpmb.bench --device cuda --tasks ${BENCH_TASKS:-cartpole-swingup walker-walk} --envs 1 16 64 \

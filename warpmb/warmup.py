@@ -61,8 +61,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="learned networks: det, stoch (none: only mujoco-warp)")
     p.add_argument("--no-true", action="store_true", help="skip mujoco-warp")
     p.add_argument("--tiling", nargs="+", default=None, metavar="R,C,BD",
-                   help="tile sizes rows,chunk,block_dim of the fused rollout (default: the one 'auto' picks "
-                        "for --envs)")
+                   help="tile sizes rows,chunk,block_dim of the fused rollout, or auto: the one auto_tiling picks "
+                        "for each of --envs (default: auto)")
     p.add_argument("--envs", nargs="+", type=int, default=[5],
                    help="batch sizes whose auto tiling to compile (default: 5, evaluate's batch)")
     p.add_argument("--precision", default=None, choices=PRECISIONS,
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         for k in args.models:
             if k not in MODEL_TYPES:
                 raise ValueError(f"--models {k!r} is not known; allowed: {', '.join(MODEL_TYPES)}")
-        tilings = [TileConfig.parse(x) for x in args.tiling] if args.tiling else [None]
+        tilings = [None if x == "auto" else TileConfig.parse(x) for x in args.tiling] if args.tiling else [None]
         if min(args.envs) < 1:
             raise ValueError(f"--envs {args.envs} must be >= 1")
     except ValueError as e:
