@@ -13,7 +13,7 @@ python "$R/tools/summarize_runs.py" "$RUNS" --out "$OUT/runs.md" > /dev/null 2>&
   "$(basename "$RUNS")"/stage \
   "$(basename "$RUNS")"/ablate/records "$(basename "$RUNS")"/ablate/logs /tmp/logs 2>/dev/null)
 back=""
-for m in ${MODELS_BACK:-walker-walk-det-s0}; do
+for m in ${MODELS_BACK-walker-walk-det-s0}; do
   [ -e "$RUNS/models/$m.pt" ] && back="$back $(basename "$RUNS")/models/$m.pt"
 done
 [ -n "$back" ] && (cd "$(dirname "$RUNS")" && tar czhf - $back | split -b 15M - "$OUT/models.tgz.")
