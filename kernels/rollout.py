@@ -114,7 +114,10 @@ class TileConfig:
         except ValueError:
             raise ValueError(f"tiling {text!r} must be three integers rows,chunk,block_dim and an optional "
                              f"precision ({', '.join(PRECISIONS)}), e.g. 16,32,128 or 8,32,128,tf32") from None
-        return cls(rows, chunk, block_dim, precision)
+        try:
+            return cls(rows, chunk, block_dim, precision)
+        except ValueError as e:
+            raise ValueError(f"tiling {text!r}: {e}") from None
 
     def __str__(self) -> str:
         return f"{self.rows}x{self.chunk}x{self.block_dim}" + ("" if self.precision == "fp32" else f"-{self.precision}")
@@ -125,7 +128,8 @@ AUTO_ROWS: tuple[int, ...] = (64, 32, 16, 8)
 
 
 def auto_tiling(params: EnsembleMLPParams, seqs_per_member: int, precision: str = "fp32") -> TileConfig:
-    """Tile sizes for a rollout of ``seqs_per_member`` sequences per ensemble member.
+    """Tile sizes for a rollout of ``seqs_per_member`` sequences per ensemble member, with matmuls in
+    ``precision`` (TileConfig.precision; it does not change the choice).
 
     On CUDA: the largest rows of AUTO_ROWS whose E * ceil(seqs / rows) blocks still cover every SM and
     whose block fits the shared memory (chunk 32, or 16 where 32 does not divide the width;

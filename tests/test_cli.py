@@ -119,6 +119,8 @@ def test_bench_times_learned_models_at_each_precision(tmp_path):
     (["--envs", "0"], "--envs [0] must be >= 1"),
     (["--tiling", "16,16"], "tiling '16,16' must be three integers"),
     (["--tiling", "16,0,128"], "TileConfig.chunk must be an int >= 1"),
+    (["--tiling", "8,32,128,tf32"], "--tiling 8x32x128-tf32: give the precision with --precision tf32"),
+    (["--tiling", "8,32,128,fp16"], "tiling '8,32,128,fp16': TileConfig.precision 'fp16' is not known"),
 ])
 def test_bench_usage_errors(tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit) as e:

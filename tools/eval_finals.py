@@ -71,8 +71,9 @@ def main(argv: list[str] | None = None) -> int:
             if sum(pr.poll() is None for pr in started.values()) >= args.concurrency:
                 break
             link = args.runs / "models" / f"{name}.pt"
-            if not link.exists():
-                link.symlink_to(Path(r["model_path"]).resolve())
+            if link.is_symlink() or link.exists():  # (a dangling link of an earlier store too)
+                link.unlink()
+            link.symlink_to(Path(r["model_path"]).resolve())
             cmd = [sys.executable, "-m", "warpmb.evaluate", "--task", r["task"], "--model", str(link),
                    "--backend", args.backend, "--data", str(args.data_root / r["task"]), "--episodes",
                    str(args.episodes), "--device", args.device, "--seed", "0", "--out", str(args.runs / "eval" / name),

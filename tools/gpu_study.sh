@@ -24,6 +24,9 @@ export TASKS=${TASKS:-cartpole-swingup finger-spin ball_in_cup-catch walker-walk
 mkdir -p "$RUNS/logs"
 cat > "$RUNS/run.sh" <<EOS
 set -u
+export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log  # every process an MPS client
+mkdir -p /tmp/mps-pipe /tmp/mps-log
+[ "${DEVICE:-cuda}" = cuda ] && { pgrep -f nvidia-cuda-mps-control > /dev/null || nvidia-cuda-mps-control -d; }
 # CUDA-graph training for the ablation only if it equals eager training here (tests/test_gpu.py).
 (timeout 420 python -m pytest tests/test_gpu.py -q -k cuda_graph_training > "$RUNS/logs/test-graph-training.log" 2>&1 \
   && touch "$RUNS/graph-training-ok") &
@@ -44,7 +47,7 @@ if [ "${BENCH_WARM:-1}" = 1 ] && [ "${DEVICE:-cuda}" = cuda ]; then  # niced: co
 fi
 TG=""; [ -e "$RUNS/graph-training-ok" ] && ! grep -q skipped "$RUNS/logs/test-graph-training.log" && TG=--train-cuda-graph
 echo "ablate \$(date +%s) \$TG" >> "$RUNS/stage"
-export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log OMP_NUM_THREADS=2
+export OMP_NUM_THREADS=2
 python -m warpmb.ablate ${EXPERIMENT:-det-vs-stoch} --tasks $TASKS --seeds ${SEEDS:-3} --scale ${SCALE:-small} --settings ${SETTINGS:-det stoch} \\
   --device ${DEVICE:-cuda} --workers ${WORKERS:-12} --train-workers ${TRAIN_WORKERS:-24} \$TG --data-root "$RUNS/data" --out "$RUNS/ablate" --no-progress \\
   > "$RUNS/logs/ablate.log" 2>&1 &
@@ -62,7 +65,7 @@ echo "finals \$(date +%s)" >> "$RUNS/stage"
 for m in ${TF32_EVAL-walker-walk-det-s0 cartpole-swingup-det-s0}; do  # the same models planned with TF32 matmuls
   t=\$(echo \$m | sed -E 's/-(det|stoch)-s[0-9]+\$//')
   [ -e "$RUNS/models/\$m.pt" ] && python -m warpmb.evaluate --task \$t --model "$RUNS/models/\$m.pt" --precision tf32 \
-    --data "$RUNS/data/\$t" --episodes ${FINAL_EPISODES:-5} --device ${DEVICE:-cuda} --seed 0 --no-progress \
+    --data "$RUNS/data/\$t" --episodes ${FINAL_EPISODES:-5} ${FINAL_STEPS:+--max-steps $FINAL_STEPS} --device ${DEVICE:-cuda} --seed 0 --no-progress \
     --out "$RUNS/eval/\$m-tf32" > "$RUNS/logs/eval-\$m-tf32.log" 2>&1 &
 done
 wait

@@ -15,7 +15,8 @@ Backends: ``local`` runs the jobs one after another, or in a pool of ``--workers
 share the device; ``ray`` submits every job as a Ray task (``--gpu-share`` of a GPU each) to the
 cluster at ``--address`` (a local Ray instance without it); the tasks write into ``--out``, which
 must then be on a filesystem every node sees, and warpmb must be installed on every node. A pool
-or Ray run trains every model first (``--train-workers`` at once) and evaluates afterwards: a
+or Ray run trains every model first (a pool ``--train-workers`` at once, Ray as the cluster allows)
+and evaluates afterwards: a
 training's many small launches crawl beside the evaluations' saturating rollout kernels (H200,
 2026-12-13: 285 updates/s beside other trainings, 9 beside finger and walker evaluations).
 """
@@ -271,7 +272,7 @@ def _run_pool(todo, workers: int, finished, running, fn=None) -> None:
     CUDA context on the shared device), the CPU's cores split between them."""
     from .jobs import run_job
     fn = fn or run_job
-    threads = max(1, (os.cpu_count() or 1) // workers)
+    threads = max(1, (os.cpu_count() or 1) // min(workers, len(todo) or 1))
     with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                              initializer=_init_worker, initargs=(threads,)) as pool:
         futures = {pool.submit(fn, j): j for j in todo}

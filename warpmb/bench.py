@@ -13,9 +13,10 @@ weights) in Warp (``learned/warp-graph``: the whole planning step as Warp launch
 under a CUDA graph (``learned/torch-graph``), and with each step fused by torch.compile and the
 horizon under a CUDA graph (``learned/torch-compile``, the strongest torch baseline; its first
 compile per shape takes tens of seconds, outside the timing).
-Results go to
-``OUT/bench.json`` (one record per measurement) and ``OUT/bench.md`` (a table with the device,
-versions and date); the device's measured fp32 matmul peak is recorded beside them.
+``--precision fp32 tf32`` times the learned models with TF32 matmuls too (Warp's tile matmuls and
+torch's alike; the true model runs once). Results go to ``OUT/bench.json`` (one record per
+measurement, with its precision) and ``OUT/bench.md`` (a table with the device, versions and date);
+the device's measured fp32 matmul peak, and with TF32 its TF32 peak, are recorded beside them.
 """
 
 from __future__ import annotations
@@ -171,7 +172,8 @@ def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, partic
     if learned:
         m = paper_model(task.domain, "det")
         flops = rows * m.ensemble_size * m.flops_per_row_step(task.obs_dim, task.act_dim)
-        extra = dict(flop_per_s=flops / lat, physics_steps_per_s=None, precision=precision)
+        ran = precision if not warp or dynamics.tiled else "fp32"  # the per-step fallback computes in fp32
+        extra = dict(flop_per_s=flops / lat, physics_steps_per_s=None, precision=ran)
     else:
         extra = dict(flop_per_s=None, physics_steps_per_s=rows * task.substeps(cfg.plan_dt) / lat,
                      precision="fp32" if impl == "true/mujoco-warp" else "fp64")
@@ -240,6 +242,10 @@ def main(argv: list[str] | None = None) -> int:
         particles = args.particles or (50 if args.quick else None)
         impls = args.impls or default_impls(device)
         tilings = [None if x == "auto" else TileConfig.parse(x) for x in args.tiling] if args.tiling else [None]
+        for tl in tilings:
+            if tl is not None and tl.precision != "fp32":
+                raise ValueError(f"--tiling {tl}: give the precision with --precision {tl.precision} (it applies "
+                                 "to torch too), not in the tiling")
         for name, vals in (("--envs", envs), ("--repeats", [repeats]), ("--particles", [particles or 1])):
             if min(vals) < 1:
                 raise ValueError(f"{name} {vals} must be >= 1")
@@ -255,7 +261,8 @@ def main(argv: list[str] | None = None) -> int:
                   versions=storage.versions(), matmul_peak_tflops=matmul_peak_flops(device) / 1e12)
     if "tf32" in precisions:
         header["matmul_peak_tf32_tflops"] = matmul_peak_flops(device, precision="tf32") / 1e12
-    print(f"warpmb bench on {header['device_name']}: fp32 matmul peak {header['matmul_peak_tflops']:.1f} TFLOP/s",
+    print(f"warpmb bench on {header['device_name']}: fp32 matmul peak {header['matmul_peak_tflops']:.1f} TFLOP/s"
+          + (f", TF32 {header['matmul_peak_tf32_tflops']:.1f}" if "matmul_peak_tf32_tflops" in header else ""),
           file=sys.stderr)
     records = []
     jobs = [(t, i, b, tl, pr) for t in tasks for pr in precisions for i in impls for b in envs
