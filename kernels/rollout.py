@@ -405,7 +405,18 @@ def _matmul_tf32(a: Any, b: Any, out: Any):
     wp.tile_matmul(a, b, out, precision="tf32")
 
 
-_MATMULS = {"fp32": _matmul_fp32, "tf32": _matmul_tf32}
+def _builtin_tile_matmul():
+    """Warp's builtin tile_matmul as a Function object: the fp32 kernel calls it straight (its code is
+    exactly a direct ``wp.tile_matmul`` call, the path measured before TF32 existed); the fp32 wrapper
+    where a Warp version keeps its builtins elsewhere."""
+    try:
+        from warp._src.context import builtin_functions
+        return builtin_functions["tile_matmul"]
+    except (ImportError, KeyError):
+        return _matmul_fp32
+
+
+_MATMULS = {"fp32": _builtin_tile_matmul(), "tf32": _matmul_tf32}
 _FUSED_KERNELS: dict[tuple, wp.Kernel] = {}
 
 

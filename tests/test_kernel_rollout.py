@@ -471,3 +471,4 @@ def test_tf32_rollout_compiles_and_on_the_cpu_computes_in_fp32():
     assert rollout.auto_tiling(params, 10, "tf32") == rollout.TileConfig(precision="tf32")
     keys = {k for k in rollout._FUSED_KERNELS if k[1:8] == (task.obs_dim, task.act_dim, 512, 3, True, 16, 16)}
     assert {k[-1] for k in keys} == {"fp32", "tf32"}  # two modules: the precision is in the kernel's key
+    assert rollout._MATMULS["fp32"] is not rollout._matmul_fp32  # fp32 calls Warp's builtin straight
