@@ -158,3 +158,18 @@ def test_bench_runs_as_a_fresh_process_with_the_warp_planner(tmp_path):
     recs = json.loads((out / "bench.json").read_text())["records"]
     assert [x["impl"] for x in recs] == ["learned/warp-graph"] and recs[0]["latency_ms"] > 0
     assert recs[0]["tiling"] == "auto:16x16x128"  # on the CPU "auto" is the default TileConfig
+
+
+def test_reward_discrepancy_aligns_the_plans_step_with_the_observed_reward():
+    rewards = np.array([[0.1, 0.2, 0.3, 0.4, 0.5, 0.6]])  # rewards[:, j] observed at (j + 1) * 0.01 s
+    pred = [(k, np.array([1.0])) for k in range(6)]
+    # model step = control step: the reward of the planned step itself
+    np.testing.assert_allclose(evaluate.reward_discrepancy(pred, rewards, 0.01, 0.01)[:, 0], 1.0 - rewards[0])
+    # 0.04 s: the reward 4 control steps on, for the plans the episode outlasted
+    np.testing.assert_allclose(evaluate.reward_discrepancy(pred, rewards, 0.04, 0.01)[:, 0], 1.0 - rewards[0, 3:])
+    # 0.025 s: halfway between the rewards at 0.02 s and 0.03 s (was rounded to 0.02 s)
+    d = evaluate.reward_discrepancy(pred, rewards, 0.025, 0.01)[:, 0]
+    np.testing.assert_allclose(d, 1.0 - 0.5 * (rewards[0, 1:5] + rewards[0, 2:6]))
+    # a model step finer than the control step: the first control step's reward
+    np.testing.assert_allclose(evaluate.reward_discrepancy(pred, rewards, 0.005, 0.01)[:, 0], 1.0 - rewards[0])
+    assert evaluate.reward_discrepancy([], rewards, 0.01, 0.01).shape == (0, 1)

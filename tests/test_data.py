@@ -67,6 +67,39 @@ def test_stats_and_subsample(dataset_dir):
         ds.stats(0.0075)
 
 
+def test_subsample_labels_a_model_step_with_the_mean_of_its_actions():
+    rng = np.random.default_rng(0)
+    n, k, m = 3, 12, 4
+    ep = Episodes(rng.normal(size=(n, k + 1, 5)).astype(np.float32), rng.normal(size=(n, k, 2)).astype(np.float32),
+                  rng.random((n, k)).astype(np.float32), rng.normal(size=(n, k + 1, 2)), rng.normal(size=(n, k + 1, 2)))
+    sub = subsample(ep, 0.01, 0.04)
+    np.testing.assert_allclose(sub.actions, ep.actions.reshape(n, 3, m, 2).mean(2), rtol=1e-6)
+    np.testing.assert_array_equal(sub.obs, ep.obs[:, ::m])
+    np.testing.assert_array_equal(sub.rewards, ep.rewards[:, m - 1::m])  # the reward at the end of each step
+
+
+def test_mean_action_label_explains_the_simulated_velocity_change(tmp_path):
+    """Against C MuJoCo: ball_in_cup at the paper's 0.04 s model step spans 4 random 0.01 s actions; the
+    cup's velocity change over the step is far better explained (linear least squares on obs and action)
+    by the mean action than by the first (measured: R^2 0.85 against 0.52 on more data)."""
+    assert collect.main(["--task", "ball_in_cup-catch", "--out", str(tmp_path), "--episodes", "4", "--levels", "0",
+                         "--max-steps", "200", "--envs", "4", "--device", "cpu", "--no-progress"]) == 0
+    ds = Dataset.load(tmp_path)
+    ep = ds.levels[0]
+    sub = subsample(ep, ds.base_dt, 0.04)
+    d = np.diff(sub.obs, axis=1)[..., 4:6].reshape(-1, 2)  # cup x/z velocity change over a model step
+    x0 = sub.obs[:, :-1].reshape(-1, sub.obs.shape[-1])
+
+    def r2(act):
+        x = np.c_[x0, act.reshape(-1, act.shape[-1]), np.ones(len(x0))]
+        coef, *_ = np.linalg.lstsq(x, d, rcond=None)
+        return float(np.mean(1 - ((d - x @ coef) ** 2).sum(0) / ((d - d.mean(0)) ** 2).sum(0)))
+
+    first = ep.actions[:, :sub.n_steps * 4:4]
+    r_mean, r_first = r2(sub.actions), r2(first)
+    assert r_mean > r_first + 0.15 and r_mean > 0.7, (r_mean, r_first)
+
+
 def test_corrupt_truncated_and_foreign_files_are_refused(dataset_dir, tmp_path):
     import shutil
     bad = tmp_path / "bad"

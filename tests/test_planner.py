@@ -163,3 +163,18 @@ def test_agent_start_states_match_the_envs():
     torch.testing.assert_close(s.obs, ref.obs)
     with pytest.raises(ValueError, match="n_envs=2"):
         agent.start_states(envs[:1])
+
+
+def test_held_action_is_the_time_weighted_mean_of_the_plan_steps_it_spans():
+    from warpmb.agent import held_action
+    a = torch.arange(2 * 6 * 2, dtype=torch.float64).reshape(2, 6, 2)
+    # model step = control step: the plan's own step, as before
+    torch.testing.assert_close(held_action(a, 0.02, 0.01, 0.01), a[:, 2])
+    # a coarse model step covers the control step: that step
+    torch.testing.assert_close(held_action(a, 0.01, 0.01, 0.04), a[:, 0])
+    # a fine model step (walker at 0.005 s, control 0.01 s): the mean of the two it spans
+    torch.testing.assert_close(held_action(a, 0.01, 0.01, 0.005), a[:, 2:4].mean(1))
+    # 0.025 s steps, interval [0.02, 0.03): half of step 0 and half of step 1
+    torch.testing.assert_close(held_action(a, 0.02, 0.01, 0.025), 0.5 * (a[:, 0] + a[:, 1]))
+    # past the plan's end: its last step
+    torch.testing.assert_close(held_action(a, 0.1, 0.01, 0.01), a[:, 5])

@@ -12,6 +12,7 @@ It acts in plain dm_control environments (one per batch entry)::
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -79,9 +80,27 @@ class MPCAgent:
             self._since_plan = 0.0
             self.n_plans += 1
             self.n_diverged += self.last_plan.n_diverged.cpu().numpy()
-        k = min(int(self._since_plan / self.cfg.plan_dt + _EPS), self.cfg.n_steps - 1)
+        a = held_action(self.last_plan.actions, self._since_plan, dt, self.cfg.plan_dt)
         self._since_plan += dt
-        return self.last_plan.actions[:, k].cpu().numpy().astype(np.float64)
+        return a.cpu().numpy().astype(np.float64)
 
 
-__all__ = ["MPCAgent"]
+def held_action(actions: torch.Tensor, t0: float, dt: float, plan_dt: float) -> torch.Tensor:
+    """The one action (B, A) to hold over [t0, t0 + dt) of a plan of (B, T, A) steps of ``plan_dt`` s.
+
+    The time-weighted mean of the plan steps that the interval overlaps: the plan's own step when it
+    covers the interval, the mean of several when the model step is finer than the control step (as
+    ``warpmb.data.subsample`` labels a coarse step with the mean of its actions). Past the plan's end,
+    its last step.
+    """
+    n = actions.shape[1]
+    j0 = min(int(t0 / plan_dt + _EPS), n - 1)
+    j1 = min(max(j0 + 1, math.ceil((t0 + dt) / plan_dt - _EPS)), n)
+    if j1 - j0 == 1:
+        return actions[:, j0]
+    w = torch.tensor([max(0.0, min((j + 1) * plan_dt, t0 + dt) - max(j * plan_dt, t0)) for j in range(j0, j1)],
+                     dtype=actions.dtype, device=actions.device)
+    return torch.einsum("j,bja->ba", w / w.sum(), actions[:, j0:j1])
+
+
+__all__ = ["MPCAgent", "held_action"]

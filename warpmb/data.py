@@ -82,14 +82,26 @@ def split_indices(n: int, level: int, split: str) -> np.ndarray:
     return np.sort(perm[:n_test] if split == "test" else perm[n_test:])
 
 
+ACTION_LABEL = "mean-over-model-step"
+"""How ``subsample`` labels a model step's action (part of a checkpoint's dataset fingerprint)."""
+
+
 def subsample(ep: Episodes, base_dt: float, dt: float) -> Episodes:
-    """Every m-th observation, m = dt / base_dt; a model step's action is the first base action."""
+    """Every m-th observation, m = dt / base_dt, with the model step's action the mean of its m base actions.
+
+    The data's actions change at the control rate, so a model step longer than the control step spans
+    several actions; their mean is what a model that holds one action per step (as the planner does)
+    should be trained on. Labelling the step with its first action alone halved the share of the
+    velocity change that the action explains (ball_in_cup at 0.04 s, R^2 0.85 -> 0.52).
+    """
     m = round(dt / base_dt)
     if m < 1 or abs(m * base_dt - dt) > 1e-9:
         raise ValueError(f"dt={dt} s must be a positive multiple of the dataset's base step {base_dt} s")
     k = (ep.n_steps // m) * m
-    r = ep.rewards[:, :k].reshape(ep.n_episodes, -1, m)[..., -1]  # reward after each model step
-    return Episodes(ep.obs[:, :k + 1:m], ep.actions[:, :k:m], r, ep.qpos[:, :k + 1:m], ep.qvel[:, :k + 1:m])
+    n = ep.n_episodes
+    r = ep.rewards[:, :k].reshape(n, -1, m)[..., -1]  # reward after each model step
+    a = ep.actions[:, :k].reshape(n, -1, m, ep.actions.shape[-1]).mean(2, dtype=np.float64).astype(ep.actions.dtype)
+    return Episodes(ep.obs[:, :k + 1:m], a, r, ep.qpos[:, :k + 1:m], ep.qvel[:, :k + 1:m])
 
 
 @dataclass

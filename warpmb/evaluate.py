@@ -12,6 +12,7 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -69,7 +70,8 @@ def run_batch(task: Task, agent: MPCAgent, indices: list[int], seed: int, max_st
 
     Reward discrepancy: at every replan the planner predicts the reward after the chosen plan's first
     planned step (``plan_dt`` seconds ahead); it is compared with the reward observed ``plan_dt``
-    later in the real environment (exactly the planned action when plan_dt == control_dt).
+    later in the real environment (exactly the planned action when plan_dt == control_dt; interpolated
+    in time otherwise, see ``reward_discrepancy``).
     """
     envs = [task.make_env(episode_seed(seed, i)) for i in indices]
     for e in envs:
@@ -88,11 +90,28 @@ def run_batch(task: Task, agent: MPCAgent, indices: list[int], seed: int, max_st
 
     tr = run_episodes(task, envs, policy, max_steps, progress=progress,
                       desc=f"{task.name} episodes {indices[0]}-{indices[-1]}")
-    ahead = max(1, round(agent.cfg.plan_dt / task.control_dt))
-    disc = np.array([p - tr.rewards[:, k + ahead - 1] for k, p in predicted if k + ahead - 1 < max_steps])
-    disc = disc.reshape(-1, len(envs))
+    disc = reward_discrepancy(predicted, tr.rewards, agent.cfg.plan_dt, task.control_dt).reshape(-1, len(envs))
     return [Episode(i, tr.qpos[j, 0], tr.qvel[j, 0], tr.actions[j], tr.obs[j], tr.rewards[j], tr.dmc_rewards[j],
                     task.control_dt, disc[:, j]) for j, i in enumerate(indices)]
+
+
+def reward_discrepancy(predicted: list[tuple[int, np.ndarray]], rewards: np.ndarray, plan_dt: float,
+                       control_dt: float) -> np.ndarray:
+    """(n, B) predicted minus observed reward, one row per plan that the episode outlasted.
+
+    predicted: (control step k of the plan, (B,) reward the plan predicts ``plan_dt`` s after it);
+    rewards: (B, K) observed, rewards[:, j] at (j + 1) * control_dt. When plan_dt is not a multiple of
+    control_dt (walker's stochastic model: 0.025 s against 0.01 s) the observed reward is interpolated
+    linearly in time between the two control steps around plan_dt; a model step shorter than the
+    control step is compared with the first control step's reward.
+    """
+    x = max(0.0, plan_dt / control_dt - 1.0)  # fractional index of the observed reward
+    lo = int(math.floor(x + 1e-9))
+    frac = x - lo if x - lo > 1e-9 else 0.0
+    last = lo + (1 if frac else 0)
+    rows = [p - ((1.0 - frac) * rewards[:, k + lo] + (frac * rewards[:, k + last] if frac else 0.0))
+            for k, p in predicted if k + last < rewards.shape[1]]
+    return np.array(rows, dtype=np.float64).reshape(len(rows), rewards.shape[0])
 
 
 def _episode_path(out: Path, i: int) -> Path:

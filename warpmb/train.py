@@ -69,6 +69,7 @@ from tqdm import tqdm
 
 from . import storage
 from .config import MODEL_TYPES, paper_model
+from .data import ACTION_LABEL
 from .devices import device_name, resolve_device
 from .ensemble import ACTIVATIONS, HIDDEN_LAYERS_RANGE, HIDDEN_UNITS_RANGE, EnsembleMLP
 from .metrics import STD_FLOOR
@@ -469,7 +470,7 @@ def load_checkpoint(path: Path | str, device: torch.device | str = "cpu") -> tup
 
 def _dataset_fingerprint(obs: np.ndarray, act: np.ndarray, base_dt: float, task: str) -> str:
     h = hashlib.sha256()
-    h.update(f"{task}|{base_dt!r}|{obs.shape}|{act.shape}".encode())
+    h.update(f"{task}|{base_dt!r}|{obs.shape}|{act.shape}|{ACTION_LABEL}".encode())
     h.update(np.ascontiguousarray(obs, dtype=np.float32).tobytes())
     h.update(np.ascontiguousarray(act, dtype=np.float32).tobytes())
     return h.hexdigest()[:16]
