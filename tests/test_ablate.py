@@ -59,6 +59,7 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
         assert len(r["episode_rewards"]) == SMOKE.eval_episodes
         assert np.isfinite(r["normalized_reward_mean"]) and 0 <= r["normalized_reward_mean"] <= 1000
         assert r["device"] == "cpu" and "torch" in r["versions"] and r["timings"]["job_wall_s"] > 0
+        assert len(r["date"]) == 10 and r["date"][:2] == "20"  # YYYY-MM-DD (UTC)
         assert r["settings"]["planner"]["n_particles"] == 16 and r["job_hash"]
         if r["model"] != "true":
             assert r["mse"] is not None and np.isfinite(r["mse"]) and r["settings"]["train"]["updates"] == 30

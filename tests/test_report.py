@@ -19,7 +19,7 @@ def _rec(experiment, task, setting, model, seed, updates, rewards, *, final, x=N
                 x=x, seed=seed, updates=updates, final=final, status="ok", episode_rewards=list(rewards),
                 normalized_reward_mean=float(np.mean(rewards)), mse=None if model == "true" else mse,
                 reward_discrepancy_hist=dict(edges=HIST_EDGES.tolist(), counts=counts.tolist(), n_nonfinite=0),
-                device_name="CPU: test")
+                device_name="CPU: test", date="2026-12-13" if seed == 0 else "2026-12-15")
 
 
 @pytest.fixture
@@ -53,7 +53,8 @@ def test_report_writes_every_figure_and_an_index(store):
         assert f"![{f[:-4]}]({f})" in index.read_text()
     text = index.read_text()
     section = text.split("## det-vs-stoch (smoke scale)")[1].split("\n## ")[0]
-    assert "12 of 12 jobs finished, 20 records" in section
+    assert "12 of 12 jobs finished, 20 records; made on CPU: test, 2026-12-13 to 2026-12-15." in section
+    assert report.provenance([dict(device_name="GPU")]) == "GPU, date not recorded"
     # the final table pools the seeds' episodes: det on cartpole at 200 updates: 700, 710, 701, 710
     assert "| det | 705.2 (" in text
     table = (out / "walker-transfer-smoke-table.md").read_text()

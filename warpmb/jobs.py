@@ -19,6 +19,7 @@ import os
 import socket
 import sys
 import time
+from datetime import datetime, timezone
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
@@ -368,7 +369,8 @@ def _run(job: Job, store: Store, t0: float, progress: bool) -> tuple[str, int]:
         name = checkpoint_name(updates)
         if status == "ok" and store.has(job.experiment, job.job_id, name, job.job_hash):
             return
-        rec = dict(common, checkpoint=name, updates=updates, final=final, status=status, **(extra or {}))
+        rec = dict(common, checkpoint=name, updates=updates, final=final, status=status,
+                   date=datetime.now(timezone.utc).strftime("%Y-%m-%d"), **(extra or {}))
         if status == "ok":
             info = None if ckpt is None else load_checkpoint(ckpt, "cpu")[1]
             rec.update(_evaluate_checkpoint(job, task, device, updates, ckpt, info, progress))

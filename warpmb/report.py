@@ -72,8 +72,16 @@ def _axes(plt, n_rows: int, n_cols: int):
     return fig, axes
 
 
-def _title(fig, text: str) -> None:
-    fig.suptitle(text, fontsize=10)
+def provenance(records: list[dict]) -> str:
+    """'NVIDIA H200, 2026-12-13': the devices and the dates (UTC) the records were made on."""
+    devices = ", ".join(sorted({r.get("device_name", "?") for r in records})) or "?"
+    dates = sorted({r["date"] for r in records if r.get("date")})
+    when = "date not recorded" if not dates else dates[0] if len(dates) == 1 else f"{dates[0]} to {dates[-1]}"
+    return f"{devices}, {when}"
+
+
+def _title(fig, text: str, records: list[dict]) -> None:
+    fig.suptitle(f"{text}\n{provenance(records)}", fontsize=10)
     fig.tight_layout()
 
 
@@ -120,7 +128,7 @@ def plot_curves(experiment: str, records: list[dict], path: Path) -> None:
         if ys.size and ys.min() > 0 and ys.max() / ys.min() > 10:
             ax_m.set_yscale("log")
     axes[0, -1].legend(fontsize=7, loc="best")
-    _title(fig, f"{experiment}: learning curves (mean, 20/80 percentile band)")
+    _title(fig, f"{experiment}: learning curves (mean, 20/80 percentile band)", records)
     _save(fig, path)
 
 
@@ -162,7 +170,7 @@ def plot_sweep(experiment: str, records: list[dict], path: Path) -> None:
         ax.set_ylabel("normalized reward (final model)")
     if tasks:
         axes[0, -1].legend(fontsize=7)
-    _title(fig, f"{experiment}: final reward (mean, 20/80 percentile band)")
+    _title(fig, f"{experiment}: final reward (mean, 20/80 percentile band)", records)
     _save(fig, path)
 
 
@@ -195,7 +203,7 @@ def plot_hist(experiment: str, records: list[dict], path: Path) -> None:
         ax.set_ylabel("density")
     if tasks:
         axes[0, -1].legend(fontsize=7)
-    _title(fig, f"{experiment}: positive = the planner is too optimistic")
+    _title(fig, f"{experiment}: positive = the planner is too optimistic", records)
     _save(fig, path)
 
 
@@ -261,9 +269,8 @@ def report(root: Path, out: Path | None = None) -> Path:
             rs = [r for r in recs if r["scale"] == scale]
             n_jobs = len({r["job_id"] for r in rs})
             n_done = len({r["job_id"] for r in rs if r.get("final")})
-            devices = ", ".join(sorted({r.get("device_name", "?") for r in rs}))
             index += [f"## {name} ({scale} scale)", "", exp.doc if exp else "", "",
-                      f"{n_done} of {n_jobs} jobs finished, {len(rs)} records; devices: {devices}.", ""]
+                      f"{n_done} of {n_jobs} jobs finished, {len(rs)} records; made on {provenance(rs)}.", ""]
             diverged = sorted({r["job_id"] for r in rs if r.get("status") == "diverged"})
             if diverged:
                 index += [f"Training diverged in: {', '.join(diverged)}.", ""]
