@@ -11,7 +11,8 @@
 # time (records, eval summaries, dataset metadata, logs; DATA_BACK=1 the datasets too); draw the
 # report here from the records with python -m warpmb.report. From the repo root on the GPU machine,
 # after staging. Environment: TASKS [cartpole-swingup finger-spin ball_in_cup-catch walker-walk],
-# SEEDS [3], WORKERS [12], TRAIN_WORKERS [24], FINAL_SEEDS [0 1 2], FINAL_MODELS [det stoch],
+# SEEDS [3], WORKERS [12], TRAIN_WORKERS [24], FINAL_SEEDS [0 1 2], FINAL_MODELS [det stoch; empty: no
+# final-model episodes],
 # FINAL_EPISODES [5], FINAL_STEPS
 # [full episode], FINAL_CONCURRENCY [4], SCALE [small], DEVICE [cuda], WAIT [500]; BENCH_WARM [1]
 # compiles tools/gpu_bench.sh's kernels (BENCH_TASKS, NEW_TILINGS, both precisions) niced beside it.
@@ -55,12 +56,13 @@ apid=\$!
 [ -n "${TRUE_SETTING-true}" ] && python -m warpmb.ablate ${EXPERIMENT:-det-vs-stoch} --tasks $TASKS --seeds 1 --scale ${SCALE:-small} --settings ${TRUE_SETTING-true} --device ${DEVICE:-cuda} \\
   --workers 4 --out "$RUNS/ablate" --no-progress > "$RUNS/logs/ablate-true.log" 2>&1 &
 tpid=\$!
-python "$R/tools/eval_finals.py" "$RUNS/ablate" "$RUNS" --data-root "$RUNS/data" --seeds ${FINAL_SEEDS:-0 1 2} --models ${FINAL_MODELS:-det stoch} \\
+epid=
+[ -n "${FINAL_MODELS-det stoch}" ] && { python "$R/tools/eval_finals.py" "$RUNS/ablate" "$RUNS" --data-root "$RUNS/data" --seeds ${FINAL_SEEDS:-0 1 2} --models ${FINAL_MODELS-det stoch} \\
   --episodes ${FINAL_EPISODES:-5} ${FINAL_STEPS:+--max-steps $FINAL_STEPS} --device ${DEVICE:-cuda} --concurrency ${FINAL_CONCURRENCY:-4} --wait-pid \$apid > "$RUNS/logs/eval_finals.log" 2>&1 &
-epid=\$!
+  epid=\$!; }
 wait \$apid \$tpid
 echo "ablated \$(date +%s)" >> "$RUNS/stage"
-wait \$epid
+[ -n "\$epid" ] && wait \$epid
 echo "finals \$(date +%s)" >> "$RUNS/stage"
 for m in ${TF32_EVAL-walker-walk-det-s0 cartpole-swingup-det-s0}; do  # the same models planned with TF32 matmuls
   t=\$(echo \$m | sed -E 's/-(det|stoch)-s[0-9]+\$//')
