@@ -24,6 +24,7 @@ def test_evaluate_writes_summary_and_episodes_and_resumes(tmp_path, capsys):
     # with the true model and plan_dt == control_dt the planner's predicted first-step reward is the
     # reward then observed (float32 observations against float64 ones)
     assert s["reward_discrepancy_abs_mean"] < 1e-5 and s["n_diverged"] == 0
+    assert s["horizon_reward_discrepancy_mean"] is None  # no plan's 0.1 s horizon ends inside 6 steps
     with np.load(out / "episode_1.npz") as z:
         assert z["actions"].shape == (6, 1) and z["observations"].shape == (7, 5) and z["rewards"].shape == (6,)
         assert float(z["control_dt"]) == 0.01 and z["qpos0"].shape == (2,) and z["qvel0"].shape == (2,)
@@ -173,3 +174,11 @@ def test_reward_discrepancy_aligns_the_plans_step_with_the_observed_reward():
     # a model step finer than the control step: the first control step's reward
     np.testing.assert_allclose(evaluate.reward_discrepancy(pred, rewards, 0.005, 0.01)[:, 0], 1.0 - rewards[0])
     assert evaluate.reward_discrepancy([], rewards, 0.01, 0.01).shape == (0, 1)
+
+
+def test_horizon_reward_discrepancy_compares_the_plans_mean_with_the_span_then_observed():
+    rewards = np.array([[0.1, 0.2, 0.3, 0.4, 0.5], [1.0, 1.0, 1.0, 1.0, 1.0]])
+    pred = [(k, np.array([0.5, 1.0])) for k in range(5)]
+    d = evaluate.horizon_reward_discrepancy(pred, rewards, 0.03, 0.01)  # 3 control steps of horizon
+    np.testing.assert_allclose(d, [[0.5 - 0.2, 0.0], [0.5 - 0.3, 0.0], [0.5 - 0.4, 0.0]])  # plans 3, 4 too late
+    assert evaluate.horizon_reward_discrepancy(pred, rewards, 0.1, 0.01).shape == (0, 2)

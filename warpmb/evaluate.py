@@ -47,6 +47,9 @@ class Episode:
     """(n_plans,) predicted minus observed reward of each plan's first planned step (see run_batch)."""
     n_diverged: int = 0
     """Predicted sequences with a non-finite return (counted, never replaced)."""
+    horizon_reward_discrepancy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    """(n_plans,) the chosen plan's predicted mean per-step reward over its horizon minus the mean reward
+    then observed over the same span (see horizon_reward_discrepancy)."""
 
     @property
     def normalized_reward(self) -> float:
@@ -71,28 +74,36 @@ def run_batch(task: Task, agent: MPCAgent, indices: list[int], seed: int, max_st
     Reward discrepancy: at every replan the planner predicts the reward after the chosen plan's first
     planned step (``plan_dt`` seconds ahead); it is compared with the reward observed ``plan_dt``
     later in the real environment (exactly the planned action when plan_dt == control_dt; interpolated
-    in time otherwise, see ``reward_discrepancy``).
+    in time otherwise, see ``reward_discrepancy``). The horizon reward discrepancy compares the plan's
+    predicted mean reward over its whole horizon with the mean then obtained (the agent replans on the
+    way): the planner exploiting the model shows there even where the first step is predicted well.
     """
     envs = [task.make_env(episode_seed(seed, i)) for i in indices]
     for e in envs:
         e.reset()
     agent.reset()
     predicted: list[tuple[int, np.ndarray]] = []  # (control step of the plan, (B,) predicted reward)
+    predicted_h: list[tuple[int, np.ndarray]] = []  # (control step of the plan, (B,) mean over its horizon)
     step = [0]
 
     def policy(es):
         n = agent.n_plans
         a = agent.act(es, task.control_dt)
         if agent.n_plans > n:
-            predicted.append((step[0], agent.last_plan.expected_rewards[:, 0].cpu().numpy()))
+            rewards = agent.last_plan.expected_rewards
+            predicted.append((step[0], rewards[:, 0].cpu().numpy()))
+            predicted_h.append((step[0], rewards.mean(1).cpu().numpy()))
         step[0] += 1
         return a
 
     tr = run_episodes(task, envs, policy, max_steps, progress=progress,
                       desc=f"{task.name} episodes {indices[0]}-{indices[-1]}")
     disc = reward_discrepancy(predicted, tr.rewards, agent.cfg.plan_dt, task.control_dt).reshape(-1, len(envs))
+    span = agent.cfg.n_steps * agent.cfg.plan_dt
+    disc_h = horizon_reward_discrepancy(predicted_h, tr.rewards, span, task.control_dt)
     return [Episode(i, tr.qpos[j, 0], tr.qvel[j, 0], tr.actions[j], tr.obs[j], tr.rewards[j], tr.dmc_rewards[j],
-                    task.control_dt, disc[:, j]) for j, i in enumerate(indices)]
+                    task.control_dt, disc[:, j], horizon_reward_discrepancy=disc_h[:, j])
+            for j, i in enumerate(indices)]
 
 
 def reward_discrepancy(predicted: list[tuple[int, np.ndarray]], rewards: np.ndarray, plan_dt: float,
@@ -114,6 +125,19 @@ def reward_discrepancy(predicted: list[tuple[int, np.ndarray]], rewards: np.ndar
     return np.array(rows, dtype=np.float64).reshape(len(rows), rewards.shape[0])
 
 
+def horizon_reward_discrepancy(predicted: list[tuple[int, np.ndarray]], rewards: np.ndarray, span_s: float,
+                               control_dt: float) -> np.ndarray:
+    """(n, B) predicted minus observed mean per-step reward over each plan's horizon.
+
+    predicted: (control step k of the plan, (B,) its predicted mean per-step reward over ``span_s``
+    seconds); rewards: (B, K) observed. The observed mean is over rewards[:, k : k + n] with
+    n = round(span_s / control_dt); only the plans the episode outlasted by n steps count.
+    """
+    n = max(1, int(round(span_s / control_dt)))
+    rows = [p - rewards[:, k:k + n].mean(1) for k, p in predicted if k + n <= rewards.shape[1]]
+    return np.array(rows, dtype=np.float64).reshape(len(rows), rewards.shape[0])
+
+
 def _episode_path(out: Path, i: int) -> Path:
     return out / f"episode_{i}.npz"
 
@@ -126,7 +150,7 @@ def _load_episode(path: Path, expect_hash: str) -> Episode | None:
                 return None
             return Episode(int(z["index"]), z["qpos0"], z["qvel0"], z["actions"], z["observations"],
                            z["rewards"], z["dmc_rewards"], float(z["control_dt"]), z["reward_discrepancy"],
-                           int(z["n_diverged"]))
+                           int(z["n_diverged"]), z["horizon_reward_discrepancy"])
     except (OSError, KeyError, ValueError):
         return None
 
@@ -226,16 +250,20 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
     eps = [done[i] for i in range(episodes)]
     norm = np.array([e.normalized_reward for e in eps])
     disc = np.concatenate([e.reward_discrepancy for e in eps])
+    disc_h = np.concatenate([e.horizon_reward_discrepancy for e in eps])
     summary = dict(
         settings, settings_hash=h, device=str(device), device_name=device_name(device), n_envs=n_envs,
         episodes=[dict(index=e.index, normalized_reward=e.normalized_reward, dmc_return=e.dmc_return,
                        steps=len(e.rewards), reward_discrepancy_mean=float(e.reward_discrepancy.mean())
-                       if len(e.reward_discrepancy) else None, n_diverged=e.n_diverged) for e in eps],
+                       if len(e.reward_discrepancy) else None,
+                       horizon_reward_discrepancy_mean=float(e.horizon_reward_discrepancy.mean())
+                       if len(e.horizon_reward_discrepancy) else None, n_diverged=e.n_diverged) for e in eps],
         normalized_reward_mean=float(norm.mean()), normalized_reward_p20=float(np.percentile(norm, 20)),
         normalized_reward_p80=float(np.percentile(norm, 80)),
         dmc_return_mean=float(np.mean([e.dmc_return for e in eps])),
         reward_discrepancy_mean=float(disc.mean()) if disc.size else None,
         reward_discrepancy_abs_mean=float(np.abs(disc).mean()) if disc.size else None,
+        horizon_reward_discrepancy_mean=float(disc_h.mean()) if disc_h.size else None,
         n_diverged=int(sum(e.n_diverged for e in eps)),
         wall_time_s=wall, versions=storage.versions(), date=time.strftime("%Y-%m-%d"), **extra)
     storage.write_json(out / "summary.json", summary)
@@ -263,7 +291,8 @@ def _run_batches(task: Task, cfg: PlannerConfig, todo: list[int], done: dict, n_
             storage.save_npz(_episode_path(out, ep.index), settings_hash=h, index=ep.index, qpos0=ep.qpos0,
                              qvel0=ep.qvel0, actions=ep.actions, observations=ep.observations, rewards=ep.rewards,
                              dmc_rewards=ep.dmc_rewards, control_dt=ep.control_dt, wall_s=dt,
-                             reward_discrepancy=ep.reward_discrepancy, n_diverged=ep.n_diverged)
+                             reward_discrepancy=ep.reward_discrepancy, n_diverged=ep.n_diverged,
+                             horizon_reward_discrepancy=ep.horizon_reward_discrepancy)
             done[ep.index] = ep
         print(f"warpmb: episodes {idx}: normalized reward "
               f"{', '.join(f'{ep.normalized_reward:.1f}' for ep in batch)} ({dt:.1f} s)", file=sys.stderr)

@@ -46,7 +46,8 @@ HIST_EDGES = np.linspace(-1.0, 1.0, 101)
 """(101,) bin edges of a record's reward-discrepancy histogram, 0.02 wide (per-step rewards are in
 [0, 1], so a finite discrepancy is in [-1, 1]); the record keeps the (100,) counts."""
 METRICS = ("normalized_reward_mean", "normalized_reward_p20", "normalized_reward_p80", "dmc_return_mean",
-           "reward_discrepancy_mean", "reward_discrepancy_abs_mean", "n_diverged", "mse", "mse_nonfinite_rollouts")
+           "reward_discrepancy_mean", "reward_discrepancy_abs_mean", "horizon_reward_discrepancy_mean", "n_diverged",
+           "mse", "mse_nonfinite_rollouts")
 """What a record copies from evaluate's summary.json."""
 
 
