@@ -30,6 +30,14 @@ def test_evaluate_plans_with_a_checkpoint(checkpoint, backend):
     s = json.loads((out / "summary.json").read_text())
     assert s["model"] == str(ckpt) and s["backend"] == backend and s["planner"]["plan_dt"] == 0.01
     assert np.isfinite(s["mse"]) and s["mse"] > 0 and s["mse_data"] == str(data)
+    if backend == "torch":  # the same metric on the training episodes (every 4th start)
+        from warpmb.data import Dataset
+        from warpmb.metrics import multistep_mse
+        model, info = train.load_checkpoint(ckpt, "cpu")
+        ds = Dataset.load(data)
+        want = multistep_mse(model, ds.split("train"), ds.base_dt, 0.5, info["obs_var"], stride=4)
+        np.testing.assert_allclose(s["mse_train"], want, rtol=1e-6)
+        assert s["mse_train"] != s["mse"]
     assert s["reward_discrepancy_mean"] is not None and s["n_diverged"] == 0
     assert len(s["episodes"]) == 2
 

@@ -191,10 +191,16 @@ def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
     ds = Dataset.load(data, task=info["task"])
     try:
         r = multistep_mse_detail(model, ds.split("test"), ds.base_dt, 0.5, info["obs_var"])
+        # The same on the model's own training episodes (every 4th start: the train split is 4x the
+        # test split): close to ``mse`` means more updates may help, far below it means overfitting.
+        levels = (info.get("dataset") or {}).get("levels")
+        levels = [lv for lv in levels if lv in ds.levels] if levels else None
+        r_train = multistep_mse_detail(model, ds.split("train", levels or None), ds.base_dt, 0.5, info["obs_var"],
+                                       stride=4)
     except ValueError as e:  # e.g. test episodes shorter than the 0.5 s horizon
         print(f"warpmb: no multi-step MSE: {e}", file=sys.stderr)
         return dict(mse=None, mse_error=str(e), mse_data=str(data))
-    return dict(mse=r.mse, mse_nonfinite_rollouts=r.n_nonfinite, mse_data=str(data))
+    return dict(mse=r.mse, mse_nonfinite_rollouts=r.n_nonfinite, mse_train=r_train.mse, mse_data=str(data))
 
 
 def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed: int, max_steps: int | None,
