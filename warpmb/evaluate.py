@@ -98,7 +98,7 @@ def run_batch(task: Task, agent: MPCAgent, indices: list[int], seed: int, max_st
 
     tr = run_episodes(task, envs, policy, max_steps, progress=progress,
                       desc=f"{task.name} episodes {indices[0]}-{indices[-1]}")
-    disc = reward_discrepancy(predicted, tr.rewards, agent.cfg.plan_dt, task.control_dt).reshape(-1, len(envs))
+    disc = reward_discrepancy(predicted, tr.rewards, agent.cfg.plan_dt, task.control_dt)
     span = agent.cfg.n_steps * agent.cfg.plan_dt
     disc_h = horizon_reward_discrepancy(predicted_h, tr.rewards, span, task.control_dt)
     return [Episode(i, tr.qpos[j, 0], tr.qvel[j, 0], tr.actions[j], tr.obs[j], tr.rewards[j], tr.dmc_rewards[j],
@@ -119,9 +119,9 @@ def reward_discrepancy(predicted: list[tuple[int, np.ndarray]], rewards: np.ndar
     x = max(0.0, plan_dt / control_dt - 1.0)  # fractional index of the observed reward
     lo = int(math.floor(x + 1e-9))
     frac = x - lo if x - lo > 1e-9 else 0.0
-    last = lo + (1 if frac else 0)
-    rows = [p - ((1.0 - frac) * rewards[:, k + lo] + (frac * rewards[:, k + last] if frac else 0.0))
-            for k, p in predicted if k + last < rewards.shape[1]]
+    hi = lo + 1 if frac else lo  # the later of the two control steps (the same one when plan_dt fits)
+    rows = [p - ((1.0 - frac) * rewards[:, k + lo] + frac * rewards[:, k + hi])
+            for k, p in predicted if k + hi < rewards.shape[1]]
     return np.array(rows, dtype=np.float64).reshape(len(rows), rewards.shape[0])
 
 
@@ -193,9 +193,8 @@ def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
         r = multistep_mse_detail(model, ds.split("test"), ds.base_dt, 0.5, info["obs_var"])
         # The same on the model's own training episodes (every 4th start: the train split is 4x the
         # test split): close to ``mse`` means more updates may help, far below it means overfitting.
-        levels = (info.get("dataset") or {}).get("levels")
-        levels = [lv for lv in levels if lv in ds.levels] if levels else None
-        r_train = multistep_mse_detail(model, ds.split("train", levels or None), ds.base_dt, 0.5, info["obs_var"],
+        trained = [lv for lv in (info.get("dataset") or {}).get("levels") or [] if lv in ds.levels]
+        r_train = multistep_mse_detail(model, ds.split("train", trained or None), ds.base_dt, 0.5, info["obs_var"],
                                        stride=4)
     except ValueError as e:  # e.g. test episodes shorter than the 0.5 s horizon
         print(f"warpmb: no multi-step MSE: {e}", file=sys.stderr)
@@ -260,20 +259,24 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
     summary = dict(
         settings, settings_hash=h, device=str(device), device_name=device_name(device), n_envs=n_envs,
         episodes=[dict(index=e.index, normalized_reward=e.normalized_reward, dmc_return=e.dmc_return,
-                       steps=len(e.rewards), reward_discrepancy_mean=float(e.reward_discrepancy.mean())
-                       if len(e.reward_discrepancy) else None,
-                       horizon_reward_discrepancy_mean=float(e.horizon_reward_discrepancy.mean())
-                       if len(e.horizon_reward_discrepancy) else None, n_diverged=e.n_diverged) for e in eps],
+                       steps=len(e.rewards), reward_discrepancy_mean=_mean_or_none(e.reward_discrepancy),
+                       horizon_reward_discrepancy_mean=_mean_or_none(e.horizon_reward_discrepancy),
+                       n_diverged=e.n_diverged) for e in eps],
         normalized_reward_mean=float(norm.mean()), normalized_reward_p20=float(np.percentile(norm, 20)),
         normalized_reward_p80=float(np.percentile(norm, 80)),
         dmc_return_mean=float(np.mean([e.dmc_return for e in eps])),
-        reward_discrepancy_mean=float(disc.mean()) if disc.size else None,
-        reward_discrepancy_abs_mean=float(np.abs(disc).mean()) if disc.size else None,
-        horizon_reward_discrepancy_mean=float(disc_h.mean()) if disc_h.size else None,
+        reward_discrepancy_mean=_mean_or_none(disc),
+        reward_discrepancy_abs_mean=_mean_or_none(np.abs(disc)),
+        horizon_reward_discrepancy_mean=_mean_or_none(disc_h),
         n_diverged=int(sum(e.n_diverged for e in eps)),
         wall_time_s=wall, versions=storage.versions(), date=time.strftime("%Y-%m-%d"), **extra)
     storage.write_json(out / "summary.json", summary)
     return summary
+
+
+def _mean_or_none(x: np.ndarray) -> float | None:
+    """The mean of ``x``, None when it is empty (no plan that the episode outlasted)."""
+    return float(x.mean()) if x.size else None
 
 
 def _run_batches(task: Task, cfg: PlannerConfig, todo: list[int], done: dict, n_envs: int, seed: int,

@@ -19,9 +19,9 @@ import os
 import socket
 import sys
 import time
-from datetime import datetime, timezone
 import traceback
 from dataclasses import dataclass
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
