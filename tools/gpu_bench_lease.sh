@@ -1,29 +1,53 @@
 #!/usr/bin/env bash
-# Issue 3 alone in a short lease (no study before it): compile every kernel the closing benchmark
-# times, one process per (task, tiling) so the compiles run in parallel, then tools/gpu_bench.sh's fp32
-# sweep (BENCH_TF32=0; run it again with BENCH_TF32=1 TILINGS=auto or tools/gpu_ncu.sh in the next call).
-# From the repo root on the GPU machine after staging. BENCH_TASKS [cartpole-swingup walker-walk],
-# NEW_TILINGS [8,64,128 8,128,256 16,64,256], WARM_TIMEOUT [240] seconds.
+# Issue 3 alone in a short lease, two calls after staging (each under 600 s):
+#   bash tools/gpu_bench_lease.sh sweep   compiles every kernel the benchmark times, one process per (task,
+#       tiling) so the compiles run in parallel (tests/test_gpu.py's TF32 and CUDA-graph training tests beside them), then
+#       tools/gpu_bench.sh's fp32 tiling sweep into $OUT/bench
+#   bash tools/gpu_bench_lease.sh rest    the same Warp rollout compiled as Warp's own choice
+#       (WARPMB_CUDA_OUTPUT=auto, $OUT/bench_auto) beside the default cubin, the TF32 bench
+#       ($OUT/bench_tf32), then tools/gpu_ncu.sh, and the GPU tests' log
+# From the repo root on the GPU machine. BENCH_TASKS [cartpole-swingup walker-walk], NEW_TILINGS
+# [8,64,128 8,128,256 16,64,256], WARM_TIMEOUT [220] seconds.
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
 cd /tmp/pkg
-mkdir -p /tmp/benchwarm
-t0=$(date +%s)
-for t in ${BENCH_TASKS:-cartpole-swingup walker-walk}; do
-  for tl in auto ${NEW_TILINGS:-8,64,128 8,128,256 16,64,256}; do
-    timeout ${WARM_TIMEOUT:-240} python -m warpmb.warmup --device cuda --tasks $t --models det --no-true --envs 1 16 64 \
-      --tiling $tl > /tmp/benchwarm/$t-$tl.log 2>&1 &
+TASKS_=${BENCH_TASKS:-cartpole-swingup walker-walk}
+mkdir -p /tmp/benchwarm /tmp/study/logs
+warm() {  # warm NAME ARGS...: one niced-free warm-up process in the background
+  local name=$1; shift
+  timeout ${WARM_TIMEOUT:-220} "$@" > /tmp/benchwarm/$name.log 2>&1 &
+}
+case "${1:-sweep}" in
+sweep)
+  t0=$(date +%s)
+  (timeout ${WARM_TIMEOUT:-220} python -m pytest tests/test_gpu.py -q -p no:cacheprovider -k "tf32 or cuda_graph_training" \
+     > /tmp/study/logs/test_gpu.log 2>&1; echo "rc $?" >> /tmp/study/logs/test_gpu.log) &
+  for t in $TASKS_; do
+    for tl in auto ${NEW_TILINGS:-8,64,128 8,128,256 16,64,256}; do
+      warm $t-$tl python -m warpmb.warmup --device cuda --tasks $t --models det --no-true --envs 1 16 64 --tiling $tl
+    done
+    warm $t-tf32 python -m warpmb.warmup --device cuda --tasks $t --models det --no-true --envs 1 16 64 --precision tf32
+    warm $t-auto-output env WARPMB_CUDA_OUTPUT=auto python -m warpmb.warmup --device cuda --tasks $t --models det \
+      --no-true --envs 1 16 64 --tiling auto
   done
-  timeout ${WARM_TIMEOUT:-240} python -m warpmb.warmup --device cuda --tasks $t --models det --no-true --envs 1 16 64 \
-    --precision tf32 > /tmp/benchwarm/$t-tf32.log 2>&1 &
-done
-for pr in fp32 tf32; do  # torch.compile's shapes into inductor's disk cache
-  timeout ${WARM_TIMEOUT:-240} python -m warpmb.bench --device cuda --tasks ${BENCH_TASKS:-cartpole-swingup walker-walk} \
-    --envs 1 16 64 --repeats 1 --impls learned/torch-compile --precision $pr --out /tmp/prebench-$pr \
-    > /tmp/benchwarm/torch-compile-$pr.log 2>&1 &
-done
-wait
-echo "warm-ups done in $(( $(date +%s) - t0 )) s"; tail -n 2 /tmp/benchwarm/*.log | cut -c1-200
-mkdir -p /tmp/study/logs; cp /tmp/benchwarm/*.log /tmp/study/logs/ 2>/dev/null
-cd "$R" && RUNS=/tmp/study BENCH_TF32=${BENCH_TF32:-0} bash tools/gpu_bench.sh
+  for pr in fp32 tf32; do  # torch.compile's shapes into inductor's disk cache
+    warm torch-compile-$pr python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 --repeats 1 \
+      --impls learned/torch-compile --precision $pr --out /tmp/prebench-$pr
+  done
+  wait  # the warm-ups and the tests: the timings below run on a quiet GPU
+  echo "warm-ups done in $(( $(date +%s) - t0 )) s"; tail -qn 1 /tmp/benchwarm/*.log | cut -c1-160
+  cp /tmp/benchwarm/*.log /tmp/study/logs/
+  cd "$R" && RUNS=/tmp/study BENCH_TF32=0 BENCH_TIMEOUT=${BENCH_TIMEOUT:-300} bash tools/gpu_bench.sh
+  ;;
+rest)
+  WARPMB_CUDA_OUTPUT=auto timeout 120 python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 \
+    --tiling auto --impls learned/warp-graph --out "$OUT/bench_auto" 2>&1 | grep -v "^bench:" | tail -12
+  timeout 200 python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 --precision tf32 \
+    --impls learned/warp-graph learned/torch-compile learned/torch-graph --out "$OUT/bench_tf32" 2>&1 \
+    | grep -v "^bench:" | tail -20
+  cp /tmp/study/logs/test_gpu.log "$OUT/" 2>/dev/null; tail -5 /tmp/study/logs/test_gpu.log
+  cd "$R" && NCU_TIMEOUT=${NCU_TIMEOUT:-100} bash tools/gpu_ncu.sh
+  ;;
+*) echo "usage: gpu_bench_lease.sh sweep|rest" >&2; exit 2 ;;
+esac

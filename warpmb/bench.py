@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import functools
 import statistics
 import sys
@@ -194,7 +195,8 @@ def to_markdown(records: list[dict], header: dict) -> str:
     if peaks["tf32"]:
         lines.append(f"TF32 matmul peak (measured, torch with TF32 on): {peaks['tf32']:.1f} TFLOP/s; a learned "
                      "model's % is of the peak at its precision  ")
-    lines += ["versions: " + ", ".join(f"{k} {v}" for k, v in header["versions"].items()), "",
+    lines += ["versions: " + ", ".join(f"{k} {v}" for k, v in header["versions"].items())
+              + f"; Warp CUDA output: {header.get('warp_cuda_output', 'auto')} (WARPMB_CUDA_OUTPUT)", "",
               "| task | impl | precision | tiling | device | B | particles | latency [ms] | planning steps/s | "
               "physics steps/s | TFLOP/s (% of peak) |",
               "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|"]
@@ -258,7 +260,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(e))
     precisions = list(dict.fromkeys(args.precision))
     header = dict(device=str(device), device_name=device_name(device), date=time.strftime("%Y-%m-%d"),
-                  versions=storage.versions(), matmul_peak_tflops=matmul_peak_flops(device) / 1e12)
+                  versions=storage.versions(), matmul_peak_tflops=matmul_peak_flops(device) / 1e12,
+                  warp_cuda_output=os.environ.get("WARPMB_CUDA_OUTPUT", "cubin"))
     if "tf32" in precisions:
         header["matmul_peak_tf32_tflops"] = matmul_peak_flops(device, precision="tf32") / 1e12
     print(f"warpmb bench on {header['device_name']}: fp32 matmul peak {header['matmul_peak_tflops']:.1f} TFLOP/s"

@@ -17,6 +17,8 @@ from .true_model import TrueModelBase, state_offsets
 
 def _warp():
     import warp as wp
+
+    from .. import kernels  # noqa: F401  (warpmb's Warp settings: WARPMB_CUDA_OUTPUT, initialised runtime)
     wp.config.log_level = wp.LOG_WARNING  # no per-module load messages
     return wp
 
