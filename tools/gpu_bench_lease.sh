@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Issue 3 alone in a short lease, two calls after staging (each under 600 s):
+# Issue 3 alone in a short lease, two calls after staging (each under 600 s), or `one` call: the warm-ups
+# with one new tiling (NEW_TILINGS [8,64,128]), the fp32 bench of auto and it, TF32, and the auto output:
 #   bash tools/gpu_bench_lease.sh sweep   compiles every kernel the benchmark times, one process per (task,
 #       tiling) so the compiles run in parallel (tests/test_gpu.py's TF32 and CUDA-graph training tests beside them), then
 #       tools/gpu_bench.sh's fp32 tiling sweep into $OUT/bench
@@ -12,14 +13,16 @@ set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
 cd /tmp/pkg
-TASKS_=${BENCH_TASKS:-cartpole-swingup walker-walk}
+TASKS_=${BENCH_TASKS:-walker-walk cartpole-swingup}
 mkdir -p /tmp/benchwarm /tmp/study/logs
 warm() {  # warm NAME ARGS...: one niced-free warm-up process in the background
   local name=$1; shift
   timeout ${WARM_TIMEOUT:-220} "$@" > /tmp/benchwarm/$name.log 2>&1 &
 }
-case "${1:-sweep}" in
-sweep)
+MODE=${1:-sweep}
+[ "$MODE" = one ] && { NEW_TILINGS=${NEW_TILINGS:-8,64,128}; WARM_TIMEOUT=${WARM_TIMEOUT:-200}; export BENCH_TASKS=$TASKS_; }
+case "$MODE" in
+sweep|one)
   t0=$(date +%s)
   (timeout ${WARM_TIMEOUT:-220} python -m pytest tests/test_gpu.py -q -p no:cacheprovider -k "tf32 or cuda_graph_training" \
      > /tmp/study/logs/test_gpu.log 2>&1; echo "rc $?" >> /tmp/study/logs/test_gpu.log) &
@@ -38,7 +41,15 @@ sweep)
   wait  # the warm-ups and the tests: the timings below run on a quiet GPU
   echo "warm-ups done in $(( $(date +%s) - t0 )) s"; tail -qn 1 /tmp/benchwarm/*.log | cut -c1-160
   cp /tmp/benchwarm/*.log /tmp/study/logs/
-  cd "$R" && RUNS=/tmp/study BENCH_TF32=0 BENCH_TIMEOUT=${BENCH_TIMEOUT:-300} bash tools/gpu_bench.sh
+  if [ "$MODE" = sweep ]; then
+    cd "$R" && RUNS=/tmp/study BENCH_TF32=0 BENCH_TIMEOUT=${BENCH_TIMEOUT:-300} bash tools/gpu_bench.sh
+  else
+    (cd "$R" && RUNS=/tmp/study TILINGS="auto $NEW_TILINGS" BENCH_TF32=1 BENCH_TIMEOUT=${BENCH_TIMEOUT:-180} \
+      BENCH_TF32_TIMEOUT=90 bash tools/gpu_bench.sh)
+    WARPMB_CUDA_OUTPUT=auto timeout 50 python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 \
+      --tiling auto --impls learned/warp-graph --out "$OUT/bench_auto" 2>&1 | grep -v "^bench:" | tail -12
+    cp /tmp/study/logs/test_gpu.log "$OUT/" 2>/dev/null; tail -5 /tmp/study/logs/test_gpu.log
+  fi
   ;;
 rest)
   WARPMB_CUDA_OUTPUT=auto timeout 120 python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 \
