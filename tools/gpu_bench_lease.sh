@@ -45,8 +45,8 @@ sweep|one)
     cd "$R" && RUNS=/tmp/study BENCH_TF32=0 BENCH_TIMEOUT=${BENCH_TIMEOUT:-300} bash tools/gpu_bench.sh
   else
     (cd "$R" && RUNS=/tmp/study TILINGS="auto $NEW_TILINGS" BENCH_TF32=1 BENCH_TIMEOUT=${BENCH_TIMEOUT:-180} \
-      BENCH_TF32_TIMEOUT=90 bash tools/gpu_bench.sh)
-    WARPMB_CUDA_OUTPUT=auto timeout 50 python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 \
+      BENCH_TF32_TIMEOUT=${BENCH_TF32_TIMEOUT:-90} bash tools/gpu_bench.sh)
+    WARPMB_CUDA_OUTPUT=auto timeout ${AUTO_TIMEOUT:-50} python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 \
       --tiling auto --impls learned/warp-graph --out "$OUT/bench_auto" 2>&1 | grep -v "^bench:" | tail -12
     cp /tmp/study/logs/test_gpu.log "$OUT/" 2>/dev/null; tail -5 /tmp/study/logs/test_gpu.log
   fi
