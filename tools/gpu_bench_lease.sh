@@ -20,14 +20,14 @@ warm() {  # warm NAME ARGS...: one niced-free warm-up process in the background
   timeout ${WARM_TIMEOUT:-220} "$@" > /tmp/benchwarm/$name.log 2>&1 &
 }
 MODE=${1:-sweep}
-[ "$MODE" = one ] && { NEW_TILINGS=${NEW_TILINGS:-8,64,128}; WARM_TIMEOUT=${WARM_TIMEOUT:-200}; export BENCH_TASKS=$TASKS_; }
+[ "$MODE" = one ] && { NEW_TILINGS=${NEW_TILINGS-8,64,128}; WARM_TIMEOUT=${WARM_TIMEOUT:-200}; export BENCH_TASKS=$TASKS_; }
 case "$MODE" in
 sweep|one)
   t0=$(date +%s)
   (timeout ${WARM_TIMEOUT:-220} python -m pytest tests/test_gpu.py -q -p no:cacheprovider -k "tf32 or cuda_graph_training" \
      > /tmp/study/logs/test_gpu.log 2>&1; echo "rc $?" >> /tmp/study/logs/test_gpu.log) &
   for t in $TASKS_; do
-    for tl in auto ${NEW_TILINGS:-8,64,128 8,128,256 16,64,256}; do
+    for tl in auto ${NEW_TILINGS-8,64,128 8,128,256 16,64,256}; do
       warm $t-$tl python -m warpmb.warmup --device cuda --tasks $t --models det --no-true --envs 1 16 64 --tiling $tl
     done
     warm $t-tf32 python -m warpmb.warmup --device cuda --tasks $t --models det --no-true --envs 1 16 64 --precision tf32
