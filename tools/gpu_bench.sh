@@ -17,12 +17,12 @@ else
 fi
 timeout ${BENCH_TIMEOUT:-330} python -m warpmb.bench --device cuda --tasks ${BENCH_TASKS:-cartpole-swingup walker-walk} \
   --envs 1 16 64 --tiling ${TILINGS:-auto 8,64,128 8,128,256 16,64,256} \
-  --impls learned/warp-graph learned/torch-compile learned/torch-graph learned/torch-eager --out "$OUT/bench" 2>&1 \
+  --impls ${IMPLS:-learned/warp-graph learned/torch-compile learned/torch-graph learned/torch-eager} --out "$OUT/bench" 2>&1 \
   | grep -v "^bench:" | tail -90
 # TF32 (issue 3's lower-precision option), Warp against torch at the same precision; BENCH_TF32=0 skips it.
 if [ "${BENCH_TF32:-1}" = 1 ]; then  # (the two timeouts and the copies stay inside one 600 s call)
   timeout ${BENCH_TF32_TIMEOUT:-180} python -m warpmb.bench --device cuda \
     --tasks ${BENCH_TASKS:-cartpole-swingup walker-walk} --envs 1 16 64 --precision tf32 \
-    --impls learned/warp-graph learned/torch-compile learned/torch-graph --out "$OUT/bench_tf32" 2>&1 \
+    --impls ${TF32_IMPLS:-learned/warp-graph learned/torch-compile learned/torch-graph} --out "$OUT/bench_tf32" 2>&1 \
     | grep -v "^bench:" | tail -30
 fi

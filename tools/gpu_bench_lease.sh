@@ -8,7 +8,8 @@
 #       (WARPMB_CUDA_OUTPUT=auto, $OUT/bench_auto) beside the default cubin, the TF32 bench
 #       ($OUT/bench_tf32), then tools/gpu_ncu.sh, and the GPU tests' log
 # From the repo root on the GPU machine. BENCH_TASKS [cartpole-swingup walker-walk], NEW_TILINGS
-# [8,64,128 8,128,256 16,64,256], WARM_TIMEOUT [220] seconds.
+# [8,64,128 8,128,256 16,64,256], WARM_TIMEOUT [220] seconds, TORCH_COMPILE [1] (0: no torch.compile warm-up;
+# then leave it out of IMPLS and TF32_IMPLS, which tools/gpu_bench.sh takes).
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
@@ -34,7 +35,7 @@ sweep|one)
     warm $t-auto-output env WARPMB_CUDA_OUTPUT=auto python -m warpmb.warmup --device cuda --tasks $t --models det \
       --no-true --envs 1 16 64 --tiling auto
   done
-  for pr in fp32 tf32; do  # torch.compile's shapes into inductor's disk cache
+  [ "${TORCH_COMPILE:-1}" = 1 ] && for pr in fp32 tf32; do  # torch.compile's shapes into inductor's disk cache
     warm torch-compile-$pr python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 --repeats 1 \
       --impls learned/torch-compile --precision $pr --out /tmp/prebench-$pr
   done
