@@ -25,7 +25,7 @@ MODE=${1:-sweep}
 case "$MODE" in
 sweep|one)
   t0=$(date +%s)
-  (timeout ${WARM_TIMEOUT:-220} python -m pytest tests/test_gpu.py -q -p no:cacheprovider -k "tf32 or cuda_graph_training" \
+  (timeout ${WARM_TIMEOUT:-220} python -m pytest tests/test_gpu.py -q -p no:cacheprovider -k "${TESTS_K:-tf32 or cuda_graph_training}" \
      > /tmp/study/logs/test_gpu.log 2>&1; echo "rc $?" >> /tmp/study/logs/test_gpu.log) &
   for t in $TASKS_; do
     for tl in auto ${NEW_TILINGS-8,64,128 8,128,256 16,64,256}; do
