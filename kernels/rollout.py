@@ -44,6 +44,7 @@ wp.ScopedStream(wp.stream_from_torch()) so they order with torch's work on the s
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Any
 
 import warp as wp
@@ -145,15 +146,16 @@ def auto_tiling(params: EnsembleMLPParams, seqs_per_member: int, precision: str 
     return dataclasses.replace(pick_tiling(params, seqs_per_member, device.sm_count), precision=precision)
 
 
-def pick_tiling(params: EnsembleMLPParams, seqs_per_member: int, n_sm: int) -> TileConfig:
-    """auto_tiling's rule for a device of ``n_sm`` SMs and params.device's shared memory."""
+def pick_tiling(params: EnsembleMLPParams, seqs_per_member: int, n_sm: int, limit_bytes: int | None = None) -> TileConfig:
+    """auto_tiling's rule for a device of ``n_sm`` SMs and ``limit_bytes`` of shared memory per block
+    (default: params.device's)."""
     width = params.hidden_widths[0]
     chunk = 32 if width % 32 == 0 else 16
     fitting = []
     for rows in AUTO_ROWS:
         tiling = TileConfig(rows, chunk, 256 if rows >= 32 else 128)
         try:
-            check_rollout_tiled(params, tiling)
+            check_rollout_tiled(params, tiling, limit_bytes)
         except ValueError:
             continue
         fitting.append(tiling)
@@ -636,8 +638,10 @@ def rollout_shared_bytes(params: EnsembleMLPParams, tiling: TileConfig = TileCon
     return total
 
 
-def check_rollout_tiled(params: EnsembleMLPParams, tiling: TileConfig = TileConfig()) -> None:
-    """Raise ValueError when the tiled rollout cannot run this network; the fallback path can."""
+def check_rollout_tiled(params: EnsembleMLPParams, tiling: TileConfig = TileConfig(),
+                        limit_bytes: int | None = None) -> None:
+    """Raise ValueError when the tiled rollout cannot run this network (in ``limit_bytes`` of shared
+    memory per block, default params.device's); the fallback path can."""
     widths = params.hidden_widths
     if len(set(widths)) != 1:
         raise ValueError(f"the tiled rollout needs equal hidden widths, got {widths}")
@@ -646,13 +650,14 @@ def check_rollout_tiled(params: EnsembleMLPParams, tiling: TileConfig = TileConf
     if widths[0] % tiling.chunk != 0:
         raise ValueError(f"TileConfig.chunk must divide the hidden width {widths[0]}, got chunk={tiling.chunk}")
     need = rollout_shared_bytes(params, tiling)
-    limit = shared_limit_bytes(params.device)
+    limit = shared_limit_bytes(params.device) if limit_bytes is None else limit_bytes
     if need > limit:
         head = "gaussian" if params.gaussian else "deterministic"
         raise ValueError(
             f"the tiled rollout of a {len(widths)}x{widths[0]} {head} network (obs_dim {params.obs_dim}, "
             f"act_dim {params.act_dim}) needs {need} bytes of shared memory per block with rows={tiling.rows}, "
-            f"chunk={tiling.chunk}, above the {limit} bytes of {params.device}; lower rows or chunk, "
+            f"chunk={tiling.chunk}, above the {limit} bytes "
+            f"{'of ' + str(params.device) if limit_bytes is None else 'allowed'}; lower rows or chunk, "
             f"or use path='fallback'"
         )
 
@@ -796,6 +801,24 @@ def draw_noise(params: EnsembleMLPParams, seed: int | wp.array, xi_out: wp.array
         raise ValueError(f"xi_out's last axis must be obs_dim = {params.obs_dim}, got {xi_out.shape[3]}")
     seed_arr = _seed_array(seed, params.device)
     wp.launch(_draw_noise, dim=xi_out.shape, inputs=[seed_arr, xi_out.shape[2]], outputs=[xi_out], device=params.device)
+
+
+def compile_rollout_aot(params: EnsembleMLPParams, task_name: str, tiling: TileConfig, arch: int,
+                        use_ptx: bool = False) -> list[Path]:
+    """Compile the tiled rollout of this network, task and tiling for CUDA architecture ``arch``
+    without a GPU (NVRTC), into Warp's kernel cache, under the entry a launch with
+    ``tiling.block_dim`` on such a GPU looks up; returns the files written (tools/aot_rollouts.py)."""
+    check_rollout_tiled(params, tiling, limit_bytes=1 << 30)  # the GPU's limit is checked at launch there
+    reward_fn, _ = task_reward_func(task_name)
+    kernel = _fused_kernel(reward_fn, params.obs_dim, params.act_dim, params.hidden_widths[0],
+                           len(params.hidden_widths), params.gaussian, tiling.rows, tiling.chunk, tiling.precision)
+    module = kernel.module
+    previous = module.options["block_dim"]
+    module.options["block_dim"] = tiling.block_dim  # compile_aot_module builds the module's default block_dim
+    try:
+        return [Path(f) for f in wp.compile_aot_module(module, arch=arch, use_ptx=use_ptx)]
+    finally:
+        module.options["block_dim"] = previous
 
 
 def warm_up_rollout(

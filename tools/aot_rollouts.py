@@ -1,54 +1,73 @@
 """Compiles the fused rollouts a GPU run will launch, here on a machine without a GPU, into a Warp
-kernel cache that travels to the GPU machine (carry it, then point WARP_CACHE_PATH at it).
+kernel cache that travels to the GPU machine.
 
-Warp compiles CUDA code with NVRTC, which needs no GPU; a module's cache entry is named by its content
-hash and block_dim, so the GPU machine loads the cubin instead of compiling it (minutes there per
-variant, ~6 s here once cuBLASDx's LTO files exist). Needs WARPMB_CUDA_OUTPUT=cubin (the default) on
-the GPU machine, whose architecture is --arch.
+Warp compiles CUDA code with NVRTC, which needs no GPU, and names a module's cache entry by its
+content hash and block_dim, so the GPU machine loads these cubins instead of compiling them (1.5-2
+minutes per variant there; 5-80 s here). The tilings are those ``auto`` picks on the target GPU for
+``--envs`` environments of the task's paper particles (``--sms``, ``--shared-bytes``: an H100 or H200
+by default), or ``--tilings`` given. The GPU machine must compile to cubin (WARPMB_CUDA_OUTPUT=cubin,
+the default; ``--ptx-arch 75`` also writes the PTX that Warp's own choice loads there).
 
-    python tools/aot_rollouts.py --tasks walker-walk cartpole-swingup --tilings 8,32,128 64,32,256 \
-        --precisions fp32 tf32 --arch 90 --out .aot
+    python tools/aot_rollouts.py --tasks walker-walk cartpole-swingup --envs 1 16 64 --precisions fp32 tf32 \\
+        --out /tmp/aot && mkdir -p .aot && tar -C /tmp/aot --exclude lto -cJf .aot/aot.tar.xz .
+    # on the GPU machine: mkdir -p $WARP_CACHE_PATH && tar -C $WARP_CACHE_PATH -xJf .aot/aot.tar.xz
 """
 
 from __future__ import annotations
 
 import argparse
-import os
+import dataclasses
 import sys
 import time
+
+H100_SMS = 132
+H100_SHARED_BYTES = 232_448
+"""An H100's (and H200's) SM count and opt-in shared memory per block (227 KiB)."""
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", nargs="+", required=True)
     p.add_argument("--models", nargs="+", default=["det"], choices=["det", "stoch"])
-    p.add_argument("--tilings", nargs="+", required=True, help="rows,chunk,block_dim (as auto_tiling picks on the GPU)")
+    p.add_argument("--envs", nargs="+", type=int, default=[1], help="environments per planning step (auto's tilings)")
+    p.add_argument("--tilings", nargs="*", default=[], help="rows,chunk,block_dim beside auto's")
     p.add_argument("--precisions", nargs="+", default=["fp32"], choices=["fp32", "tf32"])
     p.add_argument("--arch", type=int, default=90, help="the GPU's compute capability (H100, H200: 90)")
+    p.add_argument("--sms", type=int, default=H100_SMS)
+    p.add_argument("--shared-bytes", type=int, default=H100_SHARED_BYTES)
+    p.add_argument("--ptx-arch", type=int, default=None, help="also PTX for this arch (75: Warp's own choice on new drivers)")
     p.add_argument("--out", required=True, help="the cache folder (WARP_CACHE_PATH on the GPU machine)")
     args = p.parse_args(argv)
-    os.environ["WARP_CACHE_PATH"] = args.out
     import warp as wp
-    wp.config.kernel_cache_dir = args.out
-    from warpmb.config import paper_model
-    from warpmb.kernels import rollout
-    from warpmb.kernels.rewards import task_reward_func
+    wp.config.kernel_cache_dir = args.out  # before the kernels' wp.init()
+    from warpmb.config import paper_model, paper_planner
+    from warpmb.ensemble import EnsembleMLP
+    from warpmb.kernels import ensemble_mlp, rollout
     from warpmb.tasks import get_task
 
+    done = set()
     for name in args.tasks:
         task = get_task(name)
-        reward_fn, _ = task_reward_func(name)
+        particles = paper_planner(task.domain).n_particles
         for kind in args.models:
             m = paper_model(task.domain, kind)
-            for text in args.tilings:
+            model = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=m.ensemble_size, hidden_layers=m.hidden_layers,
+                                hidden_units=m.hidden_units, activation=m.activation, head=m.head, dt=m.dt)
+            params = ensemble_mlp.params_from_torch(model)
+            tilings = [rollout.pick_tiling(params, b * particles, args.sms, args.shared_bytes) for b in args.envs]
+            tilings += [rollout.TileConfig.parse(t) for t in args.tilings]
+            for tl in dict.fromkeys(tilings):
                 for precision in args.precisions:
-                    tl = rollout.TileConfig.parse(text)
-                    kernel = rollout._fused_kernel(reward_fn, task.obs_dim, task.act_dim, m.hidden_units, m.hidden_layers,
-                                                   kind == "stoch", tl.rows, tl.chunk, precision)
-                    kernel.module.options["block_dim"] = tl.block_dim  # the launch's block_dim names the entry
+                    key = (name, kind, tl.rows, tl.chunk, tl.block_dim, precision)
+                    if key in done:
+                        continue
+                    done.add(key)
+                    tiling = dataclasses.replace(tl, precision=precision)
                     t0 = time.time()
-                    paths = wp.compile_aot_module(kernel.module, arch=args.arch, use_ptx=False)
-                    print(f"{name} {kind} {text} {precision}: {time.time() - t0:.1f} s -> {paths[-1]}", file=sys.stderr)
+                    paths = rollout.compile_rollout_aot(params, name, tiling, args.arch)
+                    if args.ptx_arch:
+                        paths += rollout.compile_rollout_aot(params, name, tiling, args.ptx_arch, use_ptx=True)
+                    print(f"{name} {kind} {tiling}: {time.time() - t0:.1f} s -> {paths[0].parent.name}", file=sys.stderr)
     return 0
 
 

@@ -10,3 +10,10 @@ if [ ! -d /tmp/pkg ] || [ "${WARPMB_FRESH:-0}" = 1 ]; then
   [ -d kernels ] && cp -r kernels /tmp/pkg/warpmb/kernels
 fi
 export PYTHONPATH=$HOME/.warpmb-site:/tmp/pkg PYTHONUNBUFFERED=1 WARP_CACHE_PATH=$HOME/warp-cache MUJOCO_GL=disable
+# Cubins compiled without a GPU (tools/aot_rollouts.py), carried as .aot/aot.tar.xz (in this tree or the
+# one above, for runs from .snap/): into the kernel cache, once per tarball.
+for aot in .aot/aot.tar.xz ../.aot/aot.tar.xz; do
+  [ -e "$aot" ] || continue
+  stamp="$HOME/warp-cache/.aot-$(cksum < "$aot" | cut -d' ' -f1)"
+  [ -e "$stamp" ] || { mkdir -p "$HOME/warp-cache" && tar -C "$HOME/warp-cache" -xJf "$aot" && touch "$stamp"; }
+done
