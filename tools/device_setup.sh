@@ -10,7 +10,7 @@ if [ ! -d /tmp/pkg ] || [ "${WARPMB_FRESH:-0}" = 1 ]; then
   [ -d kernels ] && cp -r kernels /tmp/pkg/warpmb/kernels
 fi
 export PYTHONPATH=$HOME/.warpmb-site:/tmp/pkg PYTHONUNBUFFERED=1 WARP_CACHE_PATH=$HOME/warp-cache MUJOCO_GL=disable
-# Cubins compiled without a GPU (tools/aot_rollouts.py), carried as .aot/aot.tar.xz (in this tree or the
+# Cubins compiled without a GPU (tools/aot_compile.py), carried as .aot/aot.tar.xz (in this tree or the
 # one above, for runs from .snap/): into the kernel cache, once per tarball.
 for aot in .aot/aot.tar.xz ../.aot/aot.tar.xz; do
   [ -e "$aot" ] || continue
