@@ -807,7 +807,7 @@ def compile_rollout_aot(params: EnsembleMLPParams, task_name: str, tiling: TileC
                         use_ptx: bool = False) -> list[Path]:
     """Compile the tiled rollout of this network, task and tiling for CUDA architecture ``arch``
     without a GPU (NVRTC), into Warp's kernel cache, under the entry a launch with
-    ``tiling.block_dim`` on such a GPU looks up; returns the files written (tools/aot_rollouts.py)."""
+    ``tiling.block_dim`` on such a GPU looks up; returns the files written (tools/aot_compile.py)."""
     check_rollout_tiled(params, tiling, limit_bytes=1 << 30)  # the GPU's limit is checked at launch there
     reward_fn, _ = task_reward_func(task_name)
     kernel = _fused_kernel(reward_fn, params.obs_dim, params.act_dim, params.hidden_widths[0],

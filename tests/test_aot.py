@@ -1,4 +1,4 @@
-"""Compiling the fused rollout for a GPU on a machine without one (tools/aot_rollouts.py): the cubin
+"""Compiling the fused rollout for a GPU on a machine without one (tools/aot_compile.py): the cubin
 lands under the cache entry a CUDA launch with the tiling's block_dim looks up."""
 
 import torch
