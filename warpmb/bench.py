@@ -188,6 +188,16 @@ def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, partic
                 steps_per_s=n_envs / lat, **extra)
 
 
+def _cuda_versions() -> dict:
+    """The CUDA driver and Warp's CUDA toolkit ("13.4"; the driver None without one): Warp's own
+    output choice (WARPMB_CUDA_OUTPUT=auto) is PTX for sm_75 only when the driver is not older."""
+    import warp as wp
+
+    from . import kernels  # noqa: F401  (an initialised Warp runtime)
+    fmt = lambda v: None if v is None else ".".join(map(str, v))  # noqa: E731
+    return dict(cuda_driver=fmt(wp.get_cuda_driver_version()), warp_cuda_toolkit=fmt(wp.get_cuda_toolkit_version()))
+
+
 def to_markdown(records: list[dict], header: dict) -> str:
     peaks = {"fp32": header["matmul_peak_tflops"], "tf32": header.get("matmul_peak_tf32_tflops")}
     lines = [f"# warpmb bench: {header['device_name']} ({header['date']})", "",
@@ -196,7 +206,8 @@ def to_markdown(records: list[dict], header: dict) -> str:
         lines.append(f"TF32 matmul peak (measured, torch with TF32 on): {peaks['tf32']:.1f} TFLOP/s; a learned "
                      "model's % is of the peak at its precision  ")
     lines += ["versions: " + ", ".join(f"{k} {v}" for k, v in header["versions"].items())
-              + f"; Warp CUDA output: {header.get('warp_cuda_output', 'auto')} (WARPMB_CUDA_OUTPUT)", "",
+              + f"; Warp CUDA output: {header.get('warp_cuda_output', 'auto')} (WARPMB_CUDA_OUTPUT), CUDA driver "
+              f"{header.get('cuda_driver')}, Warp's toolkit {header.get('warp_cuda_toolkit')}", "",
               "| task | impl | precision | tiling | device | B | particles | latency [ms] | planning steps/s | "
               "physics steps/s | TFLOP/s (% of peak) |",
               "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|"]
@@ -261,7 +272,7 @@ def main(argv: list[str] | None = None) -> int:
     precisions = list(dict.fromkeys(args.precision))
     header = dict(device=str(device), device_name=device_name(device), date=time.strftime("%Y-%m-%d"),
                   versions=storage.versions(), matmul_peak_tflops=matmul_peak_flops(device) / 1e12,
-                  warp_cuda_output=os.environ.get("WARPMB_CUDA_OUTPUT", "cubin"))
+                  warp_cuda_output=os.environ.get("WARPMB_CUDA_OUTPUT", "cubin"), **_cuda_versions())
     if "tf32" in precisions:
         header["matmul_peak_tf32_tflops"] = matmul_peak_flops(device, precision="tf32") / 1e12
     print(f"warpmb bench on {header['device_name']}: fp32 matmul peak {header['matmul_peak_tflops']:.1f} TFLOP/s"
