@@ -12,13 +12,10 @@ Warp's toolkit is PTX for sm_75: cuBLASDx then targets sm_75 and TF32 silently f
 ``ptx``: PTX at Warp's PTX target architecture."""
 
 
-def _cuda_output() -> str | None:
-    value = os.environ.get("WARPMB_CUDA_OUTPUT", "cubin")
-    if value not in CUDA_OUTPUTS:
-        raise ValueError(f"WARPMB_CUDA_OUTPUT={value!r} is not allowed; use one of {', '.join(CUDA_OUTPUTS)}")
-    return None if value == "auto" else value
-
-
-wp.config.cuda_output = _cuda_output()
+CUDA_OUTPUT: str = os.environ.get("WARPMB_CUDA_OUTPUT", "cubin")
+"""This process's choice (one of CUDA_OUTPUTS)."""
+if CUDA_OUTPUT not in CUDA_OUTPUTS:
+    raise ValueError(f"WARPMB_CUDA_OUTPUT={CUDA_OUTPUT!r} is not allowed; use one of {', '.join(CUDA_OUTPUTS)}")
+wp.config.cuda_output = None if CUDA_OUTPUT == "auto" else CUDA_OUTPUT
 wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no banner or per-module load lines
 wp.init()  # zero-copy views of torch tensors (wp.from_torch) need an initialised runtime

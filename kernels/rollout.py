@@ -606,6 +606,14 @@ def _fused_kernel(
     return _fused_rollout
 
 
+def _fused_kernel_for(params: EnsembleMLPParams, task_name: str, tiling: TileConfig) -> tuple[wp.Kernel, Any]:
+    """The tiled rollout kernel of this network, task and tiling, and the task's reward parameter."""
+    reward_fn, task_param = task_reward_func(task_name)
+    kernel = _fused_kernel(reward_fn, params.obs_dim, params.act_dim, params.hidden_widths[0], len(params.hidden_widths),
+                           params.gaussian, tiling.rows, tiling.chunk, tiling.precision)
+    return kernel, task_param
+
+
 def rollout_shared_bytes(params: EnsembleMLPParams, tiling: TileConfig = TileConfig()) -> int:
     """Shared memory one block of the tiled rollout reserves, in bytes.
 
@@ -809,10 +817,7 @@ def compile_rollout_aot(params: EnsembleMLPParams, task_name: str, tiling: TileC
     without a GPU (NVRTC), into Warp's kernel cache, under the entry a launch with
     ``tiling.block_dim`` on such a GPU looks up; returns the files written (tools/aot_compile.py)."""
     check_rollout_tiled(params, tiling, limit_bytes=1 << 30)  # the GPU's limit is checked at launch there
-    reward_fn, _ = task_reward_func(task_name)
-    kernel = _fused_kernel(reward_fn, params.obs_dim, params.act_dim, params.hidden_widths[0],
-                           len(params.hidden_widths), params.gaussian, tiling.rows, tiling.chunk, tiling.precision)
-    module = kernel.module
+    module = _fused_kernel_for(params, task_name, tiling)[0].module
     previous = module.options["block_dim"]
     module.options["block_dim"] = tiling.block_dim  # compile_aot_module builds the module's default block_dim
     try:
@@ -957,11 +962,7 @@ def _launch_tiled(
     tiling = ws.tiling
     h = params.hidden_widths[0]
     depth = len(params.hidden_widths)
-    reward_fn, task_param = task_reward_func(task_name)
-    kernel = _fused_kernel(
-        reward_fn, params.obs_dim, params.act_dim, h, depth, params.gaussian, tiling.rows, tiling.chunk,
-        tiling.precision,
-    )
+    kernel, task_param = _fused_kernel_for(params, task_name, tiling)
     hidden_w = list(params.weights[1:-1]) + [params.weights[1]] * (3 - (depth - 1))  # unread fillers
     hidden_b = list(params.biases[1:-1]) + [params.biases[1]] * (3 - (depth - 1))
     n_slots = ws.slots.shape[1] if ws.member_mode == "random" else ws.n_seq

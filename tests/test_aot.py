@@ -5,7 +5,6 @@ import torch
 
 from warpmb.ensemble import EnsembleMLP
 from warpmb.kernels import ensemble_mlp, rollout
-from warpmb.kernels.rewards import task_reward_func
 
 
 def test_aot_cubin_is_where_a_cuda_launch_looks():
@@ -14,7 +13,7 @@ def test_aot_cubin_is_where_a_cuda_launch_looks():
     params = ensemble_mlp.params_from_torch(model)
     tiling = rollout.TileConfig(8, 32, 128)
     files = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)
-    kernel = rollout._fused_kernel(task_reward_func("cartpole-swingup")[0], 5, 1, 32, 2, False, 8, 32, "fp32")
+    kernel = rollout._fused_kernel_for(params, "cartpole-swingup", tiling)[0]
     entry = kernel.module.get_module_identifier(tiling.block_dim)  # what Module.load(cuda, block_dim=128) opens
     assert kernel.module.options["block_dim"] != tiling.block_dim  # the module's own default is left as it was
     assert [f.name for f in files] == [f"{entry}.sm90.cubin"]

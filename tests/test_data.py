@@ -81,7 +81,7 @@ def test_subsample_labels_a_model_step_with_the_mean_of_its_actions():
 def test_mean_action_label_explains_the_simulated_velocity_change(tmp_path):
     """Against C MuJoCo: ball_in_cup at the paper's 0.04 s model step spans 4 random 0.01 s actions; the
     cup's velocity change over the step is far better explained (linear least squares on obs and action)
-    by the mean action than by the first (measured: R^2 0.85 against 0.52 on more data)."""
+    by the mean action than by the first (on this data, 2026-12-15: R^2 0.87 against 0.56)."""
     assert collect.main(["--task", "ball_in_cup-catch", "--out", str(tmp_path), "--episodes", "4", "--levels", "0",
                          "--max-steps", "200", "--envs", "4", "--device", "cpu", "--no-progress"]) == 0
     ds = Dataset.load(tmp_path)

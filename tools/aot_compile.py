@@ -50,7 +50,6 @@ def main(argv: list[str] | None = None) -> int:
     from warpmb.kernels import ensemble_mlp, rollout
     from warpmb.tasks import get_task
 
-    done = set()
     for name in args.tasks:
         task = get_task(name)
         particles = paper_planner(task.domain).n_particles
@@ -63,10 +62,6 @@ def main(argv: list[str] | None = None) -> int:
             tilings += [rollout.TileConfig.parse(t) for t in args.tilings]
             for tl in dict.fromkeys(tilings):
                 for precision in args.precisions:
-                    key = (name, kind, tl.rows, tl.chunk, tl.block_dim, precision)
-                    if key in done:
-                        continue
-                    done.add(key)
                     tiling = dataclasses.replace(tl, precision=precision)
                     t0 = time.time()
                     paths = rollout.compile_rollout_aot(params, name, tiling, args.arch)

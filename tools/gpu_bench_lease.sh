@@ -7,21 +7,29 @@
 #   bash tools/gpu_bench_lease.sh rest    the same Warp rollout compiled as Warp's own choice
 #       (WARPMB_CUDA_OUTPUT=auto, $OUT/bench_auto) beside the default cubin, the TF32 bench
 #       ($OUT/bench_tf32), then tools/gpu_ncu.sh, and the GPU tests' log
-# From the repo root on the GPU machine. BENCH_TASKS [cartpole-swingup walker-walk], NEW_TILINGS
+# From the repo root on the GPU machine. BENCH_TASKS [walker-walk cartpole-swingup], NEW_TILINGS
 # [8,64,128 8,128,256 16,64,256], WARM_TIMEOUT [220] seconds, TORCH_COMPILE [1] (0: no torch.compile warm-up;
 # then leave it out of IMPLS and TF32_IMPLS, which tools/gpu_bench.sh takes).
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
 cd /tmp/pkg
-TASKS_=${BENCH_TASKS:-walker-walk cartpole-swingup}
+export BENCH_TASKS=${BENCH_TASKS:-walker-walk cartpole-swingup}  # tools/gpu_bench.sh times the same tasks
+TASKS_=$BENCH_TASKS
 mkdir -p /tmp/benchwarm /tmp/study/logs
-warm() {  # warm NAME ARGS...: one niced-free warm-up process in the background
+warm() {  # warm NAME ARGS...: one warm-up process in the background (not niced: nothing else runs)
   local name=$1; shift
   timeout ${WARM_TIMEOUT:-220} "$@" > /tmp/benchwarm/$name.log 2>&1 &
 }
+bench_auto() {  # bench_auto TIMEOUT: the fused rollout under Warp's own CUDA output, into $OUT/bench_auto
+  WARPMB_CUDA_OUTPUT=auto timeout $1 python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 \
+    --tiling auto --impls learned/warp-graph --out "$OUT/bench_auto" 2>&1 | grep -v "^bench:" | tail -12
+}
+tests_back() {  # the GPU tests' log into $OUT
+  cp /tmp/study/logs/test_gpu.log "$OUT/" 2>/dev/null; tail -5 /tmp/study/logs/test_gpu.log
+}
 MODE=${1:-sweep}
-[ "$MODE" = one ] && { NEW_TILINGS=${NEW_TILINGS-8,64,128}; WARM_TIMEOUT=${WARM_TIMEOUT:-200}; export BENCH_TASKS=$TASKS_; }
+[ "$MODE" = one ] && { NEW_TILINGS=${NEW_TILINGS-8,64,128}; WARM_TIMEOUT=${WARM_TIMEOUT:-200}; }
 case "$MODE" in
 sweep|one)
   t0=$(date +%s)
@@ -47,19 +55,17 @@ sweep|one)
   else
     (cd "$R" && RUNS=/tmp/study TILINGS="auto $NEW_TILINGS" BENCH_TF32=1 BENCH_TIMEOUT=${BENCH_TIMEOUT:-180} \
       BENCH_TF32_TIMEOUT=${BENCH_TF32_TIMEOUT:-90} bash tools/gpu_bench.sh)
-    WARPMB_CUDA_OUTPUT=auto timeout ${AUTO_TIMEOUT:-50} python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 \
-      --tiling auto --impls learned/warp-graph --out "$OUT/bench_auto" 2>&1 | grep -v "^bench:" | tail -12
-    cp /tmp/study/logs/test_gpu.log "$OUT/" 2>/dev/null; tail -5 /tmp/study/logs/test_gpu.log
+    bench_auto ${AUTO_TIMEOUT:-50}
+    tests_back
   fi
   ;;
 rest)
-  WARPMB_CUDA_OUTPUT=auto timeout 120 python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 \
-    --tiling auto --impls learned/warp-graph --out "$OUT/bench_auto" 2>&1 | grep -v "^bench:" | tail -12
+  bench_auto ${AUTO_TIMEOUT:-120}
   timeout 200 python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 --precision tf32 \
     --impls learned/warp-graph learned/torch-compile learned/torch-graph --out "$OUT/bench_tf32" 2>&1 \
     | grep -v "^bench:" | tail -20
-  cp /tmp/study/logs/test_gpu.log "$OUT/" 2>/dev/null; tail -5 /tmp/study/logs/test_gpu.log
+  tests_back
   cd "$R" && NCU_TIMEOUT=${NCU_TIMEOUT:-100} bash tools/gpu_ncu.sh
   ;;
-*) echo "usage: gpu_bench_lease.sh sweep|rest" >&2; exit 2 ;;
+*) echo "usage: gpu_bench_lease.sh sweep|rest|one (got $MODE)" >&2; exit 2 ;;
 esac

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import functools
 import statistics
 import sys
@@ -188,14 +187,16 @@ def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, partic
                 steps_per_s=n_envs / lat, **extra)
 
 
-def _cuda_versions() -> dict:
-    """The CUDA driver and Warp's CUDA toolkit ("13.4"; the driver None without one): Warp's own
-    output choice (WARPMB_CUDA_OUTPUT=auto) is PTX for sm_75 only when the driver is not older."""
+def _warp_cuda_build() -> dict:
+    """What the Warp kernels are compiled to (kernels.CUDA_OUTPUT), the CUDA driver and Warp's CUDA
+    toolkit ("13.4"; the driver None without one): Warp's own output choice (WARPMB_CUDA_OUTPUT=auto)
+    is PTX for sm_75 only when the driver is not older than the toolkit."""
     import warp as wp
 
-    from . import kernels  # noqa: F401  (an initialised Warp runtime)
+    from . import kernels
     fmt = lambda v: None if v is None else ".".join(map(str, v))  # noqa: E731
-    return dict(cuda_driver=fmt(wp.get_cuda_driver_version()), warp_cuda_toolkit=fmt(wp.get_cuda_toolkit_version()))
+    return dict(warp_cuda_output=kernels.CUDA_OUTPUT, cuda_driver=fmt(wp.get_cuda_driver_version()),
+                warp_cuda_toolkit=fmt(wp.get_cuda_toolkit_version()))
 
 
 def to_markdown(records: list[dict], header: dict) -> str:
@@ -272,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
     precisions = list(dict.fromkeys(args.precision))
     header = dict(device=str(device), device_name=device_name(device), date=time.strftime("%Y-%m-%d"),
                   versions=storage.versions(), matmul_peak_tflops=matmul_peak_flops(device) / 1e12,
-                  warp_cuda_output=os.environ.get("WARPMB_CUDA_OUTPUT", "cubin"), **_cuda_versions())
+                  **_warp_cuda_build())
     if "tf32" in precisions:
         header["matmul_peak_tf32_tflops"] = matmul_peak_flops(device, precision="tf32") / 1e12
     print(f"warpmb bench on {header['device_name']}: fp32 matmul peak {header['matmul_peak_tflops']:.1f} TFLOP/s"

@@ -91,8 +91,9 @@ def subsample(ep: Episodes, base_dt: float, dt: float) -> Episodes:
 
     The data's actions change at the control rate, so a model step longer than the control step spans
     several actions; their mean is what a model that holds one action per step (as the planner does)
-    should be trained on. Labelling the step with its first action alone halved the share of the
-    velocity change that the action explains (ball_in_cup at 0.04 s, R^2 0.85 -> 0.52).
+    should be trained on. Labelling the step with its first action alone cut the share of the velocity
+    change that (obs, action) explain (ball_in_cup at 0.04 s on random C MuJoCo episodes,
+    tests/test_data.py: R^2 0.87 -> 0.56).
     """
     m = round(dt / base_dt)
     if m < 1 or abs(m * base_dt - dt) > 1e-9:
