@@ -44,6 +44,7 @@ wp.ScopedStream(wp.stream_from_torch()) so they order with torch's work on the s
 from __future__ import annotations
 
 import dataclasses
+import os
 from pathlib import Path
 from typing import Any
 
@@ -67,6 +68,23 @@ wp.set_module_options({"enable_backward": False})
 
 PRECISIONS: tuple[str, ...] = ("fp32", "tf32")
 """Matmul precisions of the tiled path (TileConfig.precision)."""
+
+TF32_CRASHING_WARP: tuple[str, ...] = ("1.19.",)
+"""Warp versions whose TF32 tiled rollout crashed on CUDA: warp-lang 1.19.0 on an H100 (sm_90 cubin,
+driver 13.0, 2026-12-16), an illegal memory access in the first launch (walker and cartpole, rows 8),
+which leaves the CUDA context unusable. ``WARPMB_TF32_UNSAFE=1`` runs it anyway (tools/gpu_bench_lease.sh's
+TF32 probe)."""
+
+
+def tf32_refusal(is_cuda: bool, warp_version: str) -> str | None:
+    """Why a TF32 tiled rollout must not launch here (None: it may)."""
+    if not is_cuda or os.environ.get("WARPMB_TF32_UNSAFE") == "1":
+        return None
+    if warp_version.startswith(TF32_CRASHING_WARP):
+        return (f"TileConfig.precision='tf32' crashed the CUDA context with warp-lang {warp_version} "
+                f"(an illegal memory access, H100, 2026-12-16); use precision 'fp32', another warp-lang "
+                f"(not {', '.join(v + 'x' for v in TF32_CRASHING_WARP)}), or WARPMB_TF32_UNSAFE=1 to try it")
+    return None
 
 MEMBER_MODES: tuple[str, ...] = ("fixed", "random")
 """How sequences meet members: every member for every sequence, or one seeded member per sequence."""
@@ -729,6 +747,10 @@ def allocate_rollout_workspace(
         raise ValueError(f"member_mode must be one of {MEMBER_MODES}, got {member_mode!r}")
     if path not in PATHS:
         raise ValueError(f"path must be one of {PATHS}, got {path!r}")
+    if tiling.precision == "tf32" and path != "fallback":
+        why = tf32_refusal(wp.get_device(params.device).is_cuda, wp.config.version)
+        if why:
+            raise ValueError(why)
     if path == "tiled":
         check_rollout_tiled(params, tiling)
         tiled = True

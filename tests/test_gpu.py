@@ -42,6 +42,13 @@ def test_mujoco_warp_cuda_graph_matches_c_rollout(name):
     torch.testing.assert_close(out.rewards.cpu(), ref.rewards, rtol=0, atol=1e-3)
 
 
+# Weights after 60 Adam updates, graph vs eager. Adam divides by sqrt(v), so a weight whose gradient is
+# close to 0 turns last-bit differences between the two paths' kernels into steps of up to ~lr (3e-3 here):
+# measured on an H100 (2026-12-16) one of 192 stochastic-model weights 3.3e-5 apart while all 60 losses
+# agreed to 1e-4. A real divergence (an update skipped or replayed) moves every weight by ~lr.
+PARAM_ATOL = 2e-4
+
+
 @pytest.mark.gpu
 @pytest.mark.parametrize("model_type,extra", [("det", {"input_noise": 0.05}), ("stoch", {}), ("det", {"schedule": True})])
 def test_cuda_graph_training_equals_eager(tmp_path, model_type, extra):
@@ -60,7 +67,7 @@ def test_cuda_graph_training_equals_eager(tmp_path, model_type, extra):
     lg = [r["loss"] for r in T.load_checkpoint(tmp_path / "graph.pt")[1]["history"]]
     np.testing.assert_allclose(lg, le, rtol=1e-4, atol=1e-6)
     for a, b in zip(graphed.parameters(), eager.parameters()):
-        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=PARAM_ATOL)
 
 
 @pytest.mark.gpu
@@ -73,6 +80,8 @@ def test_tf32_rollout_is_honoured_and_close_to_torch():
     from warpmb.kernels import ensemble_mlp, rollout
 
     from .test_kernel_rollout import _actions, _model, _reference, _task_data
+    if why := rollout.tf32_refusal(True, wp.config.version):
+        pytest.skip(why)
     model, task = _model("walker-3x256-det")
     start, actions = _task_data(task.name)[0], _actions(task, t=20)
     ref = _reference(model, task, start, actions)

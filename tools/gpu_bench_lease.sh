@@ -9,7 +9,9 @@
 #       ($OUT/bench_tf32), then tools/gpu_ncu.sh, and the GPU tests' log
 # From the repo root on the GPU machine. BENCH_TASKS [walker-walk cartpole-swingup], NEW_TILINGS
 # [8,64,128 8,128,256 16,64,256], WARM_TIMEOUT [220] seconds, TORCH_COMPILE [1] (0: no torch.compile warm-up;
-# then leave it out of IMPLS and TF32_IMPLS, which tools/gpu_bench.sh takes).
+# then leave it out of IMPLS and TF32_IMPLS, which tools/gpu_bench.sh takes). TF32 is probed first, one process
+# per tiling (tools/tf32_probe.py, TF32_TILINGS [8,32,128 16,32,128 64,32,256]); if any probe dies, the TF32
+# bench is skipped and compute-sanitizer's memcheck of the smallest case goes to $OUT/tf32_memcheck.log.
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
@@ -39,7 +41,9 @@ sweep|one)
     for tl in auto ${NEW_TILINGS-8,64,128 8,128,256 16,64,256}; do
       warm $t-$tl python -m warpmb.warmup --device cuda --tasks $t --models det --no-true --envs 1 16 64 --tiling $tl
     done
-    warm $t-tf32 python -m warpmb.warmup --device cuda --tasks $t --models det --no-true --envs 1 16 64 --precision tf32
+    for tl in ${TF32_TILINGS:-8,32,128 16,32,128 64,32,256}; do  # one process per TF32 tiling: a crash poisons its context
+      warm $t-tf32-$tl python "$R/tools/tf32_probe.py" $t $tl
+    done
     warm $t-auto-output env WARPMB_CUDA_OUTPUT=auto python -m warpmb.warmup --device cuda --tasks $t --models det \
       --no-true --envs 1 16 64 --tiling auto
   done
@@ -50,10 +54,20 @@ sweep|one)
   wait  # the warm-ups and the tests: the timings below run on a quiet GPU
   echo "warm-ups done in $(( $(date +%s) - t0 )) s"; tail -qn 1 /tmp/benchwarm/*.log | cut -c1-160
   cp /tmp/benchwarm/*.log /tmp/study/logs/
+  tf32_bad=$(grep -L " ok " /tmp/benchwarm/*-tf32-*.log 2>/dev/null)
+  if [ -n "$tf32_bad" ]; then  # the TF32 bench would die at its first crashing launch
+    echo "TF32 probes that did not finish (the TF32 bench is skipped): $tf32_bad"
+    for f in $tf32_bad; do grep -m3 -E "rror|illegal" "$f"; done
+    BENCH_TF32=0
+    [ -n "$(command -v compute-sanitizer)" ] && timeout ${SANITIZER_TIMEOUT:-120} compute-sanitizer --tool memcheck \
+      --print-limit 3 python "$R/tools/tf32_probe.py" ${BENCH_TASKS%% *} 8,32,128 --particles 8 --steps 2 \
+      > "$OUT/tf32_memcheck.log" 2>&1; tail -30 "$OUT/tf32_memcheck.log" 2>/dev/null
+  fi
+  export WARPMB_TF32_UNSAFE=1 BENCH_TF32=${BENCH_TF32:-1}  # the probes passed (or were not run): let the bench time it
   if [ "$MODE" = sweep ]; then
     cd "$R" && RUNS=/tmp/study BENCH_TF32=0 BENCH_TIMEOUT=${BENCH_TIMEOUT:-300} bash tools/gpu_bench.sh
   else
-    (cd "$R" && RUNS=/tmp/study TILINGS="auto $NEW_TILINGS" BENCH_TF32=1 BENCH_TIMEOUT=${BENCH_TIMEOUT:-180} \
+    (cd "$R" && RUNS=/tmp/study TILINGS="auto $NEW_TILINGS" BENCH_TF32=$BENCH_TF32 BENCH_TIMEOUT=${BENCH_TIMEOUT:-180} \
       BENCH_TF32_TIMEOUT=${BENCH_TF32_TIMEOUT:-90} bash tools/gpu_bench.sh)
     bench_auto ${AUTO_TIMEOUT:-50}
     tests_back

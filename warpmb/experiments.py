@@ -208,9 +208,9 @@ SCALES: dict[str, Scale] = {s.name: s for s in (
           eval_episodes=1, eval_max_steps=20,
           train={"hidden_layers": 2, "hidden_units": 32, "batch_size": 32}, planner={"n_particles": 16, "horizon": 0.2}),
     Scale("small", "a first GPU look sized for one 30-minute GPU session: 5 levels x 20 episodes of 500 "
-          "steps (as tools/gpu_pipeline.sh), the paper's networks, 12k updates, snapshots every 4k, 2 "
+          "steps (as tools/gpu_pipeline.sh), the paper's networks, 12k updates, snapshots every 6k, 2 "
           "evaluation episodes of 1000 steps per snapshot",
-          levels=(0, 1, 2, 3, 4), episodes_per_level=20, max_steps=500, updates=12_000, snapshot_every=4_000,
+          levels=(0, 1, 2, 3, 4), episodes_per_level=20, max_steps=500, updates=12_000, snapshot_every=6_000,
           log_every=100, eval_episodes=2, eval_max_steps=1000),
     Scale("paper", "the paper's budget: 5 levels x 100 episodes (full length), 100k updates, snapshots "
           "every 5k, 5 full evaluation episodes",

@@ -1,0 +1,63 @@
+"""On the GPU: one TF32 fused rollout of a task's paper deterministic network (5 members, random weights
+and inputs) per call, compared with the fp32 kernel on the same inputs. Prints one line:
+``TASK TILING ok max_rel_diff`` (0 means TF32 was not honoured). Run one process per tiling: the crash
+seen on 2026-12-16 (warp-lang 1.19.0, H100) was an illegal memory access, after which the process's CUDA
+context is unusable. Sets WARPMB_TF32_UNSAFE=1 for itself.
+
+    python tools/tf32_probe.py walker-walk 8,32,128 [--envs 1] [--particles 200] [--steps 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("task")
+    p.add_argument("tiling", help="rows,chunk,block_dim")
+    p.add_argument("--envs", type=int, default=1)
+    p.add_argument("--particles", type=int, default=200)
+    p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--device", default="cuda", help="cuda, or cpu (a check of this script: TF32 is fp32 there)")
+    args = p.parse_args(argv)
+    os.environ["WARPMB_TF32_UNSAFE"] = "1"
+    import dataclasses
+
+    import torch
+    import warp as wp
+
+    from warpmb.config import paper_model
+    from warpmb.ensemble import EnsembleMLP
+    from warpmb.kernels import ensemble_mlp, rollout
+    from warpmb.tasks import get_task
+
+    task = get_task(args.task)
+    m = paper_model(task.domain, "det")
+    torch.manual_seed(0)
+    model = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=m.ensemble_size, hidden_layers=m.hidden_layers,
+                        hidden_units=m.hidden_units, activation=m.activation, head=m.head, dt=m.dt).to(args.device)
+    params = ensemble_mlp.params_from_torch(model)
+    b, n, t = args.envs, args.particles, args.steps
+    start = torch.randn(b, task.obs_dim, device=args.device)
+    actions = torch.rand(b, n, t, task.act_dim, device=args.device) * 2 - 1
+    tiling = rollout.TileConfig.parse(args.tiling)
+    obs = {}
+    for precision in rollout.PRECISIONS:
+        ws = rollout.allocate_rollout_workspace(params, b, n, t, "fixed", "tiled", dataclasses.replace(tiling, precision=precision))
+        ret = torch.zeros((b, n), device=args.device)
+        out = torch.zeros((m.ensemble_size, b * n, t, task.obs_dim), device=args.device)
+        rollout.ensemble_rollout(params, task.name, wp.from_torch(start), wp.from_torch(actions), wp.from_torch(ret), ws,
+                                 obs_out=wp.from_torch(out))
+        if args.device.startswith("cuda"):
+            torch.cuda.synchronize()
+        obs[precision] = out
+    diff = float((obs["tf32"] - obs["fp32"]).abs().max() / obs["fp32"].abs().max().clamp_min(1e-30))
+    print(f"{args.task} {tiling} ok {diff:.3g}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
