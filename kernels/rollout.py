@@ -44,7 +44,6 @@ wp.ScopedStream(wp.stream_from_torch()) so they order with torch's work on the s
 from __future__ import annotations
 
 import dataclasses
-import os
 from pathlib import Path
 from typing import Any
 
@@ -68,23 +67,6 @@ wp.set_module_options({"enable_backward": False})
 
 PRECISIONS: tuple[str, ...] = ("fp32", "tf32")
 """Matmul precisions of the tiled path (TileConfig.precision)."""
-
-TF32_CRASHING_WARP: tuple[str, ...] = ("1.19.",)
-"""Warp versions whose TF32 tiled rollout crashed on CUDA: warp-lang 1.19.0 on an H100 (sm_90 cubin,
-driver 13.0, 2026-12-16), an illegal memory access in the first launch (walker and cartpole, rows 8),
-which leaves the CUDA context unusable. ``WARPMB_TF32_UNSAFE=1`` runs it anyway (tools/gpu_bench_lease.sh's
-TF32 probe)."""
-
-
-def tf32_refusal(is_cuda: bool, warp_version: str) -> str | None:
-    """Why a TF32 tiled rollout must not launch here (None: it may)."""
-    if not is_cuda or os.environ.get("WARPMB_TF32_UNSAFE") == "1":
-        return None
-    if warp_version.startswith(TF32_CRASHING_WARP):
-        return (f"TileConfig.precision='tf32' crashed the CUDA context with warp-lang {warp_version} "
-                f"(an illegal memory access, H100, 2026-12-16); use precision 'fp32', another warp-lang "
-                f"(not {', '.join(v + 'x' for v in TF32_CRASHING_WARP)}), or WARPMB_TF32_UNSAFE=1 to try it")
-    return None
 
 MEMBER_MODES: tuple[str, ...] = ("fixed", "random")
 """How sequences meet members: every member for every sequence, or one seeded member per sequence."""
@@ -413,30 +395,6 @@ def _fallback_reward(
 
 
 # ------------------------------------------------------------------------------ tiled kernel
-@wp.func
-def _matmul_fp32(a: Any, b: Any, out: Any):
-    """out += a @ b in fp32."""
-    wp.tile_matmul(a, b, out)
-
-
-@wp.func
-def _matmul_tf32(a: Any, b: Any, out: Any):
-    """out += a @ b with TF32 inputs and fp32 accumulation."""
-    wp.tile_matmul(a, b, out, precision="tf32")
-
-
-def _builtin_tile_matmul():
-    """Warp's builtin tile_matmul as a Function object: the fp32 kernel calls it straight (its code is
-    exactly a direct ``wp.tile_matmul`` call, the path measured before TF32 existed); the fp32 wrapper
-    where a Warp version keeps its builtins elsewhere."""
-    try:
-        from warp._src.context import builtin_functions
-        return builtin_functions["tile_matmul"]
-    except (ImportError, KeyError):
-        return _matmul_fp32
-
-
-_MATMULS = {"fp32": _builtin_tile_matmul(), "tf32": _matmul_tf32}
 _FUSED_KERNELS: dict[tuple, wp.Kernel] = {}
 
 
@@ -444,10 +402,18 @@ def _fused_kernel(
     reward_fn: wp.Function, d: int, a: int, h: int, depth: int, gaussian: bool, rows: int, chunk: int,
     precision: str = "fp32",
 ) -> wp.Kernel:
+    """The tiled rollout kernel of one network shape, task reward, tiling and matmul precision.
+
+    Every matmul site calls ``wp.tile_matmul`` itself. A generic ``@wp.func`` wrapper (as before
+    2026-12-16) compiles to one C++ template whose cuBLASDx GEMM Warp generates for the first call's
+    shapes only: every layer then ran the input layer's GEMM, and the head's wrote past its tile (the
+    illegal memory access of the TF32 rollout on the H100; the CPU's scalar GEMM hid it).
+    tests/test_aot.py checks the CUDA source for one GEMM per shape.
+    """
     key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision)
     if key in _FUSED_KERNELS:
         return _FUSED_KERNELS[key]
-    matmul = _MATMULS[precision]
+    tf32 = precision == "tf32"  # a bool: Warp hashes no str constants
     in_chunk = input_chunk(chunk)
     in_pad = _round_up(d + a, in_chunk)
     out = 2 * d if gaussian else d
@@ -558,30 +524,45 @@ def _fused_kernel(
             for c in range(n_in_chunks):
                 if wp.static(in_chunk == chunk):
                     wp.tile_assign(w_chunk, wp.tile_load(w0_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
-                    matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
+                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a, precision="tf32")
+                    else:
+                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
                 else:
                     wp.tile_assign(w_in, wp.tile_load(w0_in[e], shape=(in_chunk, h), offset=(c * in_chunk, 0)))
-                    matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, h_a)
+                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, h_a, precision="tf32")
+                    else:
+                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, h_a)
             wp.tile_assign(h_a, wp.tile_map(_activate, h_a, activation))
 
             # Layer 1: h_a -> h_b.
             wp.tile_assign(h_b, bias1)
             for c in range(n_h_chunks):
                 wp.tile_assign(w_chunk, wp.tile_load(w1_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
-                matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b)
+                if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                    wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b, precision="tf32")
+                else:
+                    wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b)
             wp.tile_assign(h_b, wp.tile_map(_activate, h_b, activation))
 
             if wp.static(depth >= 3):  # layer 2: h_b -> h_a
                 wp.tile_assign(h_a, bias2)
                 for c in range(n_h_chunks):
                     wp.tile_assign(w_chunk, wp.tile_load(w2_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
-                    matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
+                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                        wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a, precision="tf32")
+                    else:
+                        wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
                 wp.tile_assign(h_a, wp.tile_map(_activate, h_a, activation))
             if wp.static(depth >= 4):  # layer 3: h_a -> h_b
                 wp.tile_assign(h_b, bias3)
                 for c in range(n_h_chunks):
                     wp.tile_assign(w_chunk, wp.tile_load(w3_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
-                    matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b)
+                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                        wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b, precision="tf32")
+                    else:
+                        wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b)
                 wp.tile_assign(h_b, wp.tile_map(_activate, h_b, activation))
 
             # Head: the last hidden activation is h_b for even depth, h_a for odd depth.
@@ -589,9 +570,15 @@ def _fused_kernel(
             for c in range(n_h_chunks):
                 wp.tile_assign(w_head, wp.tile_load(w_head_in[e], shape=(chunk, out), offset=(c * chunk, 0)))
                 if wp.static(depth % 2 == 0):
-                    matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
+                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                        wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head, precision="tf32")
+                    else:
+                        wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
                 else:
-                    matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
+                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                        wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head, precision="tf32")
+                    else:
+                        wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
 
             # Euler step of the state, in place.
             mu = wp.tile_view(acc_head, offset=(0, 0), shape=(rows, d))
@@ -747,10 +734,6 @@ def allocate_rollout_workspace(
         raise ValueError(f"member_mode must be one of {MEMBER_MODES}, got {member_mode!r}")
     if path not in PATHS:
         raise ValueError(f"path must be one of {PATHS}, got {path!r}")
-    if tiling.precision == "tf32" and path != "fallback":
-        why = tf32_refusal(wp.get_device(params.device).is_cuda, wp.config.version)
-        if why:
-            raise ValueError(why)
     if path == "tiled":
         check_rollout_tiled(params, tiling)
         tiled = True

@@ -80,8 +80,6 @@ def test_tf32_rollout_is_honoured_and_close_to_torch():
     from warpmb.kernels import ensemble_mlp, rollout
 
     from .test_kernel_rollout import _actions, _model, _reference, _task_data
-    if why := rollout.tf32_refusal(True, wp.config.version):
-        pytest.skip(why)
     model, task = _model("walker-3x256-det")
     start, actions = _task_data(task.name)[0], _actions(task, t=20)
     ref = _reference(model, task, start, actions)

@@ -456,19 +456,6 @@ def test_tile_config_precision_parses_and_names_itself():
         rollout.TileConfig.parse("8,32,128,bf8")
 
 
-def test_tf32_is_refused_on_cuda_with_the_warp_that_crashed(monkeypatch):
-    """TF32 on CUDA with warp-lang 1.19 (an illegal memory access on an H100, 2026-12-16) is refused with
-    the version and the ways out; the CPU (no tensor cores, fp32 results), other versions and
-    WARPMB_TF32_UNSAFE=1 may run it."""
-    monkeypatch.delenv("WARPMB_TF32_UNSAFE", raising=False)
-    why = rollout.tf32_refusal(True, "1.19.0")
-    assert why and "warp-lang 1.19.0" in why and "'fp32'" in why and "WARPMB_TF32_UNSAFE=1" in why
-    assert rollout.tf32_refusal(False, "1.19.0") is None
-    assert rollout.tf32_refusal(True, "1.20.1") is None
-    monkeypatch.setenv("WARPMB_TF32_UNSAFE", "1")
-    assert rollout.tf32_refusal(True, "1.19.0") is None
-
-
 def test_tf32_rollout_compiles_and_on_the_cpu_computes_in_fp32():
     """The TF32 variant is its own module with the same results where TF32 is not honoured (the CPU;
     tests/test_gpu.py compares it with torch on CUDA at TF32 tolerances)."""
@@ -484,4 +471,3 @@ def test_tf32_rollout_compiles_and_on_the_cpu_computes_in_fp32():
     assert rollout.auto_tiling(params, 10, "tf32") == rollout.TileConfig(precision="tf32")
     keys = {k for k in rollout._FUSED_KERNELS if k[1:8] == (task.obs_dim, task.act_dim, 512, 3, True, 16, 16)}
     assert {k[-1] for k in keys} == {"fp32", "tf32"}  # two modules: the precision is in the kernel's key
-    assert rollout._MATMULS["fp32"] is not rollout._matmul_fp32  # fp32 calls Warp's builtin straight

@@ -60,6 +60,8 @@ def main(argv: list[str] | None = None) -> int:
             params = ensemble_mlp.params_from_torch(model)
             tilings = [rollout.pick_tiling(params, b * particles, args.sms, args.shared_bytes) for b in args.envs]
             tilings += [rollout.TileConfig.parse(t) for t in args.tilings]
+            for tl in tilings:  # a tiling that cannot launch there is refused here, not on the lease
+                rollout.check_rollout_tiled(params, tl, args.shared_bytes)
             for tl in dict.fromkeys(tilings):
                 for precision in args.precisions:
                     tiling = dataclasses.replace(tl, precision=precision)

@@ -12,6 +12,7 @@
 # then leave it out of IMPLS and TF32_IMPLS, which tools/gpu_bench.sh takes). TF32 is probed first, one process
 # per tiling (tools/tf32_probe.py, TF32_TILINGS [8,32,128 16,32,128 64,32,256]); if any probe dies, the TF32
 # bench is skipped and compute-sanitizer's memcheck of the smallest case goes to $OUT/tf32_memcheck.log.
+# `one` ends with tools/gpu_ncu.sh (NCU_ONE [1], NCU_TIMEOUT [80] s per profile) when its call has time left.
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
@@ -63,7 +64,7 @@ sweep|one)
       --print-limit 3 python "$R/tools/tf32_probe.py" ${BENCH_TASKS%% *} 8,32,128 --particles 8 --steps 2 \
       > "$OUT/tf32_memcheck.log" 2>&1; tail -30 "$OUT/tf32_memcheck.log" 2>/dev/null
   fi
-  export WARPMB_TF32_UNSAFE=1 BENCH_TF32=${BENCH_TF32:-1}  # the probes passed (or were not run): let the bench time it
+  BENCH_TF32=${BENCH_TF32:-1}  # the probes passed: the bench times TF32
   if [ "$MODE" = sweep ]; then
     cd "$R" && RUNS=/tmp/study BENCH_TF32=0 BENCH_TIMEOUT=${BENCH_TIMEOUT:-300} bash tools/gpu_bench.sh
   else
@@ -71,6 +72,8 @@ sweep|one)
       BENCH_TF32_TIMEOUT=${BENCH_TF32_TIMEOUT:-90} bash tools/gpu_bench.sh)
     bench_auto ${AUTO_TIMEOUT:-50}
     tests_back
+    # What bounds the rollout (issue 3), if the call has time left: NCU_ONE=0 skips it.
+    [ "${NCU_ONE:-1}" = 1 ] && (cd "$R" && NCU_TIMEOUT=${NCU_TIMEOUT:-80} bash tools/gpu_ncu.sh)
   fi
   ;;
 rest)

@@ -1,8 +1,8 @@
 """On the GPU: one TF32 fused rollout of a task's paper deterministic network (5 members, random weights
 and inputs) per call, compared with the fp32 kernel on the same inputs. Prints one line:
-``TASK TILING ok max_rel_diff`` (0 means TF32 was not honoured). Run one process per tiling: the crash
-seen on 2026-12-16 (warp-lang 1.19.0, H100) was an illegal memory access, after which the process's CUDA
-context is unusable. Sets WARPMB_TF32_UNSAFE=1 for itself.
+``TASK TILING ok max_rel_diff`` (0 means TF32 was not honoured). Run one process per tiling: a crash
+(an illegal memory access, as on the H100 on 2026-12-16 before each matmul site got its own GEMM) leaves
+the process's CUDA context unusable.
 
     python tools/tf32_probe.py walker-walk 8,32,128 [--envs 1] [--particles 200] [--steps 10]
 """
@@ -10,7 +10,6 @@ context is unusable. Sets WARPMB_TF32_UNSAFE=1 for itself.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 
 
@@ -23,7 +22,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--device", default="cuda", help="cuda, or cpu (a check of this script: TF32 is fp32 there)")
     args = p.parse_args(argv)
-    os.environ["WARPMB_TF32_UNSAFE"] = "1"
     import dataclasses
 
     import torch
