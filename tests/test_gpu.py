@@ -71,7 +71,8 @@ def test_cuda_graph_training_equals_eager(tmp_path, model_type, extra):
 
 
 @pytest.mark.gpu
-def test_tf32_rollout_is_honoured_and_close_to_torch():
+@pytest.mark.parametrize("tiling", [(8, 32, 128), (64, 32, 256)])  # auto's picks at B = 1 and at B >= 16
+def test_tf32_rollout_is_honoured_and_close_to_torch(tiling):
     """The tiled rollout with TileConfig(precision="tf32") on CUDA: it differs from the fp32 kernel
     (TF32 is really used) and stays within TF32 tolerances of the fp32 torch loop over 20 steps of
     the paper's walker network; the fp32 kernel stays within fp32 ones."""
@@ -87,7 +88,7 @@ def test_tf32_rollout_is_honoured_and_close_to_torch():
     b, p, t, _ = actions.shape
     got = {}
     for precision in rollout.PRECISIONS:
-        ws = rollout.allocate_rollout_workspace(params, b, p, t, "fixed", "tiled", rollout.TileConfig(8, 32, 128, precision))
+        ws = rollout.allocate_rollout_workspace(params, b, p, t, "fixed", "tiled", rollout.TileConfig(*tiling, precision))
         ret = torch.zeros((b, p), device="cuda")
         obs = torch.zeros((model.ensemble_size, b * p, t, task.obs_dim), device="cuda")
         rollout.ensemble_rollout(params, task.name, wp.from_torch(start.cuda()), wp.from_torch(actions.cuda()),
