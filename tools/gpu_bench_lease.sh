@@ -64,7 +64,7 @@ sweep|one)
       --print-limit 3 python "$R/tools/tf32_probe.py" ${BENCH_TASKS%% *} 8,32,128 --particles 8 --steps 2 \
       > "$OUT/tf32_memcheck.log" 2>&1; tail -30 "$OUT/tf32_memcheck.log" 2>/dev/null
   fi
-  BENCH_TF32=${BENCH_TF32:-1}  # the probes passed: the bench times TF32
+  BENCH_TF32=${BENCH_TF32:-1}  # 1 unless a probe died (or the caller chose)
   if [ "$MODE" = sweep ]; then
     cd "$R" && RUNS=/tmp/study BENCH_TF32=0 BENCH_TIMEOUT=${BENCH_TIMEOUT:-300} bash tools/gpu_bench.sh
   else
