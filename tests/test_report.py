@@ -53,7 +53,8 @@ def test_report_writes_every_figure_and_an_index(store):
         assert f"![{f[:-4]}]({f})" in index.read_text()
     text = index.read_text()
     section = text.split("## det-vs-stoch (smoke scale)")[1].split("\n## ")[0]
-    assert "12 of 12 jobs finished, 20 records; made on CPU: test, 2026-12-13 to 2026-12-15." in section
+    assert ("12 of the 12 jobs with records finished (reached their last snapshot), 20 records; "
+            "made on CPU: test, 2026-12-13 to 2026-12-15.") in section
     assert report.provenance([dict(device_name="GPU")]) == "GPU, date not recorded"
     # the final table pools the seeds' episodes: det on cartpole at 200 updates: 700, 710, 701, 710
     assert "| det | 705.2 (" in text

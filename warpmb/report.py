@@ -270,7 +270,8 @@ def report(root: Path, out: Path | None = None) -> Path:
             n_jobs = len({r["job_id"] for r in rs})
             n_done = len({r["job_id"] for r in rs if r.get("final")})
             index += [f"## {name} ({scale} scale)", "", exp.doc if exp else "", "",
-                      f"{n_done} of {n_jobs} jobs finished, {len(rs)} records; made on {provenance(rs)}.", ""]
+                      f"{n_done} of the {n_jobs} jobs with records finished (reached their last snapshot), {len(rs)} records; "
+                      f"made on {provenance(rs)}.", ""]
             diverged = sorted({r["job_id"] for r in rs if r.get("status") == "diverged"})
             if diverged:
                 index += [f"Training diverged in: {', '.join(diverged)}.", ""]
