@@ -398,11 +398,24 @@ def _fallback_reward(
 _FUSED_KERNELS: dict[tuple, wp.Kernel] = {}
 
 
+SM_REGISTERS = 65536
+"""32-bit registers per SM (compute capability 7.0 to 9.0): a block of block_dim threads launches only if
+block_dim x registers per thread fits."""
+
+
+def register_cap(block_dim: int) -> int | None:
+    """Registers per thread for the tiled rollout's blocks of ``block_dim`` threads (None: the compiler's
+    own limit, 255). The fused kernel uses all 255 (sm_90 cubins, 2026-12-16) with 880-2720 bytes of
+    spills, so a block of more than 256 threads would not launch without a cap."""
+    return None if block_dim * 255 <= SM_REGISTERS else SM_REGISTERS // block_dim
+
+
 def _fused_kernel(
     reward_fn: wp.Function, d: int, a: int, h: int, depth: int, gaussian: bool, rows: int, chunk: int,
-    precision: str = "fp32",
+    precision: str = "fp32", max_registers: int | None = None,
 ) -> wp.Kernel:
-    """The tiled rollout kernel of one network shape, task reward, tiling and matmul precision.
+    """The tiled rollout kernel of one network shape, task reward, tiling and matmul precision, with
+    ``max_registers`` per thread (register_cap; None: no cap).
 
     Every matmul site calls ``wp.tile_matmul`` itself. A generic ``@wp.func`` wrapper (as before
     2026-12-16) compiles to one C++ template whose cuBLASDx GEMM Warp generates for the first call's
@@ -410,7 +423,7 @@ def _fused_kernel(
     illegal memory access of the TF32 rollout on the H100; the CPU's scalar GEMM hid it).
     tests/test_aot.py checks the CUDA source for one GEMM per shape.
     """
-    key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision)
+    key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers)
     if key in _FUSED_KERNELS:
         return _FUSED_KERNELS[key]
     tf32 = precision == "tf32"  # a bool: Warp hashes no str constants
@@ -418,7 +431,7 @@ def _fused_kernel(
     in_pad = _round_up(d + a, in_chunk)
     out = 2 * d if gaussian else d
 
-    @wp.kernel(enable_backward=False, module="unique")
+    @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_registers)
     def _fused_rollout(
         # In:
         start_in: wp.array2d(dtype=float),
@@ -615,7 +628,7 @@ def _fused_kernel_for(params: EnsembleMLPParams, task_name: str, tiling: TileCon
     """The tiled rollout kernel of this network, task and tiling, and the task's reward parameter."""
     reward_fn, task_param = task_reward_func(task_name)
     kernel = _fused_kernel(reward_fn, params.obs_dim, params.act_dim, params.hidden_widths[0], len(params.hidden_widths),
-                           params.gaussian, tiling.rows, tiling.chunk, tiling.precision)
+                           params.gaussian, tiling.rows, tiling.chunk, tiling.precision, register_cap(tiling.block_dim))
     return kernel, task_param
 
 

@@ -37,3 +37,41 @@ def test_every_matmul_shape_gets_its_own_gemm(precision):
     src = (cubin.parent / f"{cubin.parent.name}.cu").read_text()
     gemms = set(re.findall(r"\bdot_(\d+)_(\d+)_(\d+)_90_128_", src))
     assert gemms == {("8", "32", "16"), ("8", "32", "32"), ("8", "5", "32")}  # (M, N, K)
+
+
+def _cubin_register_count(path) -> int:
+    """Registers per thread of the (single) kernel in an sm_XX cubin: EIATTR_REGCOUNT (0x2f) of its .nv.info."""
+    import struct
+    b = path.read_bytes()
+    shoff, = struct.unpack_from("<Q", b, 0x28)
+    shentsize, shnum, shstrndx = struct.unpack_from("<HHH", b, 0x3A)
+    hdrs = [struct.unpack_from("<IIQQQQIIQQ", b, shoff + i * shentsize) for i in range(shnum)]
+    names = hdrs[shstrndx][4]
+    info = next(b[h[4]:h[4] + h[5]] for h in hdrs if b[names + h[0]:].startswith(b".nv.info\0"))
+    i, counts = 0, []
+    while i < len(info):
+        fmt, attr = info[i], info[i + 1]
+        if fmt == 0x04:  # EIFMT_SVAL: u16 size, payload
+            size, = struct.unpack_from("<H", info, i + 2)
+            if attr == 0x2F:
+                counts.append(struct.unpack_from("<II", info, i + 4)[1])
+            i += 4 + size
+        else:
+            i += 4 if fmt == 0x03 else 2
+    return max(counts)
+
+
+def test_blocks_over_256_threads_get_a_register_cap(monkeypatch):
+    """A 512-thread block launches only with <= 128 registers per thread (64K per SM): register_cap puts
+    that limit into the cubin. Without it this small network's 512-thread kernel takes 143 (2026-12-16),
+    too many to launch; up to 256 threads the compiler keeps its own limit."""
+    assert rollout.register_cap(128) is None and rollout.register_cap(256) is None
+    assert rollout.register_cap(512) == 128 and rollout.register_cap(1024) == 64
+    torch.manual_seed(0)
+    model = EnsembleMLP(5, 1, ensemble_size=2, hidden_layers=2, hidden_units=32, activation="swish", head="deterministic", dt=0.01)
+    params = ensemble_mlp.params_from_torch(model)
+    tiling = rollout.TileConfig(8, 32, 512)
+    capped = _cubin_register_count(rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0])
+    monkeypatch.setattr(rollout, "register_cap", lambda block_dim: None)
+    free = _cubin_register_count(rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0])
+    assert 0 < capped <= 128 < free

@@ -385,6 +385,15 @@ def test_backend_implements_the_protocol():
         WarpEnsembleDynamics(model, get_task("cartpole-swingup"))
 
 
+def test_four_row_tiles_match_the_reference():
+    """rows = 4 (below the 8 rows auto takes, for more blocks at B = 1) gives the reference's rollout."""
+    model, task = _model("walker-3x256-det")
+    start, actions = _task_data(task.name)[0], _actions(task)
+    got, ws = _run(model, task, start, actions, "fixed", "tiled", tiling=rollout.TileConfig(rows=4, chunk=32))
+    assert ws.tiled and ws.tiling.rows == 4
+    _assert_matches(got, _reference(model, task, start, actions))
+
+
 def test_wide_chunks_stream_the_input_layer_in_its_own_chunks():
     """chunk > 16: hidden layers stream 64-row chunks, the 31-wide input layer 16-row ones (input_chunk);
     the result equals the torch reference and Warp's shared-memory count equals the estimate."""
@@ -470,4 +479,4 @@ def test_tf32_rollout_compiles_and_on_the_cpu_computes_in_fp32():
     params = ensemble_mlp.params_from_torch(model)
     assert rollout.auto_tiling(params, 10, "tf32") == rollout.TileConfig(precision="tf32")
     keys = {k for k in rollout._FUSED_KERNELS if k[1:8] == (task.obs_dim, task.act_dim, 512, 3, True, 16, 16)}
-    assert {k[-1] for k in keys} == {"fp32", "tf32"}  # two modules: the precision is in the kernel's key
+    assert {k[8] for k in keys} == {"fp32", "tf32"}  # two modules: the precision is in the kernel's key

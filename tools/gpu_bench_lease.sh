@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Issue 3 alone in a short lease, two calls after staging (each under 600 s), or `one` call: the warm-ups
-# with one new tiling (NEW_TILINGS [8,64,128]), the fp32 bench of auto and it, TF32, and the auto output:
+# with two new tilings (NEW_TILINGS [8,32,256 8,32,512]: more warps per SM at B = 1), the fp32 bench of auto
+# and them, TF32, and the ncu profile:
 #   bash tools/gpu_bench_lease.sh sweep   compiles every kernel the benchmark times, one process per (task,
 #       tiling) so the compiles run in parallel (tests/test_gpu.py's TF32 and CUDA-graph training tests beside them), then
 #       tools/gpu_bench.sh's fp32 tiling sweep into $OUT/bench
@@ -10,9 +11,11 @@
 # From the repo root on the GPU machine. BENCH_TASKS [walker-walk cartpole-swingup], NEW_TILINGS
 # [8,64,128 8,128,256 16,64,256], WARM_TIMEOUT [220] seconds, TORCH_COMPILE [1] (0: no torch.compile warm-up;
 # then leave it out of IMPLS and TF32_IMPLS, which tools/gpu_bench.sh takes). TF32 is probed first, one process
-# per tiling (tools/tf32_probe.py, TF32_TILINGS [8,32,128 16,32,128 64,32,256]); if any probe dies, the TF32
+# per tiling (tools/tf32_probe.py, TF32_TILINGS [8,32,128 64,32,256]); if any probe dies, the TF32
 # bench is skipped and compute-sanitizer's memcheck of the smallest case goes to $OUT/tf32_memcheck.log.
 # `one` ends with tools/gpu_ncu.sh (NCU_ONE [1], NCU_TIMEOUT [80] s per profile) when its call has time left.
+# AUTO_OUTPUT [1; 0 in `one`]: also Warp's own CUDA output as $OUT/bench_auto (on the H100 of 2026-12-16,
+# driver 13.0, it equalled the default cubin).
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
@@ -32,7 +35,7 @@ tests_back() {  # the GPU tests' log into $OUT
   cp /tmp/study/logs/test_gpu.log "$OUT/" 2>/dev/null; tail -5 /tmp/study/logs/test_gpu.log
 }
 MODE=${1:-sweep}
-[ "$MODE" = one ] && { NEW_TILINGS=${NEW_TILINGS-8,64,128}; WARM_TIMEOUT=${WARM_TIMEOUT:-200}; }
+[ "$MODE" = one ] && { NEW_TILINGS=${NEW_TILINGS-8,32,256 8,32,512}; WARM_TIMEOUT=${WARM_TIMEOUT:-200}; AUTO_OUTPUT=${AUTO_OUTPUT:-0}; }
 case "$MODE" in
 sweep|one)
   t0=$(date +%s)
@@ -42,11 +45,11 @@ sweep|one)
     for tl in auto ${NEW_TILINGS-8,64,128 8,128,256 16,64,256}; do
       warm $t-$tl python -m warpmb.warmup --device cuda --tasks $t --models det --no-true --envs 1 16 64 --tiling $tl
     done
-    for tl in ${TF32_TILINGS:-8,32,128 16,32,128 64,32,256}; do  # one process per TF32 tiling: a crash poisons its context
+    for tl in ${TF32_TILINGS:-8,32,128 64,32,256}; do  # one process per TF32 tiling: a crash poisons its context
       warm $t-tf32-$tl python "$R/tools/tf32_probe.py" $t $tl
     done
-    warm $t-auto-output env WARPMB_CUDA_OUTPUT=auto python -m warpmb.warmup --device cuda --tasks $t --models det \
-      --no-true --envs 1 16 64 --tiling auto
+    [ "${AUTO_OUTPUT:-1}" = 1 ] && warm $t-auto-output env WARPMB_CUDA_OUTPUT=auto python -m warpmb.warmup --device cuda \
+      --tasks $t --models det --no-true --envs 1 16 64 --tiling auto
   done
   [ "${TORCH_COMPILE:-1}" = 1 ] && for pr in fp32 tf32; do  # torch.compile's shapes into inductor's disk cache
     warm torch-compile-$pr python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 --repeats 1 \
@@ -70,7 +73,7 @@ sweep|one)
   else
     (cd "$R" && RUNS=/tmp/study TILINGS="auto $NEW_TILINGS" BENCH_TF32=$BENCH_TF32 BENCH_TIMEOUT=${BENCH_TIMEOUT:-180} \
       BENCH_TF32_TIMEOUT=${BENCH_TF32_TIMEOUT:-90} bash tools/gpu_bench.sh)
-    bench_auto ${AUTO_TIMEOUT:-50}
+    [ "$AUTO_OUTPUT" = 1 ] && bench_auto ${AUTO_TIMEOUT:-50}
     tests_back
     # What bounds the rollout (issue 3), if the call has time left: NCU_ONE=0 skips it.
     [ "${NCU_ONE:-1}" = 1 ] && (cd "$R" && NCU_TIMEOUT=${NCU_TIMEOUT:-80} bash tools/gpu_ncu.sh)
