@@ -44,6 +44,8 @@ wp.ScopedStream(wp.stream_from_torch()) so they order with torch's work on the s
 from __future__ import annotations
 
 import dataclasses
+import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -398,6 +400,15 @@ def _fallback_reward(
 _FUSED_KERNELS: dict[tuple, wp.Kernel] = {}
 
 
+STAGE_ROWS: int = int(os.environ.get("WARPMB_STAGE_ROWS", "8"))
+"""Weight rows per register tile on the way from global to shared memory (``WARPMB_STAGE_ROWS``; 0:
+the whole chunk at once, as before 2026-12-16). A weight slice reaches shared memory through a register
+tile (tile_load, then tile_assign); a (32 x 256) slice on 128 threads is 64 floats per thread in a kernel
+that uses all 255 registers. sm_90 cubins of walker's network: 880 bytes of spills per thread at
+8x32x128 and 1016 at 64x32x256 with the whole chunk, 0 and 560 with 8 rows (shared memory unchanged)."""
+if STAGE_ROWS < 0:
+    raise ValueError(f"WARPMB_STAGE_ROWS={STAGE_ROWS} is not allowed; use 0 (whole chunk) or a row count >= 1")
+
 SM_REGISTERS = 65536
 """32-bit registers per SM (compute capability 7.0 to 9.0): a block of block_dim threads launches only if
 block_dim x registers per thread fits."""
@@ -412,10 +423,11 @@ def register_cap(block_dim: int) -> int | None:
 
 def _fused_kernel(
     reward_fn: wp.Function, d: int, a: int, h: int, depth: int, gaussian: bool, rows: int, chunk: int,
-    precision: str = "fp32", max_registers: int | None = None,
+    precision: str = "fp32", max_registers: int | None = None, stage_rows: int | None = None,
 ) -> wp.Kernel:
     """The tiled rollout kernel of one network shape, task reward, tiling and matmul precision, with
-    ``max_registers`` per thread (register_cap; None: no cap).
+    ``max_registers`` per thread (register_cap; None: no cap), staging weights ``stage_rows`` rows at a
+    time (default STAGE_ROWS; 0: whole chunks; rounded down to divide the chunks).
 
     Every matmul site calls ``wp.tile_matmul`` itself. A generic ``@wp.func`` wrapper (as before
     2026-12-16) compiles to one C++ template whose cuBLASDx GEMM Warp generates for the first call's
@@ -423,11 +435,14 @@ def _fused_kernel(
     illegal memory access of the TF32 rollout on the H100; the CPU's scalar GEMM hid it).
     tests/test_aot.py checks the CUDA source for one GEMM per shape.
     """
-    key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers)
+    in_chunk = input_chunk(chunk)
+    stage = STAGE_ROWS if stage_rows is None else stage_rows
+    sub_h = math.gcd(stage, chunk) if stage else chunk  # rows per staging tile of the hidden/head slices
+    sub_in = math.gcd(stage, in_chunk) if stage else in_chunk  # and of the input layer's
+    key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers, sub_h, sub_in)
     if key in _FUSED_KERNELS:
         return _FUSED_KERNELS[key]
     tf32 = precision == "tf32"  # a bool: Warp hashes no str constants
-    in_chunk = input_chunk(chunk)
     in_pad = _round_up(d + a, in_chunk)
     out = 2 * d if gaussian else d
 
@@ -536,13 +551,15 @@ def _fused_kernel(
             wp.tile_assign(h_a, bias0)
             for c in range(n_in_chunks):
                 if wp.static(in_chunk == chunk):
-                    wp.tile_assign(w_chunk, wp.tile_load(w0_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
+                    for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
+                        wp.tile_assign(w_chunk, wp.tile_load(w0_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
                     if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
                         wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a, precision="tf32")
                     else:
                         wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
                 else:
-                    wp.tile_assign(w_in, wp.tile_load(w0_in[e], shape=(in_chunk, h), offset=(c * in_chunk, 0)))
+                    for r in range(in_chunk // sub_in):  # the slice sub_in rows at a time (STAGE_ROWS)
+                        wp.tile_assign(w_in, wp.tile_load(w0_in[e], shape=(sub_in, h), offset=(c * in_chunk + r * sub_in, 0)), offset=(r * sub_in, 0))
                     if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
                         wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, h_a, precision="tf32")
                     else:
@@ -552,7 +569,8 @@ def _fused_kernel(
             # Layer 1: h_a -> h_b.
             wp.tile_assign(h_b, bias1)
             for c in range(n_h_chunks):
-                wp.tile_assign(w_chunk, wp.tile_load(w1_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
+                for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
+                    wp.tile_assign(w_chunk, wp.tile_load(w1_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
                 if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
                     wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b, precision="tf32")
                 else:
@@ -562,7 +580,8 @@ def _fused_kernel(
             if wp.static(depth >= 3):  # layer 2: h_b -> h_a
                 wp.tile_assign(h_a, bias2)
                 for c in range(n_h_chunks):
-                    wp.tile_assign(w_chunk, wp.tile_load(w2_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
+                    for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
+                        wp.tile_assign(w_chunk, wp.tile_load(w2_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
                     if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
                         wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a, precision="tf32")
                     else:
@@ -571,7 +590,8 @@ def _fused_kernel(
             if wp.static(depth >= 4):  # layer 3: h_a -> h_b
                 wp.tile_assign(h_b, bias3)
                 for c in range(n_h_chunks):
-                    wp.tile_assign(w_chunk, wp.tile_load(w3_in[e], shape=(chunk, h), offset=(c * chunk, 0)))
+                    for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
+                        wp.tile_assign(w_chunk, wp.tile_load(w3_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
                     if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
                         wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b, precision="tf32")
                     else:

@@ -385,6 +385,23 @@ def test_backend_implements_the_protocol():
         WarpEnsembleDynamics(model, get_task("cartpole-swingup"))
 
 
+@pytest.mark.parametrize("stage_rows", [0, 3])
+def test_weight_staging_rows_do_not_change_the_result(monkeypatch, stage_rows):
+    """Staging each weight slice in smaller register tiles (STAGE_ROWS, default 8) or whole (0) moves the
+    same numbers into shared memory: bitwise the default's rollout. 3 rounds down to what divides the
+    chunks (1 here), the input layer's 16-row chunks beside the hidden layers' 32-row ones."""
+    model, task = _model("walker-3x256-det")
+    start, actions = _task_data(task.name)[0], _actions(task)
+    tiling = rollout.TileConfig(8, 32, 128)
+    default, _ = _run(model, task, start, actions, "fixed", "tiled", tiling=tiling)
+    monkeypatch.setattr(rollout, "STAGE_ROWS", stage_rows)
+    other, _ = _run(model, task, start, actions, "fixed", "tiled", tiling=tiling)
+    for key in default:
+        torch.testing.assert_close(other[key], default[key], rtol=0.0, atol=0.0, equal_nan=True)
+    assert {k[-2:] for k in rollout._FUSED_KERNELS if k[1:8] == (task.obs_dim, task.act_dim, 256, 3, False, 8, 32)} >= {
+        (8, 8), (32, 16) if stage_rows == 0 else (1, 1)}
+
+
 def test_four_row_tiles_match_the_reference():
     """rows = 4 (below the 8 rows auto takes, for more blocks at B = 1) gives the reference's rollout."""
     model, task = _model("walker-3x256-det")

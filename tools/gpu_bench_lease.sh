@@ -16,6 +16,8 @@
 # `one` ends with tools/gpu_ncu.sh (NCU_ONE [1], NCU_TIMEOUT [80] s per profile) when its call has time left.
 # AUTO_OUTPUT [1; 0 in `one`]: also Warp's own CUDA output as $OUT/bench_auto (on the H100 of 2026-12-16,
 # driver 13.0, it equalled the default cubin).
+# STAGE_AB [1 in `one`]: also the rollout with whole-chunk weight staging (WARPMB_STAGE_ROWS=0, the code
+# before 2026-12-16) as $OUT/bench_stage0, the A/B for the 8-row staging that removed the spills.
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
@@ -27,15 +29,17 @@ warm() {  # warm NAME ARGS...: one warm-up process in the background (not niced:
   local name=$1; shift
   timeout ${WARM_TIMEOUT:-220} "$@" > /tmp/benchwarm/$name.log 2>&1 &
 }
-bench_auto() {  # bench_auto TIMEOUT: the fused rollout under Warp's own CUDA output, into $OUT/bench_auto
-  WARPMB_CUDA_OUTPUT=auto timeout $1 python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 \
-    --tiling auto --impls learned/warp-graph --out "$OUT/bench_auto" 2>&1 | grep -v "^bench:" | tail -12
+bench_env() {  # bench_env NAME TIMEOUT VAR=VALUE: the fused rollout (auto tiling) under one setting, into $OUT/NAME
+  env "$3" timeout $2 python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 \
+    --tiling auto --impls learned/warp-graph --out "$OUT/$1" 2>&1 | grep -v "^bench:" | tail -12
 }
+bench_auto() { bench_env bench_auto $1 WARPMB_CUDA_OUTPUT=auto; }  # Warp's own CUDA output beside the cubin
 tests_back() {  # the GPU tests' log into $OUT
   cp /tmp/study/logs/test_gpu.log "$OUT/" 2>/dev/null; tail -5 /tmp/study/logs/test_gpu.log
 }
 MODE=${1:-sweep}
-[ "$MODE" = one ] && { NEW_TILINGS=${NEW_TILINGS-8,32,256 8,32,512}; WARM_TIMEOUT=${WARM_TIMEOUT:-200}; AUTO_OUTPUT=${AUTO_OUTPUT:-0}; }
+[ "$MODE" = one ] && { NEW_TILINGS=${NEW_TILINGS-8,32,256 8,32,512}; WARM_TIMEOUT=${WARM_TIMEOUT:-200}; AUTO_OUTPUT=${AUTO_OUTPUT:-0}
+  STAGE_AB=${STAGE_AB:-1}; }
 case "$MODE" in
 sweep|one)
   t0=$(date +%s)
@@ -49,6 +53,8 @@ sweep|one)
       warm $t-tf32-$tl python "$R/tools/tf32_probe.py" $t $tl
     done
     [ "${AUTO_OUTPUT:-1}" = 1 ] && warm $t-auto-output env WARPMB_CUDA_OUTPUT=auto python -m warpmb.warmup --device cuda \
+      --tasks $t --models det --no-true --envs 1 16 64 --tiling auto
+    [ "${STAGE_AB:-0}" = 1 ] && warm $t-stage0 env WARPMB_STAGE_ROWS=0 python -m warpmb.warmup --device cuda \
       --tasks $t --models det --no-true --envs 1 16 64 --tiling auto
   done
   [ "${TORCH_COMPILE:-1}" = 1 ] && for pr in fp32 tf32; do  # torch.compile's shapes into inductor's disk cache
@@ -73,6 +79,7 @@ sweep|one)
   else
     (cd "$R" && RUNS=/tmp/study TILINGS="auto $NEW_TILINGS" BENCH_TF32=$BENCH_TF32 BENCH_TIMEOUT=${BENCH_TIMEOUT:-180} \
       BENCH_TF32_TIMEOUT=${BENCH_TF32_TIMEOUT:-90} bash tools/gpu_bench.sh)
+    [ "$STAGE_AB" = 1 ] && bench_env bench_stage0 ${STAGE_TIMEOUT:-50} WARPMB_STAGE_ROWS=0  # whole-chunk staging, as before
     [ "$AUTO_OUTPUT" = 1 ] && bench_auto ${AUTO_TIMEOUT:-50}
     tests_back
     # What bounds the rollout (issue 3), if the call has time left: NCU_ONE=0 skips it.
