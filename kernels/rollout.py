@@ -404,8 +404,9 @@ STAGE_ROWS: int = int(os.environ.get("WARPMB_STAGE_ROWS", "8"))
 """Weight rows per register tile on the way from global to shared memory (``WARPMB_STAGE_ROWS``; 0:
 the whole chunk at once, as before 2026-12-16). A weight slice reaches shared memory through a register
 tile (tile_load, then tile_assign); a (32 x 256) slice on 128 threads is 64 floats per thread in a kernel
-that uses all 255 registers. sm_90 cubins of walker's network: 880 bytes of spills per thread at
-8x32x128 and 1016 at 64x32x256 with the whole chunk, 0 and 560 with 8 rows (shared memory unchanged)."""
+that uses all 255 registers. Spills per thread in the sm_90 cubins, whole chunk -> 8 rows (shared memory
+unchanged; 2026-12-16): walker det 8x32x128 880 -> 0 bytes, 64x32x256 1016 -> 560; walker stoch 8x32x128
+2720 -> 272; finger det 16x32x128 2368 -> 464."""
 if STAGE_ROWS < 0:
     raise ValueError(f"WARPMB_STAGE_ROWS={STAGE_ROWS} is not allowed; use 0 (whole chunk) or a row count >= 1")
 
