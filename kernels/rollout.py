@@ -26,7 +26,8 @@ Two paths compute the same thing:
 - tiled (fast): one tiled launch for all T steps. Block (e, k) owns `rows` slots of member e and keeps
   their state in shared memory for the whole horizon; every step streams the member's weights through
   one (chunk, H) shared tile, and one lane per row scores the reward. One compiled module per
-  (task reward function, obs_dim, act_dim, width, depth, head, rows, chunk) and block_dim -- one per
+  (task reward function, obs_dim, act_dim, width, depth, head, rows, chunk, matmul precision, register
+  cap, weight staging rows) and block_dim -- one per
   paper network; the task's reward is compiled in because tile indices are bounds-checked at compile
   time, and walker stand/walk/run share one module (the move speed is a run-time argument), as do
   the activation, dt, std bounds, E, B, P, T, member mode and noise source. check_rollout_tiled
@@ -44,7 +45,6 @@ wp.ScopedStream(wp.stream_from_torch()) so they order with torch's work on the s
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 from pathlib import Path
 from typing import Any
@@ -400,15 +400,32 @@ def _fallback_reward(
 _FUSED_KERNELS: dict[tuple, wp.Kernel] = {}
 
 
-STAGE_ROWS: int = int(os.environ.get("WARPMB_STAGE_ROWS", "8"))
+def _stage_rows_from_env() -> int:
+    text = os.environ.get("WARPMB_STAGE_ROWS", "8")
+    try:
+        rows = int(text)
+    except ValueError:
+        rows = -1
+    if rows < 0:
+        raise ValueError(f"WARPMB_STAGE_ROWS={text!r} is not allowed; use 0 (whole chunks) or a row count >= 1")
+    return rows
+
+
+STAGE_ROWS: int = _stage_rows_from_env()
 """Weight rows per register tile on the way from global to shared memory (``WARPMB_STAGE_ROWS``; 0:
 the whole chunk at once, as before 2026-12-16). A weight slice reaches shared memory through a register
 tile (tile_load, then tile_assign); a (32 x 256) slice on 128 threads is 64 floats per thread in a kernel
 that uses all 255 registers. Spills per thread in the sm_90 cubins, whole chunk -> 8 rows (shared memory
 unchanged; 2026-12-16): walker det 8x32x128 880 -> 0 bytes, 64x32x256 1016 -> 560; walker stoch 8x32x128
 2720 -> 272; finger det 16x32x128 2368 -> 464."""
-if STAGE_ROWS < 0:
-    raise ValueError(f"WARPMB_STAGE_ROWS={STAGE_ROWS} is not allowed; use 0 (whole chunk) or a row count >= 1")
+
+
+def stage_rows_for(stage: int, chunk: int) -> int:
+    """Rows per staging tile of a ``chunk``-row weight slice: the largest divisor of chunk <= stage
+    (stage 0: the whole chunk)."""
+    if stage <= 0 or stage >= chunk:
+        return chunk
+    return max(r for r in range(1, stage + 1) if chunk % r == 0)
 
 SM_REGISTERS = 65536
 """32-bit registers per SM (compute capability 7.0 to 9.0): a block of block_dim threads launches only if
@@ -417,9 +434,12 @@ block_dim x registers per thread fits."""
 
 def register_cap(block_dim: int) -> int | None:
     """Registers per thread for the tiled rollout's blocks of ``block_dim`` threads (None: the compiler's
-    own limit, 255). The fused kernel uses all 255 (sm_90 cubins, 2026-12-16) with 880-2720 bytes of
-    spills, so a block of more than 256 threads would not launch without a cap."""
-    return None if block_dim * 255 <= SM_REGISTERS else SM_REGISTERS // block_dim
+    own limit, 255). The fused kernel uses all 255 (sm_90 cubins, 2026-12-16), so a block of more than
+    256 threads would not launch without a cap. Registers go to whole warps, 8 per thread at a time:
+    288 threads (9 warps) get 224, 384 get 168, 512 get 128."""
+    warps = -(-block_dim // 32)
+    cap = SM_REGISTERS // (32 * warps) // 8 * 8
+    return None if cap >= 255 else cap
 
 
 def _fused_kernel(
@@ -428,7 +448,7 @@ def _fused_kernel(
 ) -> wp.Kernel:
     """The tiled rollout kernel of one network shape, task reward, tiling and matmul precision, with
     ``max_registers`` per thread (register_cap; None: no cap), staging weights ``stage_rows`` rows at a
-    time (default STAGE_ROWS; 0: whole chunks; rounded down to divide the chunks).
+    time (default STAGE_ROWS; 0: whole chunks; stage_rows_for makes it divide each chunk).
 
     Every matmul site calls ``wp.tile_matmul`` itself. A generic ``@wp.func`` wrapper (as before
     2026-12-16) compiles to one C++ template whose cuBLASDx GEMM Warp generates for the first call's
@@ -438,8 +458,8 @@ def _fused_kernel(
     """
     in_chunk = input_chunk(chunk)
     stage = STAGE_ROWS if stage_rows is None else stage_rows
-    sub_h = math.gcd(stage, chunk) if stage else chunk  # rows per staging tile of the hidden/head slices
-    sub_in = math.gcd(stage, in_chunk) if stage else in_chunk  # and of the input layer's
+    sub_h = stage_rows_for(stage, chunk)  # rows per staging tile of the (chunk x h) weight slices
+    sub_in = stage_rows_for(stage, in_chunk)  # and of the input layer's (in_chunk x h) ones
     key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers, sub_h, sub_in)
     if key in _FUSED_KERNELS:
         return _FUSED_KERNELS[key]

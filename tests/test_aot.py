@@ -35,8 +35,10 @@ def test_every_matmul_shape_gets_its_own_gemm(precision):
     tiling = rollout.TileConfig(8, 32, 128, precision)
     cubin = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0]
     src = (cubin.parent / f"{cubin.parent.name}.cu").read_text()
-    gemms = set(re.findall(r"\bdot_(\d+)_(\d+)_(\d+)_90_128_", src))
-    assert gemms == {("8", "32", "16"), ("8", "32", "32"), ("8", "5", "32")}  # (M, N, K)
+    gemms = set(re.findall(r"\bdot_(\d+)_(\d+)_(\d+)_90_128_\d+_\d+_\d+_(\d+)_(\d+)_", src))
+    # (M, N, K, A and B precision codes: 5 fp32, 4 tf32 in the symbols Warp 1.19/1.20 generate)
+    ab = ("4", "4") if precision == "tf32" else ("5", "5")
+    assert gemms == {("8", "32", "16", *ab), ("8", "32", "32", *ab), ("8", "5", "32", *ab)}
 
 
 def _cubin_register_count(path) -> int:
@@ -67,6 +69,7 @@ def test_blocks_over_256_threads_get_a_register_cap(monkeypatch):
     too many to launch; up to 256 threads the compiler keeps its own limit."""
     assert rollout.register_cap(128) is None and rollout.register_cap(256) is None
     assert rollout.register_cap(512) == 128 and rollout.register_cap(1024) == 64
+    assert rollout.register_cap(288) == 224 and rollout.register_cap(384) == 168  # whole warps, 8 at a time
     torch.manual_seed(0)
     model = EnsembleMLP(5, 1, ensemble_size=2, hidden_layers=2, hidden_units=32, activation="swish", head="deterministic", dt=0.01)
     params = ensemble_mlp.params_from_torch(model)

@@ -101,7 +101,8 @@ def test_bench_writes_records_and_a_table(tmp_path):
     assert "| cartpole-swingup | true/mujoco-c |" in md and data["device_name"] in md
     # what the Warp kernels were compiled to, and against which CUDA (issue 3's timings depend on it)
     assert data["warp_cuda_output"] == "cubin" and data["warp_cuda_toolkit"].count(".") == 1
-    assert data["stage_rows"] == 8
+    from warpmb.kernels import rollout
+    assert data["stage_rows"] == rollout.STAGE_ROWS  # the subprocess reads the same WARPMB_STAGE_ROWS
     assert "Warp CUDA output: cubin" in md and f"Warp's toolkit {data['warp_cuda_toolkit']}" in md
 
 

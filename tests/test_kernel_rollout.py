@@ -50,6 +50,7 @@ CASES = {
     "cartpole-2x128-det": ("cartpole-swingup", 2, 128, "swish", "deterministic", 0.01),
     "walker-3x256-det": ("walker-walk", 3, 256, "swish", "deterministic", 0.01),
     "walker-3x512-gauss": ("walker-walk", 3, 512, "elu", "gaussian", 0.025),
+    "cartpole-4x64-det": ("cartpole-swingup", 4, 64, "swish", "deterministic", 0.01),
 }
 
 
@@ -385,21 +386,26 @@ def test_backend_implements_the_protocol():
         WarpEnsembleDynamics(model, get_task("cartpole-swingup"))
 
 
-@pytest.mark.parametrize("stage_rows", [0, 3])
-def test_weight_staging_rows_do_not_change_the_result(monkeypatch, stage_rows):
+@pytest.mark.parametrize("name,chunk,stage_rows,subs", [
+    ("walker-3x256-det", 32, 0, (32, 16)),  # whole chunks; the input layer's 16-row ones beside 32-row ones
+    ("walker-3x256-det", 32, 3, (2, 2)),  # the largest divisor of each chunk <= 3
+    ("cartpole-4x64-det", 16, 12, (8, 8)),  # depth 4 (w3), the input layer in the hidden layers' chunk
+])
+def test_weight_staging_rows_do_not_change_the_result(monkeypatch, name, chunk, stage_rows, subs):
     """Staging each weight slice in smaller register tiles (STAGE_ROWS, default 8) or whole (0) moves the
-    same numbers into shared memory: bitwise the default's rollout. 3 rounds down to what divides the
-    chunks (1 here), the input layer's 16-row chunks beside the hidden layers' 32-row ones."""
-    model, task = _model("walker-3x256-det")
+    same numbers into shared memory: bitwise the default's rollout."""
+    model, task = _model(name)
     start, actions = _task_data(task.name)[0], _actions(task)
-    tiling = rollout.TileConfig(8, 32, 128)
+    tiling = rollout.TileConfig(8, chunk, 128)
+    monkeypatch.setattr(rollout, "STAGE_ROWS", 8)
     default, _ = _run(model, task, start, actions, "fixed", "tiled", tiling=tiling)
     monkeypatch.setattr(rollout, "STAGE_ROWS", stage_rows)
     other, _ = _run(model, task, start, actions, "fixed", "tiled", tiling=tiling)
     for key in default:
         torch.testing.assert_close(other[key], default[key], rtol=0.0, atol=0.0, equal_nan=True)
-    assert {k[-2:] for k in rollout._FUSED_KERNELS if k[1:8] == (task.obs_dim, task.act_dim, 256, 3, False, 8, 32)} >= {
-        (8, 8), (32, 16) if stage_rows == 0 else (1, 1)}
+    shape = (task.obs_dim, task.act_dim, model.hidden_units, model.hidden_layers, False, 8, chunk)
+    assert subs in {k[-2:] for k in rollout._FUSED_KERNELS if k[1:8] == shape}
+    assert rollout.stage_rows_for(12, 32) == 8 and rollout.stage_rows_for(0, 32) == 32 and rollout.stage_rows_for(48, 32) == 32
 
 
 def test_four_row_tiles_match_the_reference():

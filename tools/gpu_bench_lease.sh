@@ -24,10 +24,10 @@ source "$R/tools/device_setup.sh"
 cd /tmp/pkg
 export BENCH_TASKS=${BENCH_TASKS:-walker-walk cartpole-swingup}  # tools/gpu_bench.sh times the same tasks
 TASKS_=$BENCH_TASKS
-mkdir -p /tmp/benchwarm /tmp/study/logs
-warm() {  # warm NAME ARGS...: one warm-up process in the background (not niced: nothing else runs)
+rm -rf /tmp/benchwarm && mkdir -p /tmp/benchwarm /tmp/study/logs
+warm() {  # warm NAME ARGS...: one warm-up process in the background (not niced: nothing else runs); its log ends "rc N"
   local name=$1; shift
-  timeout ${WARM_TIMEOUT:-220} "$@" > /tmp/benchwarm/$name.log 2>&1 &
+  (timeout ${WARM_TIMEOUT:-220} "$@" > /tmp/benchwarm/$name.log 2>&1; echo "rc $?" >> /tmp/benchwarm/$name.log) &
 }
 bench_env() {  # bench_env NAME TIMEOUT VAR=VALUE: the fused rollout (auto tiling) under one setting, into $OUT/NAME
   env "$3" timeout $2 python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 \
@@ -49,7 +49,7 @@ sweep|one)
     for tl in auto ${NEW_TILINGS-8,64,128 8,128,256 16,64,256}; do
       warm $t-$tl python -m warpmb.warmup --device cuda --tasks $t --models det --no-true --envs 1 16 64 --tiling $tl
     done
-    for tl in ${TF32_TILINGS:-8,32,128 64,32,256}; do  # one process per TF32 tiling: a crash poisons its context
+    for tl in ${TF32_TILINGS-8,32,128 64,32,256}; do  # one process per TF32 tiling: a crash poisons its context
       warm $t-tf32-$tl python "$R/tools/tf32_probe.py" $t $tl
     done
     [ "${AUTO_OUTPUT:-1}" = 1 ] && warm $t-auto-output env WARPMB_CUDA_OUTPUT=auto python -m warpmb.warmup --device cuda \
@@ -62,16 +62,20 @@ sweep|one)
       --impls learned/torch-compile --precision $pr --out /tmp/prebench-$pr
   done
   wait  # the warm-ups and the tests: the timings below run on a quiet GPU
-  echo "warm-ups done in $(( $(date +%s) - t0 )) s"; tail -qn 1 /tmp/benchwarm/*.log | cut -c1-160
+  echo "warm-ups done in $(( $(date +%s) - t0 )) s"; tail -qn 2 /tmp/benchwarm/*.log | cut -c1-160
   cp /tmp/benchwarm/*.log /tmp/study/logs/
-  tf32_bad=$(grep -L " ok " /tmp/benchwarm/*-tf32-*.log 2>/dev/null)
-  if [ -n "$tf32_bad" ]; then  # the TF32 bench would die at its first crashing launch
-    echo "TF32 probes that did not finish (the TF32 bench is skipped): $tf32_bad"
-    for f in $tf32_bad; do grep -m3 -E "rror|illegal" "$f"; done
-    BENCH_TF32=0
-    [ -n "$(command -v compute-sanitizer)" ] && timeout ${SANITIZER_TIMEOUT:-120} compute-sanitizer --tool memcheck \
-      --print-limit 3 python "$R/tools/tf32_probe.py" ${BENCH_TASKS%% *} 8,32,128 --particles 8 --steps 2 \
-      > "$OUT/tf32_memcheck.log" 2>&1; tail -30 "$OUT/tf32_memcheck.log" 2>/dev/null
+  tf32_slow=$(grep -l "^rc 124" /tmp/benchwarm/*-tf32-*.log 2>/dev/null)
+  tf32_bad=$(grep -L -e " ok " -e "^rc 124" /tmp/benchwarm/*-tf32-*.log 2>/dev/null)
+  [ -n "$tf32_slow$tf32_bad" ] && BENCH_TF32=0  # the TF32 bench would compile again, or die at the crashing launch
+  [ -n "$tf32_slow" ] && echo "TF32 probes out of time (the TF32 bench is skipped): $tf32_slow"
+  if [ -n "$tf32_bad" ]; then
+    echo "TF32 probes that died (the TF32 bench is skipped): $tf32_bad"
+    for f in $tf32_bad; do grep -m3 -E "rror|illegal|bad" "$f"; done
+    f=$(basename ${tf32_bad%% *} .log); t=${f%-tf32-*}; tl=${f##*-tf32-}  # the first failing task and tiling
+    if [ -n "$(command -v compute-sanitizer)" ]; then
+      timeout ${SANITIZER_TIMEOUT:-120} compute-sanitizer --tool memcheck --print-limit 3 python "$R/tools/tf32_probe.py" \
+        $t $tl --particles 8 --steps 2 > "$OUT/tf32_memcheck.log" 2>&1; tail -30 "$OUT/tf32_memcheck.log"
+    fi
   fi
   BENCH_TF32=${BENCH_TF32:-1}  # 1 unless a probe died (or the caller chose)
   if [ "$MODE" = sweep ]; then
@@ -83,7 +87,7 @@ sweep|one)
     [ "$AUTO_OUTPUT" = 1 ] && bench_auto ${AUTO_TIMEOUT:-50}
     tests_back
     # What bounds the rollout (issue 3), if the call has time left: NCU_ONE=0 skips it.
-    [ "${NCU_ONE:-1}" = 1 ] && (cd "$R" && NCU_TIMEOUT=${NCU_TIMEOUT:-80} bash tools/gpu_ncu.sh)
+    if [ "${NCU_ONE:-1}" = 1 ]; then (cd "$R" && NCU_TIMEOUT=${NCU_TIMEOUT:-80} bash tools/gpu_ncu.sh); fi
   fi
   ;;
 rest)

@@ -5,7 +5,7 @@
 # entry is never read by 1.19.0). Run it from the repo root inside the project's venv.
 set -euo pipefail
 ver() { python -c "import importlib.metadata as m; print(m.version('$1'))"; }
-pins="warp-lang==$(ver warp-lang) mujoco==$(ver mujoco) mujoco-core==$(ver mujoco) mujoco-warp==$(ver mujoco-warp)"
+pins="warp-lang==$(ver warp-lang) mujoco==$(ver mujoco) mujoco-core==$(ver mujoco-core) mujoco-warp==$(ver mujoco-warp)"
 for pkg in dm-control dm-env dm-tree glfw pyopengl labmaze; do pins+=" $pkg==$(ver $pkg)"; done
 echo "staging: $pins"
 WARPMB_DEVICE_PKGS="$pins" bash "$(git rev-parse --show-toplevel)/../shared/device/stage.sh"

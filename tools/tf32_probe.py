@@ -10,6 +10,7 @@ the process's CUDA context unusable.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 
@@ -53,8 +54,9 @@ def main(argv: list[str] | None = None) -> int:
             torch.cuda.synchronize()
         obs[precision] = out
     diff = float((obs["tf32"] - obs["fp32"]).abs().max() / obs["fp32"].abs().max().clamp_min(1e-30))
-    print(f"{args.task} {tiling} ok {diff:.3g}")
-    return 0
+    ok = math.isfinite(diff) and bool(torch.isfinite(obs["fp32"]).all())
+    print(f"{args.task} {tiling} {'ok' if ok else 'bad (non-finite)'} {diff:.3g}")
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":
