@@ -427,6 +427,7 @@ def stage_rows_for(stage: int, chunk: int) -> int:
         return chunk
     return max(r for r in range(1, stage + 1) if chunk % r == 0)
 
+
 SM_REGISTERS = 65536
 """32-bit registers per SM (compute capability 7.0 to 9.0): a block of block_dim threads launches only if
 block_dim x registers per thread fits."""
@@ -444,11 +445,11 @@ def register_cap(block_dim: int) -> int | None:
 
 def _fused_kernel(
     reward_fn: wp.Function, d: int, a: int, h: int, depth: int, gaussian: bool, rows: int, chunk: int,
-    precision: str = "fp32", max_registers: int | None = None, stage_rows: int | None = None,
+    precision: str = "fp32", max_registers: int | None = None,
 ) -> wp.Kernel:
     """The tiled rollout kernel of one network shape, task reward, tiling and matmul precision, with
-    ``max_registers`` per thread (register_cap; None: no cap), staging weights ``stage_rows`` rows at a
-    time (default STAGE_ROWS; 0: whole chunks; stage_rows_for makes it divide each chunk).
+    ``max_registers`` per thread (register_cap; None: no cap), staging weights STAGE_ROWS rows at a time
+    (stage_rows_for makes it divide each chunk).
 
     Every matmul site calls ``wp.tile_matmul`` itself. A generic ``@wp.func`` wrapper (as before
     2026-12-16) compiles to one C++ template whose cuBLASDx GEMM Warp generates for the first call's
@@ -457,9 +458,8 @@ def _fused_kernel(
     tests/test_aot.py checks the CUDA source for one GEMM per shape.
     """
     in_chunk = input_chunk(chunk)
-    stage = STAGE_ROWS if stage_rows is None else stage_rows
-    sub_h = stage_rows_for(stage, chunk)  # rows per staging tile of the (chunk x h) weight slices
-    sub_in = stage_rows_for(stage, in_chunk)  # and of the input layer's (in_chunk x h) ones
+    sub_h = stage_rows_for(STAGE_ROWS, chunk)  # rows per staging tile of the (chunk x h) weight slices
+    sub_in = stage_rows_for(STAGE_ROWS, in_chunk)  # and of the input layer's (in_chunk x h) ones
     key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers, sub_h, sub_in)
     if key in _FUSED_KERNELS:
         return _FUSED_KERNELS[key]

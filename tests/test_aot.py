@@ -11,10 +11,15 @@ from warpmb.ensemble import EnsembleMLP
 from warpmb.kernels import ensemble_mlp, rollout
 
 
-def test_aot_cubin_is_where_a_cuda_launch_looks():
+def _small_cartpole_params():
+    """A 2-member 2x32 deterministic network for cartpole (obs 5, act 1): quick to compile."""
     torch.manual_seed(0)
     model = EnsembleMLP(5, 1, ensemble_size=2, hidden_layers=2, hidden_units=32, activation="swish", head="deterministic", dt=0.01)
-    params = ensemble_mlp.params_from_torch(model)
+    return ensemble_mlp.params_from_torch(model)
+
+
+def test_aot_cubin_is_where_a_cuda_launch_looks():
+    params = _small_cartpole_params()
     tiling = rollout.TileConfig(8, 32, 128)
     files = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)
     kernel = rollout._fused_kernel_for(params, "cartpole-swingup", tiling)[0]
@@ -29,9 +34,7 @@ def test_every_matmul_shape_gets_its_own_gemm(precision):
     """The 2x32 cartpole network's rollout multiplies (8x16)(16x32) in the input layer, (8x32)(32x32) in
     the hidden one and (8x32)(32x5) in the head: three cuBLASDx GEMMs in the sm_90 source. With the
     matmul in one generic @wp.func, TF32 got a single GEMM for all three (the H100 crash of 2026-12-16)."""
-    torch.manual_seed(0)
-    model = EnsembleMLP(5, 1, ensemble_size=2, hidden_layers=2, hidden_units=32, activation="swish", head="deterministic", dt=0.01)
-    params = ensemble_mlp.params_from_torch(model)
+    params = _small_cartpole_params()
     tiling = rollout.TileConfig(8, 32, 128, precision)
     cubin = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0]
     src = (cubin.parent / f"{cubin.parent.name}.cu").read_text()
@@ -70,9 +73,7 @@ def test_blocks_over_256_threads_get_a_register_cap(monkeypatch):
     assert rollout.register_cap(128) is None and rollout.register_cap(256) is None
     assert rollout.register_cap(512) == 128 and rollout.register_cap(1024) == 64
     assert rollout.register_cap(288) == 224 and rollout.register_cap(384) == 168  # whole warps, 8 at a time
-    torch.manual_seed(0)
-    model = EnsembleMLP(5, 1, ensemble_size=2, hidden_layers=2, hidden_units=32, activation="swish", head="deterministic", dt=0.01)
-    params = ensemble_mlp.params_from_torch(model)
+    params = _small_cartpole_params()
     tiling = rollout.TileConfig(8, 32, 512)
     capped = _cubin_register_count(rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0])
     monkeypatch.setattr(rollout, "register_cap", lambda block_dim: None)

@@ -45,8 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     import warp as wp
     wp.config.kernel_cache_dir = args.out  # before the kernels' wp.init()
-    from warpmb.config import paper_model, paper_planner
-    from warpmb.ensemble import EnsembleMLP
+    from warpmb.config import paper_planner
+    from warpmb.ensemble import paper_ensemble
     from warpmb.kernels import ensemble_mlp, rollout
     from warpmb.tasks import get_task
 
@@ -54,9 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         task = get_task(name)
         particles = paper_planner(task.domain).n_particles
         for kind in args.models:
-            m = paper_model(task.domain, kind)
-            model = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=m.ensemble_size, hidden_layers=m.hidden_layers,
-                                hidden_units=m.hidden_units, activation=m.activation, head=m.head, dt=m.dt)
+            model = paper_ensemble(name, kind=kind, seed=None)
             params = ensemble_mlp.params_from_torch(model)
             tilings = [rollout.pick_tiling(params, b * particles, args.sms, args.shared_bytes) for b in args.envs]
             tilings += [rollout.TileConfig.parse(t) for t in args.tilings]

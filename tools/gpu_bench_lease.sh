@@ -12,7 +12,7 @@
 # [8,64,128 8,128,256 16,64,256], WARM_TIMEOUT [220] seconds, TORCH_COMPILE [1] (0: no torch.compile warm-up;
 # then leave it out of IMPLS and TF32_IMPLS, which tools/gpu_bench.sh takes). TF32 is probed first, one process
 # per tiling (tools/tf32_probe.py, TF32_TILINGS [8,32,128 64,32,256]); if any probe dies, the TF32
-# bench is skipped and compute-sanitizer's memcheck of the smallest case goes to $OUT/tf32_memcheck.log.
+# bench is skipped and compute-sanitizer's memcheck of the first failing one goes to $OUT/tf32_memcheck.log.
 # `one` ends with tools/gpu_ncu.sh (NCU_ONE [1], NCU_TIMEOUT [80] s per profile) when its call has time left.
 # AUTO_OUTPUT [1; 0 in `one`]: also Warp's own CUDA output as $OUT/bench_auto (on the H100 of 2026-12-16,
 # driver 13.0, it equalled the default cubin).
@@ -28,6 +28,9 @@ rm -rf /tmp/benchwarm && mkdir -p /tmp/benchwarm /tmp/study/logs
 warm() {  # warm NAME ARGS...: one warm-up process in the background (not niced: nothing else runs); its log ends "rc N"
   local name=$1; shift
   (timeout ${WARM_TIMEOUT:-220} "$@" > /tmp/benchwarm/$name.log 2>&1; echo "rc $?" >> /tmp/benchwarm/$name.log) &
+}
+warm_env() {  # warm_env NAME VAR=VALUE TASK: the auto-tiling warm-up of TASK under one setting (for bench_env)
+  warm $3-$1 env "$2" python -m warpmb.warmup --device cuda --tasks $3 --models det --no-true --envs 1 16 64 --tiling auto
 }
 bench_env() {  # bench_env NAME TIMEOUT VAR=VALUE: the fused rollout (auto tiling) under one setting, into $OUT/NAME
   env "$3" timeout $2 python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 \
@@ -52,10 +55,8 @@ sweep|one)
     for tl in ${TF32_TILINGS-8,32,128 64,32,256}; do  # one process per TF32 tiling: a crash poisons its context
       warm $t-tf32-$tl python "$R/tools/tf32_probe.py" $t $tl
     done
-    [ "${AUTO_OUTPUT:-1}" = 1 ] && warm $t-auto-output env WARPMB_CUDA_OUTPUT=auto python -m warpmb.warmup --device cuda \
-      --tasks $t --models det --no-true --envs 1 16 64 --tiling auto
-    [ "${STAGE_AB:-0}" = 1 ] && warm $t-stage0 env WARPMB_STAGE_ROWS=0 python -m warpmb.warmup --device cuda \
-      --tasks $t --models det --no-true --envs 1 16 64 --tiling auto
+    [ "${AUTO_OUTPUT:-1}" = 1 ] && warm_env auto-output WARPMB_CUDA_OUTPUT=auto $t
+    [ "${STAGE_AB:-0}" = 1 ] && warm_env stage0 WARPMB_STAGE_ROWS=0 $t
   done
   [ "${TORCH_COMPILE:-1}" = 1 ] && for pr in fp32 tf32; do  # torch.compile's shapes into inductor's disk cache
     warm torch-compile-$pr python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 --repeats 1 \

@@ -28,16 +28,12 @@ def main(argv: list[str] | None = None) -> int:
     import torch
     import warp as wp
 
-    from warpmb.config import paper_model
-    from warpmb.ensemble import EnsembleMLP
+    from warpmb.ensemble import paper_ensemble
     from warpmb.kernels import ensemble_mlp, rollout
     from warpmb.tasks import get_task
 
     task = get_task(args.task)
-    m = paper_model(task.domain, "det")
-    torch.manual_seed(0)
-    model = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=m.ensemble_size, hidden_layers=m.hidden_layers,
-                        hidden_units=m.hidden_units, activation=m.activation, head=m.head, dt=m.dt).to(args.device)
+    model = paper_ensemble(args.task, args.device)  # seeds torch with 0: the inputs below follow from it
     params = ensemble_mlp.params_from_torch(model)
     b, n, t = args.envs, args.particles, args.steps
     start = torch.randn(b, task.obs_dim, device=args.device)
@@ -47,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     for precision in rollout.PRECISIONS:
         ws = rollout.allocate_rollout_workspace(params, b, n, t, "fixed", "tiled", dataclasses.replace(tiling, precision=precision))
         ret = torch.zeros((b, n), device=args.device)
-        out = torch.zeros((m.ensemble_size, b * n, t, task.obs_dim), device=args.device)
+        out = torch.zeros((model.ensemble_size, b * n, t, task.obs_dim), device=args.device)
         rollout.ensemble_rollout(params, task.name, wp.from_torch(start), wp.from_torch(actions), wp.from_torch(ret), ws,
                                  obs_out=wp.from_torch(out))
         if args.device.startswith("cuda"):

@@ -38,7 +38,7 @@ from .agent import MPCAgent
 from .backends import TRUE_BACKENDS, Dynamics, make_true_dynamics
 from .backends.learned import TorchEnsembleDynamics
 from .config import paper_model, paper_planner
-from .ensemble import EnsembleMLP
+from .ensemble import paper_ensemble
 from .devices import device_name, resolve_device
 from .evaluate import episode_seed
 from .kernels.rollout import PRECISIONS, TileConfig
@@ -91,15 +91,6 @@ def matmul_peak_flops(device: torch.device, n: int | None = None, repeats: int =
             a @ b
         _sync(device)
         return 2 * n**3 * repeats / (time.perf_counter() - t0)
-
-
-def paper_ensemble(task_name: str, device: torch.device, seed: int = 0) -> EnsembleMLP:
-    """The paper's deterministic 5-member network for the task, randomly initialised (for timing)."""
-    task = get_task(task_name)
-    m = paper_model(task.domain, "det")
-    torch.manual_seed(seed)
-    return EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=m.ensemble_size, hidden_layers=m.hidden_layers,
-                       hidden_units=m.hidden_units, activation=m.activation, head=m.head, dt=m.dt).to(device)
 
 
 def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,

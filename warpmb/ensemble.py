@@ -249,3 +249,18 @@ def _check_int(name: str, value: int, low: int, high: int | None) -> None:
     if value < low or (high is not None and value > high):
         allowed = f">= {low}" if high is None else f"in [{low}, {high}]"
         raise ValueError(f"{name} must be {allowed}, got {value}")
+
+
+def paper_ensemble(task_name: str, device: torch.device | str = "cpu", kind: str = "det",
+                   seed: int | None = 0) -> EnsembleMLP:
+    """The paper's 5-member ``kind`` ("det" or "stoch") network for the task, randomly initialised from
+    torch.manual_seed(seed) (None: the current RNG state), on ``device``; for timing and compiling."""
+    from .config import paper_model  # noqa: PLC0415  (config and tasks are not needed to build a model)
+    from .tasks import get_task  # noqa: PLC0415
+
+    task = get_task(task_name)
+    m = paper_model(task.domain, kind)
+    if seed is not None:
+        torch.manual_seed(seed)
+    return EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=m.ensemble_size, hidden_layers=m.hidden_layers,
+                       hidden_units=m.hidden_units, activation=m.activation, head=m.head, dt=m.dt).to(device)

@@ -19,9 +19,9 @@ import torch
 from .backends.learned_warp import WarpEnsembleDynamics
 from .backends.mujoco_warp import MujocoWarp
 from .backends.protocol import StartStates
-from .config import MODEL_TYPES, paper_model, paper_planner
+from .config import MODEL_TYPES, paper_planner
 from .devices import resolve_device
-from .ensemble import EnsembleMLP
+from .ensemble import paper_ensemble
 from .kernels.rollout import PRECISIONS, TileConfig
 from .tasks import TASK_NAMES, get_task
 
@@ -45,9 +45,7 @@ def warm_up_learned(task_name: str, kind: str, device: torch.device, tiling: Til
     "auto" picks for n_envs x the paper's particles (``precision``: see WarpEnsembleDynamics); returns
     whether it is tiled."""
     task = get_task(task_name)
-    m = paper_model(task.domain, kind)
-    model = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=m.ensemble_size, hidden_layers=m.hidden_layers,
-                        hidden_units=m.hidden_units, activation=m.activation, head=m.head, dt=m.dt).to(device)
+    model = paper_ensemble(task_name, device, kind, seed=None)
     dyn = WarpEnsembleDynamics(model, task, tiling=tiling or "auto", precision=precision)
     return dyn.warm_up(n_envs, paper_planner(task.domain).n_particles)
 
