@@ -420,6 +420,24 @@ unchanged; 2026-12-16): walker det 8x32x128 880 -> 0 bytes, 64x32x256 1016 -> 56
 2720 -> 272; finger det 16x32x128 2368 -> 464."""
 
 
+GEMMS: tuple[str, ...] = ("mathdx", "scalar")
+"""How the tiled path's matmuls run on CUDA (``WARPMB_GEMM``): "mathdx", Warp's cuBLASDx GEMM (LTO; the
+default, and the only one with TF32), or "scalar", Warp's register-blocked scalar GEMM (the module
+option ``enable_mathdx_gemm=False``; what the CPU always runs). Warp's own note says the scalar GEMM can
+beat cuBLASDx on small tiles; the rollout's are (rows x chunk)(chunk x H) with rows 8-64, chunk 16-32,
+and every one accumulates into a shared tile that cuBLASDx reads and writes whole per chunk."""
+
+
+def _gemm_from_env() -> str:
+    text = os.environ.get("WARPMB_GEMM", "mathdx")
+    if text not in GEMMS:
+        raise ValueError(f"WARPMB_GEMM={text!r} is not allowed; use one of {', '.join(GEMMS)}")
+    return text
+
+
+GEMM: str = _gemm_from_env()
+
+
 def stage_rows_for(stage: int, chunk: int) -> int:
     """Rows per staging tile of a ``chunk``-row weight slice: the largest divisor of chunk <= stage
     (stage 0: the whole chunk)."""
@@ -449,7 +467,7 @@ def _fused_kernel(
 ) -> wp.Kernel:
     """The tiled rollout kernel of one network shape, task reward, tiling and matmul precision, with
     ``max_registers`` per thread (register_cap; None: no cap), staging weights STAGE_ROWS rows at a time
-    (stage_rows_for makes it divide each chunk).
+    (stage_rows_for makes it divide each chunk), matmuls by GEMM (WARPMB_GEMM).
 
     Every matmul site calls ``wp.tile_matmul`` itself. A generic ``@wp.func`` wrapper (as before
     2026-12-16) compiles to one C++ template whose cuBLASDx GEMM Warp generates for the first call's
@@ -460,14 +478,17 @@ def _fused_kernel(
     in_chunk = input_chunk(chunk)
     sub_h = stage_rows_for(STAGE_ROWS, chunk)  # rows per staging tile of the (chunk x h) weight slices
     sub_in = stage_rows_for(STAGE_ROWS, in_chunk)  # and of the input layer's (in_chunk x h) ones
-    key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers, sub_h, sub_in)
+    if precision == "tf32" and GEMM != "mathdx":
+        raise ValueError(f"precision 'tf32' needs WARPMB_GEMM=mathdx (the scalar GEMM computes in fp32), got {GEMM!r}")
+    key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers, sub_h, sub_in, GEMM)
     if key in _FUSED_KERNELS:
         return _FUSED_KERNELS[key]
     tf32 = precision == "tf32"  # a bool: Warp hashes no str constants
     in_pad = _round_up(d + a, in_chunk)
     out = 2 * d if gaussian else d
 
-    @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_registers)
+    @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_registers,
+               module_options={"enable_mathdx_gemm": GEMM == "mathdx"})
     def _fused_rollout(
         # In:
         start_in: wp.array2d(dtype=float),

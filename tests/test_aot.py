@@ -79,3 +79,28 @@ def test_blocks_over_256_threads_get_a_register_cap(monkeypatch):
     monkeypatch.setattr(rollout, "register_cap", lambda block_dim: None)
     free = _cubin_register_count(rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0])
     assert 0 < capped <= 128 < free
+
+
+def test_scalar_gemm_compiles_without_cublasdx(monkeypatch):
+    """WARPMB_GEMM=scalar (rollout.GEMM) builds the rollout with Warp's register-blocked scalar GEMM: the
+    sm_90 source has no cuBLASDx GEMM, and the cubin is a different cache entry from the default one's.
+    TF32 needs cuBLASDx and is refused with the scalar GEMM."""
+    params = _small_cartpole_params()
+    tiling = rollout.TileConfig(8, 32, 128)
+    default = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0]
+    monkeypatch.setattr(rollout, "GEMM", "scalar")
+    cubin = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0]
+    src = (cubin.parent / f"{cubin.parent.name}.cu").read_text()
+    assert cubin.parent.name != default.parent.name
+    assert re.search(r"\bdot_\d+_\d+_\d+_90_", (default.parent / f"{default.parent.name}.cu").read_text())
+    assert not re.search(r"\bdot_\d+_\d+_\d+_90_", src)
+    with pytest.raises(ValueError, match="tf32.*WARPMB_GEMM=mathdx"):
+        rollout._fused_kernel_for(params, "cartpole-swingup", rollout.TileConfig(8, 32, 128, "tf32"))
+
+
+def test_gemm_env_value_is_checked(monkeypatch):
+    monkeypatch.setenv("WARPMB_GEMM", "cublas")
+    with pytest.raises(ValueError, match="WARPMB_GEMM='cublas' is not allowed; use one of mathdx, scalar"):
+        rollout._gemm_from_env()
+    monkeypatch.setenv("WARPMB_GEMM", "scalar")
+    assert rollout._gemm_from_env() == "scalar"

@@ -103,6 +103,7 @@ def test_bench_writes_records_and_a_table(tmp_path):
     assert data["warp_cuda_output"] == "cubin" and data["warp_cuda_toolkit"].count(".") == 1
     from warpmb.kernels import rollout
     assert data["stage_rows"] == rollout.STAGE_ROWS  # the subprocess reads the same WARPMB_STAGE_ROWS
+    assert data["gemm"] == rollout.GEMM and f"GEMM {rollout.GEMM} (WARPMB_GEMM)" in md
     assert "Warp CUDA output: cubin" in md and f"Warp's toolkit {data['warp_cuda_toolkit']}" in md
 
 

@@ -18,6 +18,8 @@
 # driver 13.0, it equalled the default cubin).
 # STAGE_AB [1 in `one`]: also the rollout with whole-chunk weight staging (WARPMB_STAGE_ROWS=0, the code
 # before 2026-12-16) as $OUT/bench_stage0, the A/B for the 8-row staging that removed the spills.
+# GEMM_AB [1 in `one`]: also the rollout with Warp's scalar register-blocked GEMM instead of cuBLASDx
+# (WARPMB_GEMM=scalar) as $OUT/bench_scalar.
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
@@ -42,7 +44,7 @@ tests_back() {  # the GPU tests' log into $OUT
 }
 MODE=${1:-sweep}
 [ "$MODE" = one ] && { NEW_TILINGS=${NEW_TILINGS-8,32,256 8,32,512}; WARM_TIMEOUT=${WARM_TIMEOUT:-200}; AUTO_OUTPUT=${AUTO_OUTPUT:-0}
-  STAGE_AB=${STAGE_AB:-1}; }
+  STAGE_AB=${STAGE_AB:-1}; GEMM_AB=${GEMM_AB:-1}; }
 case "$MODE" in
 sweep|one)
   t0=$(date +%s)
@@ -57,6 +59,7 @@ sweep|one)
     done
     [ "${AUTO_OUTPUT:-1}" = 1 ] && warm_env auto-output WARPMB_CUDA_OUTPUT=auto $t
     [ "${STAGE_AB:-0}" = 1 ] && warm_env stage0 WARPMB_STAGE_ROWS=0 $t
+    [ "${GEMM_AB:-0}" = 1 ] && warm_env scalar WARPMB_GEMM=scalar $t
   done
   [ "${TORCH_COMPILE:-1}" = 1 ] && for pr in fp32 tf32; do  # torch.compile's shapes into inductor's disk cache
     warm torch-compile-$pr python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 --repeats 1 \
@@ -85,6 +88,7 @@ sweep|one)
     (cd "$R" && RUNS=/tmp/study TILINGS="auto $NEW_TILINGS" BENCH_TF32=$BENCH_TF32 BENCH_TIMEOUT=${BENCH_TIMEOUT:-180} \
       BENCH_TF32_TIMEOUT=${BENCH_TF32_TIMEOUT:-90} bash tools/gpu_bench.sh)
     [ "$STAGE_AB" = 1 ] && bench_env bench_stage0 ${STAGE_TIMEOUT:-50} WARPMB_STAGE_ROWS=0  # whole-chunk staging, as before
+    [ "$GEMM_AB" = 1 ] && bench_env bench_scalar ${SCALAR_TIMEOUT:-50} WARPMB_GEMM=scalar  # Warp's scalar GEMM
     [ "$AUTO_OUTPUT" = 1 ] && bench_auto ${AUTO_TIMEOUT:-50}
     tests_back
     # What bounds the rollout (issue 3), if the call has time left: NCU_ONE=0 skips it.
