@@ -480,15 +480,14 @@ def _fused_kernel(
     sub_in = stage_rows_for(STAGE_ROWS, in_chunk)  # and of the input layer's (in_chunk x h) ones
     if precision == "tf32" and GEMM != "mathdx":
         raise ValueError(f"precision 'tf32' needs WARPMB_GEMM=mathdx (the scalar GEMM computes in fp32), got {GEMM!r}")
-    key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers, sub_h, sub_in, GEMM)
+    key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers, sub_h, sub_in)
     if key in _FUSED_KERNELS:
-        return _FUSED_KERNELS[key]
+        return _with_gemm(_FUSED_KERNELS[key])
     tf32 = precision == "tf32"  # a bool: Warp hashes no str constants
     in_pad = _round_up(d + a, in_chunk)
     out = 2 * d if gaussian else d
 
-    @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_registers,
-               module_options={"enable_mathdx_gemm": GEMM == "mathdx"})
+    @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_registers)
     def _fused_rollout(
         # In:
         start_in: wp.array2d(dtype=float),
@@ -683,7 +682,19 @@ def _fused_kernel(
                     step_rewards_out[plane, t, n] = rew
 
     _FUSED_KERNELS[key] = _fused_rollout
-    return _fused_rollout
+    return _with_gemm(_fused_rollout)
+
+
+def _with_gemm(kernel: wp.Kernel) -> wp.Kernel:
+    """``kernel`` with its module's ``enable_mathdx_gemm`` option as GEMM asks: untouched (Warp's default)
+    for "mathdx", False for "scalar". Set on the module, not in the decorator, whose text is part of the
+    module hash (so the default's cache entries stay what they were), and re-hashed when it changes:
+    both GEMMs share one module object, since Warp names a unique module by its source."""
+    want = None if GEMM == "mathdx" else False
+    if kernel.module.options.get("enable_mathdx_gemm") != want:
+        kernel.module.options["enable_mathdx_gemm"] = want
+        kernel.module.mark_modified()
+    return kernel
 
 
 def _fused_kernel_for(params: EnsembleMLPParams, task_name: str, tiling: TileConfig) -> tuple[wp.Kernel, Any]:
