@@ -136,11 +136,14 @@ def auto_tiling(params: EnsembleMLPParams, seqs_per_member: int, precision: str 
 
     On CUDA: the largest rows of AUTO_ROWS whose E * ceil(seqs / rows) blocks still cover every SM and
     whose block fits the shared memory (chunk 32, or 16 where 32 does not divide the width;
-    block_dim 256 from 32 rows up, else 128); when no choice covers the SMs, the smallest that fits.
-    Few sequences (latency) thus get many small blocks, many sequences (throughput) large blocks
-    that reuse each streamed weight chunk for more rows. Measured on an H100 (2026-12-13, bench):
-    cartpole B = 1 8x32x128 1.77 ms against 16x16x128 2.08 ms; B = 64 64x32x256 26.0 against
-    35.3 ms; walker B = 64 73.7 against 104.6 ms. On the CPU (one lane per block): TileConfig().
+    block_dim 256); when no choice covers the SMs, the smallest that fits. Few sequences (latency)
+    thus get many small blocks, many sequences (throughput) large blocks that reuse each streamed
+    weight chunk for more rows. Measured on an H100 (2026-12-13, bench): cartpole B = 1 8x32x128
+    1.77 ms against 16x16x128 2.08 ms; B = 64 64x32x256 26.0 against 35.3 ms; walker B = 64 73.7
+    against 104.6 ms. On an H200 (2026-12-16, scalar GEMM): B = 1 8x32x256 against 8x32x128 walker
+    3.22 against 4.08 ms, cartpole 1.46 against 1.86 (ncu: one 4-warp block per SM issued an
+    instruction every 3.8 cycles, stalled on dependent instructions; 8 warps hide more of it; 16,
+    8x32x512, gave walker 3.05 but cartpole 1.77). On the CPU (one lane per block): TileConfig().
     """
     device = wp.get_device(params.device)
     if not device.is_cuda:
@@ -155,7 +158,7 @@ def pick_tiling(params: EnsembleMLPParams, seqs_per_member: int, n_sm: int, limi
     chunk = 32 if width % 32 == 0 else 16
     fitting = []
     for rows in AUTO_ROWS:
-        tiling = TileConfig(rows, chunk, 256 if rows >= 32 else 128)
+        tiling = TileConfig(rows, chunk, 256)
         try:
             check_rollout_tiled(params, tiling, limit_bytes)
         except ValueError:
@@ -420,22 +423,35 @@ unchanged; 2026-12-16): walker det 8x32x128 880 -> 0 bytes, 64x32x256 1016 -> 56
 2720 -> 272; finger det 16x32x128 2368 -> 464."""
 
 
-GEMMS: tuple[str, ...] = ("mathdx", "scalar")
-"""How the tiled path's matmuls run on CUDA (``WARPMB_GEMM``): "mathdx", Warp's cuBLASDx GEMM (LTO; the
-default, and the only one with TF32), or "scalar", Warp's register-blocked scalar GEMM (the module
-option ``enable_mathdx_gemm=False``; what the CPU always runs). Warp's own note says the scalar GEMM can
-beat cuBLASDx on small tiles; the rollout's are (rows x chunk)(chunk x H) with rows 8-64, chunk 16-32,
-and every one accumulates into a shared tile that cuBLASDx reads and writes whole per chunk."""
+GEMMS: tuple[str, ...] = ("auto", "scalar", "mathdx")
+"""How the tiled path's matmuls run on CUDA (``WARPMB_GEMM``): "scalar", Warp's register-blocked scalar
+GEMM (module option ``enable_mathdx_gemm=False``; what the CPU always runs; compiles in seconds),
+"mathdx", Warp's cuBLASDx GEMM (LTO; the only one with TF32), or "auto" (the default): scalar for fp32,
+cuBLASDx for TF32 (gemm_for). Measured on an H200 (2026-12-16, bench, auto tiling, fp32): scalar against
+cuBLASDx walker B = 1/16/64 4.28/16.62/64.61 ms against 4.67/19.09/74.50, cartpole 1.95/6.28/24.53
+against 1.94/6.85/26.12: cuBLASDx reads and writes the whole (rows x H) accumulator in shared memory
+for every (rows x chunk)(chunk x H) product."""
 
 
 def _gemm_from_env() -> str:
-    text = os.environ.get("WARPMB_GEMM", "mathdx")
+    text = os.environ.get("WARPMB_GEMM", "auto")
     if text not in GEMMS:
         raise ValueError(f"WARPMB_GEMM={text!r} is not allowed; use one of {', '.join(GEMMS)}")
     return text
 
 
 GEMM: str = _gemm_from_env()
+
+
+def gemm_for(precision: str) -> str:
+    """The GEMM ("scalar" or "mathdx") the tiled rollout uses at ``precision`` under GEMM; ValueError for
+    TF32 with the scalar GEMM (it would compute in fp32)."""
+    if GEMM == "auto":
+        return "mathdx" if precision == "tf32" else "scalar"
+    if precision == "tf32" and GEMM != "mathdx":
+        raise ValueError(f"precision 'tf32' needs WARPMB_GEMM=mathdx or auto (the scalar GEMM computes in fp32), "
+                         f"got {GEMM!r}")
+    return GEMM
 
 
 def stage_rows_for(stage: int, chunk: int) -> int:
@@ -467,7 +483,7 @@ def _fused_kernel(
 ) -> wp.Kernel:
     """The tiled rollout kernel of one network shape, task reward, tiling and matmul precision, with
     ``max_registers`` per thread (register_cap; None: no cap), staging weights STAGE_ROWS rows at a time
-    (stage_rows_for makes it divide each chunk), matmuls by GEMM (WARPMB_GEMM).
+    (stage_rows_for makes it divide each chunk), matmuls by gemm_for(precision) (WARPMB_GEMM).
 
     Every matmul site calls ``wp.tile_matmul`` itself. A generic ``@wp.func`` wrapper (as before
     2026-12-16) compiles to one C++ template whose cuBLASDx GEMM Warp generates for the first call's
@@ -478,11 +494,10 @@ def _fused_kernel(
     in_chunk = input_chunk(chunk)
     sub_h = stage_rows_for(STAGE_ROWS, chunk)  # rows per staging tile of the (chunk x h) weight slices
     sub_in = stage_rows_for(STAGE_ROWS, in_chunk)  # and of the input layer's (in_chunk x h) ones
-    if precision == "tf32" and GEMM != "mathdx":
-        raise ValueError(f"precision 'tf32' needs WARPMB_GEMM=mathdx (the scalar GEMM computes in fp32), got {GEMM!r}")
+    gemm = gemm_for(precision)
     key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers, sub_h, sub_in)
     if key in _FUSED_KERNELS:
-        return _with_gemm(_FUSED_KERNELS[key])
+        return _with_gemm(_FUSED_KERNELS[key], gemm)
     tf32 = precision == "tf32"  # a bool: Warp hashes no str constants
     in_pad = _round_up(d + a, in_chunk)
     out = 2 * d if gaussian else d
@@ -682,15 +697,15 @@ def _fused_kernel(
                     step_rewards_out[plane, t, n] = rew
 
     _FUSED_KERNELS[key] = _fused_rollout
-    return _with_gemm(_fused_rollout)
+    return _with_gemm(_fused_rollout, gemm)
 
 
-def _with_gemm(kernel: wp.Kernel) -> wp.Kernel:
-    """``kernel`` with its module's ``enable_mathdx_gemm`` option as GEMM asks: untouched (Warp's default)
-    for "mathdx", False for "scalar". Set on the module, not in the decorator, whose text is part of the
-    module hash (so the default's cache entries stay what they were), and re-hashed when it changes:
-    both GEMMs share one module object, since Warp names a unique module by its source."""
-    want = None if GEMM == "mathdx" else False
+def _with_gemm(kernel: wp.Kernel, gemm: str) -> wp.Kernel:
+    """``kernel`` with its module's ``enable_mathdx_gemm`` option for ``gemm`` (gemm_for): untouched
+    (Warp's default, cuBLASDx) for "mathdx", False for "scalar". Set on the module, not in the decorator,
+    whose text is part of the module hash, and re-hashed when it changes: both GEMMs of one kernel share
+    one module object, since Warp names a unique module by its source."""
+    want = None if gemm == "mathdx" else False
     if kernel.module.options.get("enable_mathdx_gemm") != want:
         kernel.module.options["enable_mathdx_gemm"] = want
         kernel.module.mark_modified()

@@ -1,6 +1,6 @@
 """Compiling the fused rollout for a GPU on a machine without one (tools/aot_compile.py): the cubin
 lands under the cache entry a CUDA launch with the tiling's block_dim looks up; the CUDA source has one
-cuBLASDx GEMM per matmul shape in both precisions."""
+cuBLASDx GEMM per matmul shape in both precisions, or none with the scalar GEMM."""
 
 import re
 
@@ -30,10 +30,12 @@ def test_aot_cubin_is_where_a_cuda_launch_looks():
 
 
 @pytest.mark.parametrize("precision", ["fp32", "tf32"])
-def test_every_matmul_shape_gets_its_own_gemm(precision):
+def test_every_matmul_shape_gets_its_own_gemm(monkeypatch, precision):
     """The 2x32 cartpole network's rollout multiplies (8x16)(16x32) in the input layer, (8x32)(32x32) in
-    the hidden one and (8x32)(32x5) in the head: three cuBLASDx GEMMs in the sm_90 source. With the
-    matmul in one generic @wp.func, TF32 got a single GEMM for all three (the H100 crash of 2026-12-16)."""
+    the hidden one and (8x32)(32x5) in the head: three cuBLASDx GEMMs in the sm_90 source (WARPMB_GEMM
+    mathdx; auto takes them for TF32). With the matmul in one generic @wp.func, TF32 got a single GEMM for
+    all three (the H100 crash of 2026-12-16)."""
+    monkeypatch.setattr(rollout, "GEMM", "mathdx")
     params = _small_cartpole_params()
     tiling = rollout.TileConfig(8, 32, 128, precision)
     cubin = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0]
@@ -81,26 +83,33 @@ def test_blocks_over_256_threads_get_a_register_cap(monkeypatch):
     assert 0 < capped <= 128 < free
 
 
-def test_scalar_gemm_compiles_without_cublasdx(monkeypatch):
-    """WARPMB_GEMM=scalar (rollout.GEMM) builds the rollout with Warp's register-blocked scalar GEMM: the
-    sm_90 source has no cuBLASDx GEMM, and the cubin is a different cache entry from the default one's.
-    TF32 needs cuBLASDx and is refused with the scalar GEMM."""
+def _has_cublasdx_gemm(cubin) -> bool:
+    return bool(re.search(r"\bdot_\d+_\d+_\d+_90_", (cubin.parent / f"{cubin.parent.name}.cu").read_text()))
+
+
+def test_gemm_choice_reaches_the_cuda_source(monkeypatch):
+    """WARPMB_GEMM (rollout.GEMM): auto and scalar build the fp32 rollout with Warp's scalar GEMM (no
+    cuBLASDx GEMM in the sm_90 source), mathdx with cuBLASDx, each a cache entry of its own; auto takes
+    cuBLASDx for TF32, and the scalar GEMM refuses TF32 (it would compute in fp32)."""
     params = _small_cartpole_params()
-    tiling = rollout.TileConfig(8, 32, 128)
-    default = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0]
+    fp32, tf32 = rollout.TileConfig(8, 32, 128), rollout.TileConfig(8, 32, 128, "tf32")
+    cubins = {}
+    for gemm in ("auto", "scalar", "mathdx"):
+        monkeypatch.setattr(rollout, "GEMM", gemm)
+        cubins[gemm] = rollout.compile_rollout_aot(params, "cartpole-swingup", fp32, arch=90)[0]
+    assert not _has_cublasdx_gemm(cubins["auto"]) and not _has_cublasdx_gemm(cubins["scalar"])
+    assert _has_cublasdx_gemm(cubins["mathdx"]) and cubins["mathdx"].parent != cubins["scalar"].parent
+    assert cubins["auto"].parent == cubins["scalar"].parent
+    monkeypatch.setattr(rollout, "GEMM", "auto")
+    assert rollout.gemm_for("tf32") == "mathdx" and rollout.gemm_for("fp32") == "scalar"
     monkeypatch.setattr(rollout, "GEMM", "scalar")
-    cubin = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0]
-    src = (cubin.parent / f"{cubin.parent.name}.cu").read_text()
-    assert cubin.parent.name != default.parent.name
-    assert re.search(r"\bdot_\d+_\d+_\d+_90_", (default.parent / f"{default.parent.name}.cu").read_text())
-    assert not re.search(r"\bdot_\d+_\d+_\d+_90_", src)
-    with pytest.raises(ValueError, match="tf32.*WARPMB_GEMM=mathdx"):
-        rollout._fused_kernel_for(params, "cartpole-swingup", rollout.TileConfig(8, 32, 128, "tf32"))
+    with pytest.raises(ValueError, match="tf32.*WARPMB_GEMM=mathdx or auto"):
+        rollout._fused_kernel_for(params, "cartpole-swingup", tf32)
 
 
 def test_gemm_env_value_is_checked(monkeypatch):
     monkeypatch.setenv("WARPMB_GEMM", "cublas")
-    with pytest.raises(ValueError, match="WARPMB_GEMM='cublas' is not allowed; use one of mathdx, scalar"):
+    with pytest.raises(ValueError, match="WARPMB_GEMM='cublas' is not allowed; use one of auto, scalar, mathdx"):
         rollout._gemm_from_env()
     monkeypatch.setenv("WARPMB_GEMM", "scalar")
     assert rollout._gemm_from_env() == "scalar"

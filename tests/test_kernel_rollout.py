@@ -435,10 +435,10 @@ def test_wide_chunks_stream_the_input_layer_in_its_own_chunks():
 
 
 @pytest.mark.parametrize("case,seqs,expect", [
-    ("cartpole-2x128-det", 200, (8, 32, 128)),      # B = 1 x 200 particles: 125 blocks of 8 rows
+    ("cartpole-2x128-det", 200, (8, 32, 256)),      # B = 1 x 200 particles: 125 blocks of 8 rows
     ("cartpole-2x128-det", 3200, (64, 32, 256)),    # B = 16: 250 blocks of 64 rows cover 132 SMs
     ("walker-3x256-det", 1000, (32, 32, 256)),      # B = 5 (evaluate): 160 blocks of 32 rows
-    ("walker-3x512-gauss", 12800, (16, 32, 128)),   # 32 or 64 rows of 512-wide tiles exceed shared memory
+    ("walker-3x512-gauss", 12800, (16, 32, 256)),   # 32 or 64 rows of 512-wide tiles exceed shared memory
 ])
 def test_auto_tiling_rule(case, seqs, expect):
     """The largest block (rows) that still gives every one of 132 SMs (an H100) a block and fits; on

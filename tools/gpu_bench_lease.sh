@@ -11,7 +11,7 @@
 # From the repo root on the GPU machine. BENCH_TASKS [walker-walk cartpole-swingup], NEW_TILINGS
 # [8,64,128 8,128,256 16,64,256], WARM_TIMEOUT [220] seconds, TORCH_COMPILE [1] (0: no torch.compile warm-up;
 # then leave it out of IMPLS and TF32_IMPLS, which tools/gpu_bench.sh takes). TF32 is probed first, one process
-# per tiling (tools/tf32_probe.py, TF32_TILINGS [8,32,128 64,32,256]); if any probe dies, the TF32
+# per tiling (tools/tf32_probe.py, TF32_TILINGS [8,32,256 64,32,256]); if any probe dies, the TF32
 # bench is skipped and compute-sanitizer's memcheck of the first failing one goes to $OUT/tf32_memcheck.log.
 # `one` ends with tools/gpu_ncu.sh (NCU_ONE [1], NCU_TIMEOUT [80] s per profile) when its call has time left.
 # AUTO_OUTPUT [1; 0 in `one`]: also Warp's own CUDA output as $OUT/bench_auto (on the H100 of 2026-12-16,
@@ -54,7 +54,7 @@ sweep|one)
     for tl in auto ${NEW_TILINGS-8,64,128 8,128,256 16,64,256}; do
       warm $t-$tl python -m warpmb.warmup --device cuda --tasks $t --models det --no-true --envs 1 16 64 --tiling $tl
     done
-    for tl in ${TF32_TILINGS-8,32,128 64,32,256}; do  # one process per TF32 tiling: a crash poisons its context
+    for tl in ${TF32_TILINGS-8,32,256 64,32,256}; do  # one process per TF32 tiling: a crash poisons its context
       warm $t-tf32-$tl python "$R/tools/tf32_probe.py" $t $tl
     done
     [ "${AUTO_OUTPUT:-1}" = 1 ] && warm_env auto-output WARPMB_CUDA_OUTPUT=auto $t
