@@ -467,12 +467,31 @@ SM_REGISTERS = 65536
 block_dim x registers per thread fits."""
 
 
-def register_cap(block_dim: int) -> int | None:
-    """Registers per thread for the tiled rollout's blocks of ``block_dim`` threads (None: the compiler's
-    own limit, 255). The fused kernel uses all 255 (sm_90 cubins, 2026-12-16), so a block of more than
-    256 threads would not launch without a cap. Registers go to whole warps, 8 per thread at a time:
-    288 threads (9 warps) get 224, 384 get 168, 512 get 128."""
-    warps = -(-block_dim // 32)
+def _min_blocks_from_env() -> int:
+    text = os.environ.get("WARPMB_MIN_BLOCKS", "1")
+    try:
+        blocks = int(text)
+    except ValueError:
+        blocks = 0
+    if not 1 <= blocks <= 32:
+        raise ValueError(f"WARPMB_MIN_BLOCKS={text!r} is not allowed; use a block count per SM from 1 to 32")
+    return blocks
+
+
+MIN_BLOCKS: int = _min_blocks_from_env()
+"""Blocks of the tiled rollout that the register cap leaves room for on one SM (``WARPMB_MIN_BLOCKS``,
+default 1). Registers are one of the two limits of B = 64's one 8-warp block per SM (ncu, H200,
+2026-12-16; shared memory the other): 2 with 32-row blocks (about 110 KB of shared memory for walker)
+gives the compiler 128 registers per thread, two blocks per SM, and more spills."""
+
+
+def register_cap(block_dim: int, min_blocks: int | None = None) -> int | None:
+    """Registers per thread for the tiled rollout's blocks of ``block_dim`` threads, ``min_blocks``
+    (default MIN_BLOCKS) of them per SM (None: the compiler's own limit, 255). The fused kernel uses all
+    255 (sm_90 cubins, 2026-12-16), so a block of more than 256 threads would not launch without a cap.
+    Registers go to whole warps, 8 per thread at a time: 288 threads (9 warps) get 224, 384 get 168,
+    512 get 128, two blocks of 256 get 128."""
+    warps = -(-block_dim // 32) * (MIN_BLOCKS if min_blocks is None else min_blocks)
     cap = SM_REGISTERS // (32 * warps) // 8 * 8
     return None if cap >= 255 else cap
 

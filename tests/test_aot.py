@@ -75,6 +75,7 @@ def test_blocks_over_256_threads_get_a_register_cap(monkeypatch):
     assert rollout.register_cap(128) is None and rollout.register_cap(256) is None
     assert rollout.register_cap(512) == 128 and rollout.register_cap(1024) == 64
     assert rollout.register_cap(288) == 224 and rollout.register_cap(384) == 168  # whole warps, 8 at a time
+    assert rollout.register_cap(256, min_blocks=2) == 128 and rollout.register_cap(128, min_blocks=2) is None
     params = _small_cartpole_params()
     tiling = rollout.TileConfig(8, 32, 512)
     capped = _cubin_register_count(rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0])
@@ -113,3 +114,12 @@ def test_gemm_env_value_is_checked(monkeypatch):
         rollout._gemm_from_env()
     monkeypatch.setenv("WARPMB_GEMM", "scalar")
     assert rollout._gemm_from_env() == "scalar"
+
+
+def test_min_blocks_env_value_is_checked(monkeypatch):
+    for bad in ("0", "two", "33"):
+        monkeypatch.setenv("WARPMB_MIN_BLOCKS", bad)
+        with pytest.raises(ValueError, match=f"WARPMB_MIN_BLOCKS='{bad}' is not allowed; use a block count per SM"):
+            rollout._min_blocks_from_env()
+    monkeypatch.setenv("WARPMB_MIN_BLOCKS", "2")
+    assert rollout._min_blocks_from_env() == 2

@@ -1,5 +1,6 @@
 """GPU checks: mujoco-warp on CUDA (horizon loop in a CUDA graph) agrees with C MuJoCo's rollout; CUDA-graph
-training equals eager training; the TF32 rollout is honoured and close to torch."""
+training equals eager training; the fp32 rollout (either GEMM) matches torch, the TF32 one is honoured and
+close to it."""
 
 import numpy as np
 import pytest
@@ -99,3 +100,33 @@ def test_tf32_rollout_is_honoured_and_close_to_torch(tiling):
     torch.testing.assert_close(got["tf32"]["obs"], ref["obs"], rtol=0, atol=2e-2 * scale)
     torch.testing.assert_close(got["tf32"]["returns"], ref["returns"], rtol=2e-2, atol=2e-2)
     assert float((got["tf32"]["obs"] - got["fp32"]["obs"]).abs().max()) > 1e-6 * scale
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("gemm", ["scalar", "mathdx"])
+@pytest.mark.parametrize("case,tiling", [
+    ("cartpole-2x128-det", (8, 32, 256)),    # auto at B = 1
+    ("walker-3x256-det", (8, 32, 256)),
+    ("walker-3x256-det", (64, 32, 256)),     # auto at B >= 16
+    ("walker-3x512-gauss", (16, 32, 256)),   # the Gaussian head with given noise
+])
+def test_fp32_rollout_on_cuda_matches_torch(monkeypatch, gemm, case, tiling):
+    """The fp32 tiled rollout on CUDA with either GEMM (WARPMB_GEMM: scalar, auto's fp32 choice, or
+    cuBLASDx) equals the plain torch loop over 20 steps, to 1e-4 of the observations' scale (the
+    tolerance of the fp32 part of the TF32 test above; the GPU sums in another order than the CPU)."""
+    from warpmb.kernels import rollout
+
+    from .test_kernel_rollout import _actions, _model, _reference, _run, _task_data
+    monkeypatch.setattr(rollout, "GEMM", gemm)
+    model, task = _model(case)
+    start, actions = _task_data(task.name)[0], _actions(task, t=20)
+    b, p, t, _ = actions.shape
+    xi = (torch.randn(model.ensemble_size, b * p, t, task.obs_dim, generator=torch.Generator().manual_seed(5))
+          if model.gaussian else None)
+    ref = _reference(model, task, start, actions, xi=xi)
+    got, ws = _run(model, task, start, actions, xi=xi, tiling=rollout.TileConfig(*tiling), device="cuda")
+    assert ws.tiled
+    scale = float(ref["obs"].abs().max())
+    torch.testing.assert_close(got["obs"], ref["obs"], rtol=0, atol=1e-4 * scale)
+    torch.testing.assert_close(got["returns"], ref["returns"], rtol=1e-4, atol=1e-3)
+    torch.testing.assert_close(got["member_returns"], ref["member_returns"], rtol=1e-4, atol=1e-3)

@@ -130,28 +130,31 @@ def _reference(model, task, start, actions, xi=None, members=None) -> dict[str, 
 
 
 def _run(model, task, start, actions, mode="fixed", path="tiled", xi=None, seed=None,
-         tiling=rollout.TileConfig()) -> tuple[dict[str, torch.Tensor], rollout.RolloutWorkspace]:
-    """The kernel's outputs, in buffers pre-filled with a sentinel so that unwritten entries show."""
-    params = ensemble_mlp.params_from_torch(model)
+         tiling=rollout.TileConfig(), device="cpu") -> tuple[dict[str, torch.Tensor], rollout.RolloutWorkspace]:
+    """The kernel's outputs (on the CPU), in buffers pre-filled with a sentinel so that unwritten entries
+    show; ``device`` "cuda" runs it there (tests/test_gpu.py)."""
+    params = ensemble_mlp.params_from_torch(model.to(device))
     b, p, t, _ = actions.shape
     planes = model.ensemble_size if mode == "fixed" else 1
     ws = rollout.allocate_rollout_workspace(params, b, p, t, mode, path, tiling)
+    full = lambda shape: torch.full(shape, -7.0, device=device)  # noqa: E731
     out = {
-        "returns": torch.full((b, p), -7.0),
-        "member_returns": torch.full((planes, b, p), -7.0),
-        "rewards": torch.full((b, p, t), -7.0),
-        "obs": torch.full((planes, b * p, t, task.obs_dim), -7.0),
+        "returns": full((b, p)),
+        "member_returns": full((planes, b, p)),
+        "rewards": full((b, p, t)),
+        "obs": full((planes, b * p, t, task.obs_dim)),
     }
-    members = torch.full((b, p), -1, dtype=torch.int32)
+    members = torch.full((b, p), -1, dtype=torch.int32, device=device)
+    dev = lambda x: wp.from_torch(x.to(device).contiguous())  # noqa: E731
     rollout.ensemble_rollout(
-        params, task.name, wp.from_torch(start), wp.from_torch(actions), wp.from_torch(out["returns"]), ws,
+        params, task.name, dev(start), dev(actions), wp.from_torch(out["returns"]), ws,
         member_returns_out=wp.from_torch(out["member_returns"]), rewards_out=wp.from_torch(out["rewards"]),
-        obs_out=wp.from_torch(out["obs"]), seed=seed, xi=wp.from_torch(xi) if xi is not None else None,
+        obs_out=wp.from_torch(out["obs"]), seed=seed, xi=dev(xi) if xi is not None else None,
         members_out=wp.from_torch(members) if mode == "random" else None,
     )
     if mode == "random":
         out["members"] = members
-    return out, ws
+    return {k: v.cpu() for k, v in out.items()}, ws
 
 
 def _scale(x: torch.Tensor) -> float:

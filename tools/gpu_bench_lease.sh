@@ -16,10 +16,12 @@
 # `one` ends with tools/gpu_ncu.sh (NCU_ONE [1], NCU_TIMEOUT [80] s per profile) when its call has time left.
 # AUTO_OUTPUT [1; 0 in `one`]: also Warp's own CUDA output as $OUT/bench_auto (on the H100 of 2026-12-16,
 # driver 13.0, it equalled the default cubin).
-# STAGE_AB [1 in `one`]: also the rollout with whole-chunk weight staging (WARPMB_STAGE_ROWS=0, the code
+# STAGE_AB [0]: also the rollout with whole-chunk weight staging (WARPMB_STAGE_ROWS=0, the code
 # before 2026-12-16) as $OUT/bench_stage0, the A/B for the 8-row staging that removed the spills.
-# GEMM_AB [1 in `one`]: also the rollout with Warp's scalar register-blocked GEMM instead of cuBLASDx
-# (WARPMB_GEMM=scalar) as $OUT/bench_scalar.
+# GEMM_AB [1 in `one`]: also the rollout with cuBLASDx instead of the default scalar GEMM (WARPMB_GEMM=mathdx)
+# as $OUT/bench_mathdx. MINB_AB [1 in `one`]: also auto and 32,32,256 with the register cap of two blocks
+# per SM (WARPMB_MIN_BLOCKS=2) as $OUT/bench_minblocks2. `one` runs the GPU tests TESTS_K ["rollout or
+# cuda_graph_training"] beside the warm-ups; STAGE_AB is 0 there since the H200 lease of 2026-12-16 timed it.
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
@@ -31,20 +33,20 @@ warm() {  # warm NAME ARGS...: one warm-up process in the background (not niced:
   local name=$1; shift
   (timeout ${WARM_TIMEOUT:-220} "$@" > /tmp/benchwarm/$name.log 2>&1; echo "rc $?" >> /tmp/benchwarm/$name.log) &
 }
-warm_env() {  # warm_env NAME VAR=VALUE TASK: the auto-tiling warm-up of TASK under one setting (for bench_env)
-  warm $3-$1 env "$2" python -m warpmb.warmup --device cuda --tasks $3 --models det --no-true --envs 1 16 64 --tiling auto
+warm_env() {  # warm_env NAME VAR=VALUE TASK [TILINGS]: the warm-up of TASK (TILINGS [auto]) under one setting (for bench_env)
+  warm $3-$1 env "$2" python -m warpmb.warmup --device cuda --tasks $3 --models det --no-true --envs 1 16 64 --tiling ${4:-auto}
 }
-bench_env() {  # bench_env NAME TIMEOUT VAR=VALUE: the fused rollout (auto tiling) under one setting, into $OUT/NAME
+bench_env() {  # bench_env NAME TIMEOUT VAR=VALUE [TILINGS]: the fused rollout (TILINGS [auto]) under one setting, into $OUT/NAME
   env "$3" timeout $2 python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 \
-    --tiling auto --impls learned/warp-graph --out "$OUT/$1" 2>&1 | grep -v "^bench:" | tail -12
+    --tiling ${4:-auto} --impls learned/warp-graph --out "$OUT/$1" 2>&1 | grep -v "^bench:" | tail -16
 }
 bench_auto() { bench_env bench_auto $1 WARPMB_CUDA_OUTPUT=auto; }  # Warp's own CUDA output beside the cubin
 tests_back() {  # the GPU tests' log into $OUT
   cp /tmp/study/logs/test_gpu.log "$OUT/" 2>/dev/null; tail -5 /tmp/study/logs/test_gpu.log
 }
 MODE=${1:-sweep}
-[ "$MODE" = one ] && { NEW_TILINGS=${NEW_TILINGS-8,32,256 8,32,512}; WARM_TIMEOUT=${WARM_TIMEOUT:-200}; AUTO_OUTPUT=${AUTO_OUTPUT:-0}
-  STAGE_AB=${STAGE_AB:-1}; GEMM_AB=${GEMM_AB:-1}; }
+[ "$MODE" = one ] && { NEW_TILINGS=${NEW_TILINGS-8,64,256 32,32,256}; WARM_TIMEOUT=${WARM_TIMEOUT:-200}; AUTO_OUTPUT=${AUTO_OUTPUT:-0}
+  STAGE_AB=${STAGE_AB:-0}; GEMM_AB=${GEMM_AB:-1}; MINB_AB=${MINB_AB:-1}; TESTS_K=${TESTS_K-rollout or cuda_graph_training}; }
 case "$MODE" in
 sweep|one)
   t0=$(date +%s)
@@ -59,7 +61,8 @@ sweep|one)
     done
     [ "${AUTO_OUTPUT:-1}" = 1 ] && warm_env auto-output WARPMB_CUDA_OUTPUT=auto $t
     [ "${STAGE_AB:-0}" = 1 ] && warm_env stage0 WARPMB_STAGE_ROWS=0 $t
-    [ "${GEMM_AB:-0}" = 1 ] && warm_env scalar WARPMB_GEMM=scalar $t
+    [ "${GEMM_AB:-0}" = 1 ] && warm_env mathdx WARPMB_GEMM=mathdx $t
+    [ "${MINB_AB:-0}" = 1 ] && warm_env minblocks2 WARPMB_MIN_BLOCKS=2 $t "auto 32,32,256"
   done
   [ "${TORCH_COMPILE:-1}" = 1 ] && for pr in fp32 tf32; do  # torch.compile's shapes into inductor's disk cache
     warm torch-compile-$pr python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 --repeats 1 \
@@ -88,7 +91,8 @@ sweep|one)
     (cd "$R" && RUNS=/tmp/study TILINGS="auto $NEW_TILINGS" BENCH_TF32=$BENCH_TF32 BENCH_TIMEOUT=${BENCH_TIMEOUT:-180} \
       BENCH_TF32_TIMEOUT=${BENCH_TF32_TIMEOUT:-90} bash tools/gpu_bench.sh)
     [ "$STAGE_AB" = 1 ] && bench_env bench_stage0 ${STAGE_TIMEOUT:-50} WARPMB_STAGE_ROWS=0  # whole-chunk staging, as before
-    [ "$GEMM_AB" = 1 ] && bench_env bench_scalar ${SCALAR_TIMEOUT:-50} WARPMB_GEMM=scalar  # Warp's scalar GEMM
+    [ "$GEMM_AB" = 1 ] && bench_env bench_mathdx ${MATHDX_TIMEOUT:-50} WARPMB_GEMM=mathdx  # cuBLASDx (the default before 2026-12-16)
+    [ "$MINB_AB" = 1 ] && bench_env bench_minblocks2 ${MINB_TIMEOUT:-60} WARPMB_MIN_BLOCKS=2 "auto 32,32,256"  # two blocks per SM
     [ "$AUTO_OUTPUT" = 1 ] && bench_auto ${AUTO_TIMEOUT:-50}
     tests_back
     # What bounds the rollout (issue 3), if the call has time left: NCU_ONE=0 skips it.

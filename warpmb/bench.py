@@ -182,7 +182,8 @@ def _warp_cuda_build() -> dict:
     """What the Warp kernels are compiled to (kernels.CUDA_OUTPUT), the CUDA driver and Warp's CUDA
     toolkit ("13.4"; the driver None without one): Warp's own output choice (WARPMB_CUDA_OUTPUT=auto)
     is PTX for sm_75 only when the driver is not older than the toolkit; and the fused rollout's weight
-    staging rows (rollout.STAGE_ROWS, WARPMB_STAGE_ROWS) and its GEMM (rollout.GEMM, WARPMB_GEMM)."""
+    staging rows (rollout.STAGE_ROWS, WARPMB_STAGE_ROWS), its GEMM (rollout.GEMM, WARPMB_GEMM) and the
+    blocks per SM its register cap leaves room for (rollout.MIN_BLOCKS, WARPMB_MIN_BLOCKS)."""
     import warp as wp
 
     from . import kernels
@@ -190,7 +191,7 @@ def _warp_cuda_build() -> dict:
     fmt = lambda v: None if v is None else ".".join(map(str, v))  # noqa: E731
     return dict(warp_cuda_output=kernels.CUDA_OUTPUT, cuda_driver=fmt(wp.get_cuda_driver_version()),
                 warp_cuda_toolkit=fmt(wp.get_cuda_toolkit_version()), stage_rows=rollout.STAGE_ROWS,
-                gemm=rollout.GEMM)
+                gemm=rollout.GEMM, min_blocks=rollout.MIN_BLOCKS)
 
 
 def to_markdown(records: list[dict], header: dict) -> str:
@@ -203,7 +204,8 @@ def to_markdown(records: list[dict], header: dict) -> str:
     lines += ["versions: " + ", ".join(f"{k} {v}" for k, v in header["versions"].items())
               + f"; Warp CUDA output: {header.get('warp_cuda_output', 'auto')} (WARPMB_CUDA_OUTPUT), CUDA driver "
               f"{header.get('cuda_driver')}, Warp's toolkit {header.get('warp_cuda_toolkit')}; weight staging rows "
-              f"{header.get('stage_rows', 0)} (WARPMB_STAGE_ROWS), GEMM {header.get('gemm', 'mathdx')} (WARPMB_GEMM)", "",
+              f"{header.get('stage_rows', 0)} (WARPMB_STAGE_ROWS), GEMM {header.get('gemm', 'mathdx')} (WARPMB_GEMM), "
+              f"register cap for {header.get('min_blocks', 1)} block(s) per SM (WARPMB_MIN_BLOCKS)", "",
               "| task | impl | precision | tiling | device | B | particles | latency [ms] | planning steps/s | "
               "physics steps/s | TFLOP/s (% of peak) |",
               "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|"]
