@@ -141,9 +141,10 @@ def auto_tiling(params: EnsembleMLPParams, seqs_per_member: int, precision: str 
     weight chunk for more rows. Measured on an H100 (2026-12-13, bench): cartpole B = 1 8x32x128
     1.77 ms against 16x16x128 2.08 ms; B = 64 64x32x256 26.0 against 35.3 ms; walker B = 64 73.7
     against 104.6 ms. On an H200 (2026-12-16, scalar GEMM): B = 1 8x32x256 against 8x32x128 walker
-    3.22 against 4.08 ms, cartpole 1.46 against 1.86 (ncu: one 4-warp block per SM issued an
-    instruction every 3.8 cycles, stalled on dependent instructions; 8 warps hide more of it; 16,
-    8x32x512, gave walker 3.05 but cartpole 1.77). On the CPU (one lane per block): TileConfig().
+    3.22 against 4.08 ms, cartpole 1.46 against 1.86; 16 warps, 8x32x512, gave walker 3.05 but cartpole
+    1.77. (ncu of cuBLASDx's 8x32x128: one 4-warp block per SM issued an instruction every 3.8 cycles,
+    stalled on dependent instructions, which more warps hide.) On the CPU (one lane per block):
+    TileConfig().
     """
     device = wp.get_device(params.device)
     if not device.is_cuda:
@@ -425,7 +426,8 @@ unchanged; 2026-12-16): walker det 8x32x128 880 -> 0 bytes, 64x32x256 1016 -> 56
 
 GEMMS: tuple[str, ...] = ("auto", "scalar", "mathdx")
 """How the tiled path's matmuls run on CUDA (``WARPMB_GEMM``): "scalar", Warp's register-blocked scalar
-GEMM (module option ``enable_mathdx_gemm=False``; what the CPU always runs; compiles in seconds),
+GEMM (module option ``enable_mathdx_gemm=False``; what the CPU always runs; an sm_90 variant compiled in
+2-7 s on the 2-core development CPU against 8-38 s with cuBLASDx),
 "mathdx", Warp's cuBLASDx GEMM (LTO; the only one with TF32), or "auto" (the default): scalar for fp32,
 cuBLASDx for TF32 (gemm_for). Measured on an H200 (2026-12-16, bench, auto tiling, fp32): scalar against
 cuBLASDx walker B = 1/16/64 4.28/16.62/64.61 ms against 4.67/19.09/74.50, cartpole 1.95/6.28/24.53
@@ -480,18 +482,28 @@ def _min_blocks_from_env() -> int:
 
 MIN_BLOCKS: int = _min_blocks_from_env()
 """Blocks of the tiled rollout that the register cap leaves room for on one SM (``WARPMB_MIN_BLOCKS``,
-default 1). Registers are one of the two limits of B = 64's one 8-warp block per SM (ncu, H200,
-2026-12-16; shared memory the other): 2 with 32-row blocks (about 110 KB of shared memory for walker)
-gives the compiler 128 registers per thread, two blocks per SM, and more spills."""
+default 1; auto_tiling does not look at it). Registers are one of the two limits of B = 64's one 8-warp
+block per SM (ncu, H200, 2026-12-16; shared memory the other, which already allows only one 64-row
+block): 2 with 32-row blocks (about 110 KB of shared memory for walker) gives the compiler 128 registers
+per thread, two blocks per SM, and more spills."""
+
+
+SM_WARPS = 64
+"""Resident warps per SM (compute capability 8.0 and 9.0)."""
 
 
 def register_cap(block_dim: int, min_blocks: int | None = None) -> int | None:
     """Registers per thread for the tiled rollout's blocks of ``block_dim`` threads, ``min_blocks``
-    (default MIN_BLOCKS) of them per SM (None: the compiler's own limit, 255). The fused kernel uses all
-    255 (sm_90 cubins, 2026-12-16), so a block of more than 256 threads would not launch without a cap.
-    Registers go to whole warps, 8 per thread at a time: 288 threads (9 warps) get 224, 384 get 168,
-    512 get 128, two blocks of 256 get 128."""
-    warps = -(-block_dim // 32) * (MIN_BLOCKS if min_blocks is None else min_blocks)
+    (default MIN_BLOCKS) of them per SM (None: the compiler's own limit, 255). The fused kernel with
+    cuBLASDx used all 255 (sm_90 cubins, 2026-12-16), so a block of more than 256 threads would not
+    launch without a cap. Registers go to whole warps, 8 per thread at a time: 288 threads (9 warps)
+    get 224, 384 get 168, 512 get 128, two blocks of 256 get 128. ValueError when the blocks exceed an
+    SM's SM_WARPS warps."""
+    blocks = MIN_BLOCKS if min_blocks is None else min_blocks
+    warps = -(-block_dim // 32) * blocks
+    if warps > SM_WARPS:
+        raise ValueError(f"{blocks} block(s) of {block_dim} threads per SM (WARPMB_MIN_BLOCKS) are {warps} warps; "
+                         f"an SM holds {SM_WARPS}")
     cap = SM_REGISTERS // (32 * warps) // 8 * 8
     return None if cap >= 255 else cap
 
@@ -720,11 +732,13 @@ def _fused_kernel(
 
 
 def _with_gemm(kernel: wp.Kernel, gemm: str) -> wp.Kernel:
-    """``kernel`` with its module's ``enable_mathdx_gemm`` option for ``gemm`` (gemm_for): untouched
-    (Warp's default, cuBLASDx) for "mathdx", False for "scalar". Set on the module, not in the decorator,
-    whose text is part of the module hash, and re-hashed when it changes: both GEMMs of one kernel share
-    one module object, since Warp names a unique module by its source."""
-    want = None if gemm == "mathdx" else False
+    """``kernel`` with its module's ``enable_mathdx_gemm`` option for ``gemm`` (gemm_for): True for
+    "mathdx" (the module hash is the same as with Warp's default, None, which defers to
+    wp.config.enable_mathdx_gemm), False for "scalar". Set on the module, not in the decorator, whose
+    text is part of the module hash, and re-hashed when it changes: both GEMMs of one kernel share one
+    module object, since Warp names a unique module by its source. GEMM is meant to stay fixed for a
+    process: a switch reloads the module at the next launch (inside a CUDA graph capture, too)."""
+    want = gemm == "mathdx"
     if kernel.module.options.get("enable_mathdx_gemm") != want:
         kernel.module.options["enable_mathdx_gemm"] = want
         kernel.module.mark_modified()

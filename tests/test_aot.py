@@ -76,6 +76,8 @@ def test_blocks_over_256_threads_get_a_register_cap(monkeypatch):
     assert rollout.register_cap(512) == 128 and rollout.register_cap(1024) == 64
     assert rollout.register_cap(288) == 224 and rollout.register_cap(384) == 168  # whole warps, 8 at a time
     assert rollout.register_cap(256, min_blocks=2) == 128 and rollout.register_cap(128, min_blocks=2) is None
+    with pytest.raises(ValueError, match="3 block\\(s\\) of 1024 threads per SM .* are 96 warps; an SM holds 64"):
+        rollout.register_cap(1024, min_blocks=3)
     params = _small_cartpole_params()
     tiling = rollout.TileConfig(8, 32, 512)
     capped = _cubin_register_count(rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0])
@@ -90,7 +92,7 @@ def _has_cublasdx_gemm(cubin) -> bool:
 
 def test_gemm_choice_reaches_the_cuda_source(monkeypatch):
     """WARPMB_GEMM (rollout.GEMM): auto and scalar build the fp32 rollout with Warp's scalar GEMM (no
-    cuBLASDx GEMM in the sm_90 source), mathdx with cuBLASDx, each a cache entry of its own; auto takes
+    cuBLASDx GEMM in the sm_90 source; one cache entry), mathdx with cuBLASDx (another); auto takes
     cuBLASDx for TF32, and the scalar GEMM refuses TF32 (it would compute in fp32)."""
     params = _small_cartpole_params()
     fp32, tf32 = rollout.TileConfig(8, 32, 128), rollout.TileConfig(8, 32, 128, "tf32")

@@ -103,7 +103,8 @@ def test_bench_writes_records_and_a_table(tmp_path):
     assert data["warp_cuda_output"] == "cubin" and data["warp_cuda_toolkit"].count(".") == 1
     from warpmb.kernels import rollout
     assert data["stage_rows"] == rollout.STAGE_ROWS  # the subprocess reads the same WARPMB_STAGE_ROWS
-    assert data["gemm"] == rollout.GEMM and f"GEMM {rollout.GEMM} (WARPMB_GEMM)" in md
+    assert data["gemm"].startswith(f"{rollout.GEMM} (fp32 {rollout.gemm_for('fp32')}, tf32 ")
+    assert f"GEMM {data['gemm']} (WARPMB_GEMM)" in md
     assert data["min_blocks"] == rollout.MIN_BLOCKS and "(WARPMB_MIN_BLOCKS)" in md
     assert "Warp CUDA output: cubin" in md and f"Warp's toolkit {data['warp_cuda_toolkit']}" in md
 

@@ -72,7 +72,7 @@ def test_cuda_graph_training_equals_eager(tmp_path, model_type, extra):
 
 
 @pytest.mark.gpu
-@pytest.mark.parametrize("tiling", [(8, 32, 128), (64, 32, 256)])  # auto's picks at B = 1 and at B >= 16
+@pytest.mark.parametrize("tiling", [(8, 32, 256), (64, 32, 256)])  # auto's picks at B = 1 and at B >= 16
 def test_tf32_rollout_is_honoured_and_close_to_torch(tiling):
     """The tiled rollout with TileConfig(precision="tf32") on CUDA: it differs from the fp32 kernel
     (TF32 is really used) and stays within TF32 tolerances of the fp32 torch loop over 20 steps of
@@ -103,18 +103,18 @@ def test_tf32_rollout_is_honoured_and_close_to_torch(tiling):
 
 
 @pytest.mark.gpu
-@pytest.mark.parametrize("gemm", ["scalar", "mathdx"])
 @pytest.mark.parametrize("case,tiling", [
     ("cartpole-2x128-det", (8, 32, 256)),    # auto at B = 1
     ("walker-3x256-det", (8, 32, 256)),
     ("walker-3x256-det", (64, 32, 256)),     # auto at B >= 16
     ("walker-3x512-gauss", (16, 32, 256)),   # the Gaussian head with given noise
 ])
+@pytest.mark.parametrize("gemm", ["scalar", "mathdx"])  # innermost: the tests of one GEMM run together
 def test_fp32_rollout_on_cuda_matches_torch(monkeypatch, gemm, case, tiling):
     """The fp32 tiled rollout on CUDA with either GEMM (WARPMB_GEMM: scalar, auto's fp32 choice, or
     cuBLASDx) equals the plain torch loop over 20 steps, to 1e-4 of the observations' scale (the
     tolerance of the fp32 part of the TF32 test above; the GPU sums in another order than the CPU)."""
-    from warpmb.kernels import rollout
+    from warpmb.kernels import ensemble_mlp, rollout
 
     from .test_kernel_rollout import _actions, _model, _reference, _run, _task_data
     monkeypatch.setattr(rollout, "GEMM", gemm)
@@ -126,7 +126,10 @@ def test_fp32_rollout_on_cuda_matches_torch(monkeypatch, gemm, case, tiling):
     ref = _reference(model, task, start, actions, xi=xi)
     got, ws = _run(model, task, start, actions, xi=xi, tiling=rollout.TileConfig(*tiling), device="cuda")
     assert ws.tiled
+    kernel = rollout._fused_kernel_for(ensemble_mlp.params_from_torch(model), task.name, rollout.TileConfig(*tiling))[0]
+    assert kernel.module.options["enable_mathdx_gemm"] is (gemm == "mathdx")  # the GEMM asked for is the one built
     scale = float(ref["obs"].abs().max())
     torch.testing.assert_close(got["obs"], ref["obs"], rtol=0, atol=1e-4 * scale)
+    torch.testing.assert_close(got["rewards"], ref["rewards"], rtol=1e-4, atol=1e-4)
     torch.testing.assert_close(got["returns"], ref["returns"], rtol=1e-4, atol=1e-3)
     torch.testing.assert_close(got["member_returns"], ref["member_returns"], rtol=1e-4, atol=1e-3)

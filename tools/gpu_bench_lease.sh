@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Issue 3 alone in a short lease, two calls after staging (each under 600 s), or `one` call: the warm-ups
-# with two new tilings (NEW_TILINGS [8,32,256 8,32,512]: more warps per SM at B = 1), the fp32 bench of auto
+# with two new tilings (NEW_TILINGS [8,64,256 32,32,256]: half the chunk iterations at B = 1, and the
+# 32-row block of WARPMB_MIN_BLOCKS=2), the fp32 bench of auto
 # and them, TF32, and the ncu profile:
 #   bash tools/gpu_bench_lease.sh sweep   compiles every kernel the benchmark times, one process per (task,
 #       tiling) so the compiles run in parallel (tests/test_gpu.py's TF32 and CUDA-graph training tests beside them), then
@@ -16,12 +17,14 @@
 # `one` ends with tools/gpu_ncu.sh (NCU_ONE [1], NCU_TIMEOUT [80] s per profile) when its call has time left.
 # AUTO_OUTPUT [1; 0 in `one`]: also Warp's own CUDA output as $OUT/bench_auto (on the H100 of 2026-12-16,
 # driver 13.0, it equalled the default cubin).
-# STAGE_AB [0]: also the rollout with whole-chunk weight staging (WARPMB_STAGE_ROWS=0, the code
-# before 2026-12-16) as $OUT/bench_stage0, the A/B for the 8-row staging that removed the spills.
+# STAGE_AB [0; 1 in `one`]: also the rollout with STAGE_AB_ROWS [0 = whole chunks, the code before 2026-12-16;
+# 16 in `one`] weight rows staged at a time (WARPMB_STAGE_ROWS) as $OUT/bench_stage<ROWS>, at auto and
+# STAGE_AB_TILINGS [auto; "auto 8,64,256" in `one`: half the L2 round trips per chunk, with 225 and 240
+# registers and no spills for walker's 8x32x256 and 8x64x256].
 # GEMM_AB [1 in `one`]: also the rollout with cuBLASDx instead of the default scalar GEMM (WARPMB_GEMM=mathdx)
 # as $OUT/bench_mathdx. MINB_AB [1 in `one`]: also auto and 32,32,256 with the register cap of two blocks
-# per SM (WARPMB_MIN_BLOCKS=2) as $OUT/bench_minblocks2. `one` runs the GPU tests TESTS_K ["rollout or
-# cuda_graph_training"] beside the warm-ups; STAGE_AB is 0 there since the H200 lease of 2026-12-16 timed it.
+# per SM (WARPMB_MIN_BLOCKS=2) as $OUT/bench_minblocks2. `one` runs the GPU tests TESTS_K ["tf32 or
+# rollout_on_cuda or cuda_graph_training"] beside the warm-ups.
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
@@ -46,7 +49,7 @@ tests_back() {  # the GPU tests' log into $OUT
 }
 MODE=${1:-sweep}
 [ "$MODE" = one ] && { NEW_TILINGS=${NEW_TILINGS-8,64,256 32,32,256}; WARM_TIMEOUT=${WARM_TIMEOUT:-200}; AUTO_OUTPUT=${AUTO_OUTPUT:-0}
-  STAGE_AB=${STAGE_AB:-0}; GEMM_AB=${GEMM_AB:-1}; MINB_AB=${MINB_AB:-1}; TESTS_K=${TESTS_K-rollout or cuda_graph_training}; }
+  STAGE_AB=${STAGE_AB:-1}; STAGE_AB_ROWS=${STAGE_AB_ROWS:-16}; STAGE_AB_TILINGS=${STAGE_AB_TILINGS:-auto 8,64,256}; GEMM_AB=${GEMM_AB:-1}; MINB_AB=${MINB_AB:-1}; TESTS_K=${TESTS_K-tf32 or rollout_on_cuda or cuda_graph_training}; }
 case "$MODE" in
 sweep|one)
   t0=$(date +%s)
@@ -60,7 +63,7 @@ sweep|one)
       warm $t-tf32-$tl python "$R/tools/tf32_probe.py" $t $tl
     done
     [ "${AUTO_OUTPUT:-1}" = 1 ] && warm_env auto-output WARPMB_CUDA_OUTPUT=auto $t
-    [ "${STAGE_AB:-0}" = 1 ] && warm_env stage0 WARPMB_STAGE_ROWS=0 $t
+    [ "${STAGE_AB:-0}" = 1 ] && warm_env stage${STAGE_AB_ROWS:-0} WARPMB_STAGE_ROWS=${STAGE_AB_ROWS:-0} $t "${STAGE_AB_TILINGS:-auto}"
     [ "${GEMM_AB:-0}" = 1 ] && warm_env mathdx WARPMB_GEMM=mathdx $t
     [ "${MINB_AB:-0}" = 1 ] && warm_env minblocks2 WARPMB_MIN_BLOCKS=2 $t "auto 32,32,256"
   done
@@ -90,7 +93,7 @@ sweep|one)
   else
     (cd "$R" && RUNS=/tmp/study TILINGS="auto $NEW_TILINGS" BENCH_TF32=$BENCH_TF32 BENCH_TIMEOUT=${BENCH_TIMEOUT:-180} \
       BENCH_TF32_TIMEOUT=${BENCH_TF32_TIMEOUT:-90} bash tools/gpu_bench.sh)
-    [ "$STAGE_AB" = 1 ] && bench_env bench_stage0 ${STAGE_TIMEOUT:-50} WARPMB_STAGE_ROWS=0  # whole-chunk staging, as before
+    [ "$STAGE_AB" = 1 ] && bench_env bench_stage$STAGE_AB_ROWS ${STAGE_TIMEOUT:-50} WARPMB_STAGE_ROWS=$STAGE_AB_ROWS "$STAGE_AB_TILINGS"
     [ "$GEMM_AB" = 1 ] && bench_env bench_mathdx ${MATHDX_TIMEOUT:-50} WARPMB_GEMM=mathdx  # cuBLASDx (the default before 2026-12-16)
     [ "$MINB_AB" = 1 ] && bench_env bench_minblocks2 ${MINB_TIMEOUT:-60} WARPMB_MIN_BLOCKS=2 "auto 32,32,256"  # two blocks per SM
     [ "$AUTO_OUTPUT" = 1 ] && bench_auto ${AUTO_TIMEOUT:-50}

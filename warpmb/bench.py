@@ -191,7 +191,17 @@ def _warp_cuda_build() -> dict:
     fmt = lambda v: None if v is None else ".".join(map(str, v))  # noqa: E731
     return dict(warp_cuda_output=kernels.CUDA_OUTPUT, cuda_driver=fmt(wp.get_cuda_driver_version()),
                 warp_cuda_toolkit=fmt(wp.get_cuda_toolkit_version()), stage_rows=rollout.STAGE_ROWS,
-                gemm=rollout.GEMM, min_blocks=rollout.MIN_BLOCKS)
+                gemm=_gemm_text(rollout), min_blocks=rollout.MIN_BLOCKS)
+
+
+def _gemm_text(rollout) -> str:
+    """WARPMB_GEMM and what it gives each precision, e.g. "auto (fp32 scalar, tf32 mathdx)"."""
+    def one(precision: str) -> str:
+        try:
+            return rollout.gemm_for(precision)
+        except ValueError:
+            return "refused"
+    return f"{rollout.GEMM} ({', '.join(f'{p} {one(p)}' for p in rollout.PRECISIONS)})"
 
 
 def to_markdown(records: list[dict], header: dict) -> str:
