@@ -404,15 +404,21 @@ def _fallback_reward(
 _FUSED_KERNELS: dict[tuple, wp.Kernel] = {}
 
 
-def _stage_rows_from_env() -> int:
-    text = os.environ.get("WARPMB_STAGE_ROWS", "8")
+def _int_from_env(name: str, default: int, low: int, high: int | None, allowed: str) -> int:
+    """The integer in environment variable ``name`` (``default`` when unset); ValueError naming the text
+    and ``allowed`` when it is no integer in [low, high] (high None: no upper bound)."""
+    text = os.environ.get(name, str(default))
     try:
-        rows = int(text)
+        value = int(text)
     except ValueError:
-        rows = -1
-    if rows < 0:
-        raise ValueError(f"WARPMB_STAGE_ROWS={text!r} is not allowed; use 0 (whole chunks) or a row count >= 1")
-    return rows
+        value = None
+    if value is None or value < low or (high is not None and value > high):
+        raise ValueError(f"{name}={text!r} is not allowed; use {allowed}")
+    return value
+
+
+def _stage_rows_from_env() -> int:
+    return _int_from_env("WARPMB_STAGE_ROWS", 8, 0, None, "0 (whole chunks) or a row count >= 1")
 
 
 STAGE_ROWS: int = _stage_rows_from_env()
@@ -470,14 +476,7 @@ block_dim x registers per thread fits."""
 
 
 def _min_blocks_from_env() -> int:
-    text = os.environ.get("WARPMB_MIN_BLOCKS", "1")
-    try:
-        blocks = int(text)
-    except ValueError:
-        blocks = 0
-    if not 1 <= blocks <= 32:
-        raise ValueError(f"WARPMB_MIN_BLOCKS={text!r} is not allowed; use a block count per SM from 1 to 32")
-    return blocks
+    return _int_from_env("WARPMB_MIN_BLOCKS", 1, 1, 32, "a block count per SM from 1 to 32")
 
 
 MIN_BLOCKS: int = _min_blocks_from_env()
