@@ -184,6 +184,8 @@ def test_the_ray_backend_on_a_local_instance(tmp_path, data_root, capsys):
     (["det-vs-stoch", "--learned-backend", "jax"], "--learned-backend 'jax' is not known; allowed:"),
     (["det-vs-stoch", "--data-root", "/nonexistent/data"], "--data-root /nonexistent/data is not a directory"),
     (["det-vs-stoch", "--tasks", "cartpole-swingup", "cartpole-swingup"], "lists a task twice"),
+    (["det-vs-stoch", "--scale", "small", "--snapshot-every", "5000"],
+     "--snapshot-every 5000 is not allowed at small scale: it must divide its 12000 updates and be a multiple of"),
     (["det-vs-stoch", "--settings", "bayes"], "--settings 'bayes' is not a setting of det-vs-stoch for these "
                                               "tasks; allowed: true, det, stoch"),
 ])
@@ -230,6 +232,15 @@ def test_paper_scale_prints_its_compute_before_it_starts(tmp_path, capsys):
     assert "det-vs-stoch at paper scale: 75 jobs (0 done, 75 to run)" in err
     assert "5 datasets to collect" in err and "50 models (5,000,000 updates)" in err
     assert not (tmp_path / "s").exists()
+
+
+def test_snapshot_every_sets_the_evaluated_snapshots(tmp_path, capsys):
+    common = ["det-vs-stoch", "--tasks", "cartpole-swingup", "--seeds", "1", "--settings", "det", "--scale", "small",
+              "--device", "cpu", "--dry-run", "--out", str(tmp_path / "s")]
+    assert ablate.main(common) == 0
+    assert "4 evaluation episodes" in capsys.readouterr().err  # the scale's 2 snapshots x 2 episodes
+    assert ablate.main([*common, "--snapshot-every", "12000"]) == 0
+    assert "2 evaluation episodes" in capsys.readouterr().err  # the final model only
 
 
 def test_settings_selects_part_of_the_grid(tmp_path, capsys):

@@ -13,6 +13,7 @@
 # after staging. Environment: TASKS [cartpole-swingup finger-spin ball_in_cup-catch walker-walk],
 # SEEDS [3], WORKERS [12], TRAIN_WORKERS [24], FINAL_SEEDS [0 1 2], FINAL_MODELS [det stoch; empty: no
 # final-model episodes],
+# ABLATE_ARGS [none; e.g. --snapshot-every 12000: the final model only] for the learned models' ablate,
 # FINAL_EPISODES [5], FINAL_STEPS
 # [full episode], FINAL_CONCURRENCY [4], SCALE [small], DEVICE [cuda], WAIT [500]; BENCH_WARM [1]
 # compiles tools/gpu_bench.sh's kernels (BENCH_TASKS, NEW_TILINGS, both precisions) niced beside it.
@@ -50,7 +51,7 @@ TG=""; [ -e "$RUNS/graph-training-ok" ] && ! grep -q skipped "$RUNS/logs/test-gr
 echo "ablate \$(date +%s) \$TG" >> "$RUNS/stage"
 export OMP_NUM_THREADS=2
 python -m warpmb.ablate ${EXPERIMENT:-det-vs-stoch} --tasks $TASKS --seeds ${SEEDS:-3} --scale ${SCALE:-small} --settings ${SETTINGS:-det stoch} \\
-  --device ${DEVICE:-cuda} --workers ${WORKERS:-12} --train-workers ${TRAIN_WORKERS:-24} \$TG --data-root "$RUNS/data" --out "$RUNS/ablate" --no-progress \\
+  --device ${DEVICE:-cuda} --workers ${WORKERS:-12} --train-workers ${TRAIN_WORKERS:-24} \$TG --data-root "$RUNS/data" --out "$RUNS/ablate" --no-progress ${ABLATE_ARGS:-} \\
   > "$RUNS/logs/ablate.log" 2>&1 &
 apid=\$!
 [ -n "${TRUE_SETTING-true}" ] && python -m warpmb.ablate ${EXPERIMENT:-det-vs-stoch} --tasks $TASKS --seeds 1 --scale ${SCALE:-small} --settings ${TRUE_SETTING-true} --device ${DEVICE:-cuda} \\

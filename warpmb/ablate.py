@@ -24,6 +24,7 @@ training's many small launches crawl beside the evaluations' saturating rollout 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import multiprocessing
 import os
 import re
@@ -54,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tasks", nargs="+", default=None, help="tasks (default: the experiment's)")
     p.add_argument("--seeds", type=int, default=5, help="seeds 0 .. N-1 per setting and task (default 5)")
     p.add_argument("--scale", default="smoke", help=f"one of {', '.join(SCALES)} (default smoke)")
+    p.add_argument("--snapshot-every", type=int, default=None, metavar="N",
+                   help="updates between evaluated snapshots (default: the scale's; the scale's updates for the "
+                        "final model only); a multiple of the scale's log_every that divides its updates")
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N for every job (default: the GPU if present)")
     p.add_argument("--backend", default="local", help=f"one of {', '.join(BACKENDS)} (default local)")
     p.add_argument("--address", default=None, help="ray: the cluster's address (default: a local Ray instance)")
@@ -84,6 +88,12 @@ def _check(p: argparse.ArgumentParser, args: argparse.Namespace):
         scale = get_scale(args.scale)
     except ValueError as e:
         p.error(str(e))
+    if args.snapshot_every is not None:
+        n = args.snapshot_every
+        if n < 1 or scale.updates % n or n % scale.log_every:
+            p.error(f"--snapshot-every {n} is not allowed at {scale.name} scale: it must divide its "
+                    f"{scale.updates} updates and be a multiple of its log_every {scale.log_every}")
+        scale = dataclasses.replace(scale, snapshot_every=n)
     tasks = tuple(args.tasks) if args.tasks else exp.default_tasks
     unknown = [t for t in tasks if t not in TASK_NAMES]
     if unknown:
