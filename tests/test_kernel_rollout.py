@@ -338,9 +338,11 @@ def test_host_function_rejects_bad_arguments():
         rollout.TileConfig(rows=0)
 
 
-def _warp_shared_bytes(kernel) -> int:
-    """Warp's own count of a loaded kernel's shared memory, from its module's .meta in the cache."""
-    pattern = os.path.join(wp.config.kernel_cache_dir, "**", f"wp_{kernel.module.name}_*", "*.meta")
+def _warp_shared_bytes(kernel, block_dim: int = 1) -> int:
+    """Warp's own count of a loaded kernel's shared memory, from the .meta of the module's cache entry
+    as loaded (its content hash and ``block_dim``: not another GEMM variant's or an older source's)."""
+    entry = kernel.module.get_module_identifier(block_dim=block_dim)
+    pattern = os.path.join(wp.config.kernel_cache_dir, "**", entry, "*.meta")
     key = f"{kernel.get_mangled_name()}_cuda_kernel_forward_smem_bytes"
     found = {json.load(open(f)).get(key) for f in glob.glob(pattern, recursive=True)} - {None}
     assert len(found) == 1, (pattern, found)
