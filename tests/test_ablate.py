@@ -243,6 +243,23 @@ def test_snapshot_every_sets_the_evaluated_snapshots(tmp_path, capsys):
     assert "2 evaluation episodes" in capsys.readouterr().err  # the final model only
 
 
+def test_snapshot_every_runs_the_final_snapshot_only(tmp_path, data_root, capsys):
+    out = tmp_path / "store"
+    assert ablate.main(["det-vs-stoch", *CARTPOLE, *COMMON, "--settings", "det", "--snapshot-every", "30",
+                        "--data-root", str(data_root), "--out", str(out)]) == 0
+    (rec,) = _records(out, "det-vs-stoch")  # one record: the final model's (the scale's own: 15 and 30)
+    assert rec["final"] and rec["checkpoint"] == "u00000030" and rec["settings"]["snapshot_every"] == 30
+    assert rec["job_id"] == "smoke-cartpole-swingup-det-seed0-snap30" and rec["scale"] == "smoke"
+    assert ablate.main(["det-vs-stoch", *CARTPOLE, *COMMON, "--settings", "det", "--data-root", str(data_root),
+                        "--out", str(out)]) == 0  # the scale's snapshots: another job beside it, nothing replaced
+    recs = {(r["job_id"], r["checkpoint"]) for r in _records(out, "det-vs-stoch")}
+    assert recs == {("smoke-cartpole-swingup-det-seed0-snap30", "u00000030"),
+                    ("smoke-cartpole-swingup-det-seed0", "u00000015"), ("smoke-cartpole-swingup-det-seed0", "u00000030")}
+    assert ablate.main(["det-vs-stoch", *CARTPOLE, *COMMON, "--settings", "det", "--snapshot-every", "15",
+                        "--data-root", str(data_root), "--dry-run", "--out", str(out)]) == 0  # the scale's own interval is the scale's own job
+    assert "1 jobs (1 done, 0 to run)" in capsys.readouterr().err
+
+
 def test_settings_selects_part_of_the_grid(tmp_path, capsys):
     assert ablate.main(["det-vs-stoch", "--tasks", "cartpole-swingup", "--seeds", "2", "--settings", "det", "stoch",
                         "--device", "cpu", "--dry-run", "--out", str(tmp_path / "s")]) == 0

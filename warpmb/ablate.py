@@ -24,7 +24,6 @@ training's many small launches crawl beside the evaluations' saturating rollout 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import multiprocessing
 import os
 import re
@@ -89,11 +88,10 @@ def _check(p: argparse.ArgumentParser, args: argparse.Namespace):
     except ValueError as e:
         p.error(str(e))
     if args.snapshot_every is not None:
-        n = args.snapshot_every
-        if n < 1 or scale.updates % n or n % scale.log_every:
-            p.error(f"--snapshot-every {n} is not allowed at {scale.name} scale: it must divide its "
-                    f"{scale.updates} updates and be a multiple of its log_every {scale.log_every}")
-        scale = dataclasses.replace(scale, snapshot_every=n)
+        try:
+            scale = scale.with_snapshots(args.snapshot_every)
+        except ValueError as e:
+            p.error(str(e))
     tasks = tuple(args.tasks) if args.tasks else exp.default_tasks
     unknown = [t for t in tasks if t not in TASK_NAMES]
     if unknown:

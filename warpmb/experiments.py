@@ -11,6 +11,7 @@ snapshot interval of the learning curves and the evaluation episodes. ``warpmb.j
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from collections.abc import Callable, Mapping
@@ -191,6 +192,8 @@ class Scale:
     """TrainConfig overrides at this scale (before the setting's)."""
     planner: Mapping[str, Any] = field(default_factory=dict)
     """PlannerConfig overrides at this scale (before the setting's)."""
+    job_suffix: str = ""
+    """Ends every job id of the scale (set by ``with_snapshots``: a store keeps both runs' records)."""
 
     def __post_init__(self) -> None:
         if self.snapshot_every % self.log_every or self.updates % self.snapshot_every:
@@ -199,6 +202,20 @@ class Scale:
     @property
     def n_snapshots(self) -> int:
         return self.updates // self.snapshot_every
+
+    def with_snapshots(self, every: int) -> "Scale":
+        """This scale with a snapshot every ``every`` updates (``updates``: the final model only). Its
+        jobs' ids end in ``-snap<every>`` unless that is the scale's own interval.
+
+        Raises:
+          ValueError: ``every`` does not divide the updates or is no multiple of log_every.
+        """
+        if every < 1 or self.updates % every or every % self.log_every:
+            raise ValueError(f"--snapshot-every {every} is not allowed at {self.name} scale: it must divide its "
+                             f"{self.updates} updates and be a multiple of its log_every {self.log_every}")
+        if every == self.snapshot_every:
+            return self
+        return dataclasses.replace(self, snapshot_every=every, job_suffix=f"-snap{every}")
 
 
 SCALES: dict[str, Scale] = {s.name: s for s in (

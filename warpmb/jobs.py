@@ -147,7 +147,7 @@ class Job:
 
     @property
     def job_id(self) -> str:
-        return f"{self.scale.name}-{self.task}-{self.setting.slug}-seed{self.seed}"
+        return f"{self.scale.name}-{self.task}-{self.setting.slug}-seed{self.seed}{self.scale.job_suffix}"
 
     @property
     def learned(self) -> bool:
