@@ -11,7 +11,8 @@
 #       ($OUT/bench_tf32), then tools/gpu_ncu.sh, and the GPU tests' log
 # From the repo root on the GPU machine. BENCH_TASKS [walker-walk cartpole-swingup], NEW_TILINGS
 # [8,64,128 8,128,256 16,64,256], WARM_TIMEOUT [220] seconds, TORCH_COMPILE [1] (0: no torch.compile warm-up;
-# then leave it out of IMPLS and TF32_IMPLS, which tools/gpu_bench.sh takes). TF32 is probed first, one process
+# then leave it out of IMPLS and TF32_IMPLS, which tools/gpu_bench.sh takes; BENCH_TF32=0 skips the TF32 bench and its
+# torch.compile warm-up). TF32 is probed first, one process
 # per tiling (tools/tf32_probe.py, TF32_TILINGS [8,32,256 64,32,256]); if any probe dies, the TF32
 # bench is skipped and compute-sanitizer's memcheck of the first failing one goes to $OUT/tf32_memcheck.log.
 # `one` ends with tools/gpu_ncu.sh (NCU_ONE [1], NCU_TIMEOUT [80] s per profile) when its call has time left.
@@ -67,7 +68,7 @@ sweep|one)
     [ "${GEMM_AB:-0}" = 1 ] && warm_env mathdx WARPMB_GEMM=mathdx $t
     [ "${MINB_AB:-0}" = 1 ] && warm_env minblocks2 WARPMB_MIN_BLOCKS=2 $t "auto 32,32,256"
   done
-  [ "${TORCH_COMPILE:-1}" = 1 ] && for pr in fp32 tf32; do  # torch.compile's shapes into inductor's disk cache
+  [ "${TORCH_COMPILE:-1}" = 1 ] && for pr in fp32 $([ "${BENCH_TF32:-1}" = 0 ] || echo tf32); do  # torch.compile's shapes into inductor's disk cache (TF32's only for its bench)
     warm torch-compile-$pr python -m warpmb.bench --device cuda --tasks $TASKS_ --envs 1 16 64 --repeats 1 \
       --impls learned/torch-compile --precision $pr --out /tmp/prebench-$pr
   done
