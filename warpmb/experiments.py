@@ -192,8 +192,6 @@ class Scale:
     """TrainConfig overrides at this scale (before the setting's)."""
     planner: Mapping[str, Any] = field(default_factory=dict)
     """PlannerConfig overrides at this scale (before the setting's)."""
-    job_suffix: str = ""
-    """Ends every job id of the scale (set by ``with_snapshots``: a store keeps both runs' records)."""
 
     def __post_init__(self) -> None:
         if self.snapshot_every % self.log_every or self.updates % self.snapshot_every:
@@ -202,6 +200,13 @@ class Scale:
     @property
     def n_snapshots(self) -> int:
         return self.updates // self.snapshot_every
+
+    @property
+    def job_suffix(self) -> str:
+        """Ends every job id of the scale: ``-snap<N>`` where its snapshot interval N is not that of the
+        scale of its name in SCALES (with_snapshots), so that a store keeps both runs' records; else ""."""
+        own = SCALES.get(self.name)
+        return "" if own is None or own.snapshot_every == self.snapshot_every else f"-snap{self.snapshot_every}"
 
     def with_snapshots(self, every: int) -> "Scale":
         """This scale with a snapshot every ``every`` updates (``updates``: the final model only). Its
@@ -213,9 +218,7 @@ class Scale:
         if every < 1 or self.updates % every or every % self.log_every:
             raise ValueError(f"--snapshot-every {every} is not allowed at {self.name} scale: it must divide its "
                              f"{self.updates} updates and be a multiple of its log_every {self.log_every}")
-        if every == self.snapshot_every:
-            return self
-        return dataclasses.replace(self, snapshot_every=every, job_suffix=f"-snap{every}")
+        return dataclasses.replace(self, snapshot_every=every)
 
 
 SCALES: dict[str, Scale] = {s.name: s for s in (
