@@ -15,7 +15,8 @@
 # final-model episodes],
 # ABLATE_ARGS [none; e.g. --snapshot-every 12000: the final model only] for the learned models' ablate,
 # FINAL_EPISODES [5], FINAL_STEPS
-# [full episode], FINAL_CONCURRENCY [4], SCALE [small], DEVICE [cuda], WAIT [500]; BENCH_WARM [1]
+# [full episode], FINAL_CONCURRENCY [4], SCALE [small], DEVICE [cuda], WAIT [500], GRAPH_TEST [1; 0 skips
+# the CUDA-graph training test and trains eagerly], COLLECT_BACKEND (see gpu_pipeline.sh); BENCH_WARM [1]
 # compiles tools/gpu_bench.sh's kernels (BENCH_TASKS, NEW_TILINGS, both precisions) niced beside it.
 set -u
 R=$PWD
@@ -29,8 +30,9 @@ set -u
 export CUDA_MPS_PIPE_DIRECTORY=/tmp/mps-pipe CUDA_MPS_LOG_DIRECTORY=/tmp/mps-log  # every process an MPS client
 mkdir -p /tmp/mps-pipe /tmp/mps-log
 [ "${DEVICE:-cuda}" = cuda ] && { pgrep -f nvidia-cuda-mps-control > /dev/null || nvidia-cuda-mps-control -d; }
-# CUDA-graph training for the ablation only if it equals eager training here (tests/test_gpu.py).
-(timeout 420 python -m pytest tests/test_gpu.py -q -k cuda_graph_training > "$RUNS/logs/test-graph-training.log" 2>&1 \
+# CUDA-graph training for the ablation only if it equals eager training here (tests/test_gpu.py;
+# GRAPH_TEST=0 skips the test and trains eagerly: with datasets carried along, the stage would wait on it).
+[ "${GRAPH_TEST:-1}" = 1 ] && (timeout 420 python -m pytest tests/test_gpu.py -q -k cuda_graph_training > "$RUNS/logs/test-graph-training.log" 2>&1 \
   && touch "$RUNS/graph-training-ok") &
 STAGES=collect DONE_STAGE=collected WARM_ENVS="2 5" DEVICE=${DEVICE:-cuda} bash "$R/tools/gpu_pipeline.sh" "$RUNS" > "$RUNS/logs/pipeline.log" 2>&1
 wait
