@@ -9,7 +9,8 @@
 # collected episode [500], UPDATES [12000], MODELS [det stoch], DET_SEEDS / STOCH_SEEDS training seeds
 # [0 1 2 / 0], EVAL_EPISODES [5], EVAL_CONCURRENCY [4], EVAL_STEPS
 # [full episode], BACKEND of the learned planner [warp-graph], COLLECT_BACKEND [mujoco-warp], DEVICE [cuda],
-# STAGES [collect train evaluate] (a subset runs only those; "collect" includes the compile stage),
+# STAGES [collect train evaluate] (a subset runs only those; "collect" includes the compile stage and
+# keeps every RUNS_DIR/data/TASK/level_K.npz already there, whatever it was collected with),
 # TRAIN_FLAGS [--cuda-graph on CUDA; a failed graphed run is resumed eagerly], WARM_ENVS batch sizes whose
 # tilings the compile stage builds [5].
 # Progress: RUNS_DIR/stage (warm | collect | train | evaluate | done) and RUNS_DIR/logs/*.log.
@@ -61,7 +62,13 @@ want() { case " $STAGES " in *" $1 "*) return 0;; *) return 1;; esac; }
 
 if want collect; then
 stage warm  # mujoco-warp's kernels are compiled into the cache first; the collectors then load them
+have() { [ -e "$runs/data/$1/level_$2.npz" ]; }  # a level already there (e.g. carried along) is kept as it is
+missing_true=()  # tasks with a level to collect by planning with the true model
+for t in $TASKS; do
+  for lv in 1 2 3 4; do have "$t" "$lv" || { missing_true+=("$t"); break; }; done
+done
 for t in $TASKS; do  # random actions need no GPU: start them now
+  have "$t" 0 && continue
   bg "$runs/logs/collect-$t-0.log" python -m warpmb.collect --task "$t" --levels 0 --episodes "$PER_LEVEL" \
     --max-steps "$MAX_STEPS" --device "$DEVICE" --out "$runs/data/$t" --no-progress
 done
@@ -72,16 +79,17 @@ for t in $TASKS; do
 done
 if [ "$COLLECT_BACKEND" = mujoco-warp ]; then  # one process per task: part of the kernels is per model
   warm=()  # (H100, 2026-12-13, one process for all four: cartpole 73 s, finger 102 s, ball 15 s, walker 18 s)
-  for t in $TASKS; do
+  for t in "${missing_true[@]}"; do
     python -m warpmb.warmup --device "$DEVICE" --tasks "$t" --models > "$runs/logs/warmup-true-$t.log" 2>&1 &
     warm+=($!)
   done
-  wait "${warm[@]}"
+  [ ${#warm[@]} -gt 0 ] && wait "${warm[@]}"
 fi
 
 stage collect
 for t in $TASKS; do
   for lv in 1 2 3 4; do
+    have "$t" "$lv" && { echo "kept $runs/data/$t/level_$lv.npz"; continue; }
     bg "$runs/logs/collect-$t-$lv.log" python -m warpmb.collect --task "$t" --levels "$lv" --episodes "$PER_LEVEL" \
       --max-steps "$MAX_STEPS" --device "$DEVICE" --backend "$COLLECT_BACKEND" --out "$runs/data/$t" --no-progress
   done
