@@ -186,6 +186,7 @@ def test_the_ray_backend_on_a_local_instance(tmp_path, data_root, capsys):
     (["det-vs-stoch", "--tasks", "cartpole-swingup", "cartpole-swingup"], "lists a task twice"),
     (["det-vs-stoch", "--scale", "small", "--snapshot-every", "5000"],
      "--snapshot-every 5000 is not allowed at small scale: it must divide its 12000 updates and be a multiple of"),
+    (["det-vs-stoch", "--train-only", "--dry-run"], "--train-only and --dry-run exclude each other"),
     (["det-vs-stoch", "--settings", "bayes"], "--settings 'bayes' is not a setting of det-vs-stoch for these "
                                               "tasks; allowed: true, det, stoch"),
 ])
@@ -265,3 +266,19 @@ def test_settings_selects_part_of_the_grid(tmp_path, capsys):
                         "--device", "cpu", "--dry-run", "--out", str(tmp_path / "s")]) == 0
     err = capsys.readouterr().err
     assert "4 jobs (0 done, 4 to run)" in err and "-true-" not in err
+
+
+def test_train_only_trains_every_model_and_the_same_command_evaluates_them(tmp_path, data_root, capsys):
+    out = tmp_path / "store"
+    argv = ["det-vs-stoch", *CARTPOLE, *COMMON, "--data-root", str(data_root), "--out", str(out)]
+    assert ablate.main([*argv, "--train-only"]) == 0
+    assert "2 of 2 models trained" in capsys.readouterr().err
+    assert not _final_records(out)  # nothing evaluated, not even the true model
+    models = {p: p.stat().st_mtime_ns for p in (out / "models").glob("*/*.pt")}
+    assert len({p.parent for p in models}) == 2
+    assert ablate.main(argv) == 0
+    recs = _records(out, "det-vs-stoch")
+    assert sorted(r["checkpoint"] for r in recs if r["final"]) == ["true", "u00000030", "u00000030"]
+    assert ": model trained (" not in capsys.readouterr().err
+    for p, t in models.items():  # the evaluations used the models as trained, not trained again
+        assert p.stat().st_mtime_ns == t, p

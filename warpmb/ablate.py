@@ -75,6 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--settings", nargs="+", default=None, metavar="LABEL",
                    help="run only these settings of the experiment's grid (their labels, as --dry-run lists them)")
     p.add_argument("--dry-run", action="store_true", help="print the jobs and their estimated compute, run nothing")
+    p.add_argument("--train-only", action="store_true",
+                   help="collect and train every model into the store, evaluate nothing: the same command without "
+                        "it evaluates them later, elsewhere too (copy the store's models/ along)")
     p.add_argument("--no-progress", action="store_true")
     return p
 
@@ -127,6 +130,8 @@ def _check(p: argparse.ArgumentParser, args: argparse.Namespace):
         p.error(f"--learned-backend {args.learned_backend!r} is not known; allowed: {', '.join(LEARNED_IMPLS)}")
     if args.true_backend is not None and args.true_backend not in TRUE_BACKENDS:
         p.error(f"--true-backend {args.true_backend!r} is not known; allowed: {', '.join(TRUE_BACKENDS)}")
+    if args.train_only and args.dry_run:
+        p.error("--train-only and --dry-run exclude each other: --dry-run runs nothing")
     if args.data_root is not None and not args.data_root.is_dir():
         p.error(f"--data-root {args.data_root} is not a directory")
     device = args.device
@@ -205,6 +210,13 @@ def main(argv: list[str] | None = None) -> int:
         bar.set_postfix(running=n, left=len(jobs) - bar.n - n)
 
     trainings = _distinct_models(todo)
+    if args.train_only:
+        bar.close()
+        n_failed = _train_first(trainings, args) if trainings else 0
+        print(f"warpmb.ablate: {len(trainings) - n_failed} of {len(trainings)} models trained "
+              f"({time.perf_counter() - t0:.1f} s) in {args.out / 'models'}; the same command without --train-only "
+              "evaluates them", file=sys.stderr)
+        return 1 if n_failed else 0
     if trainings and (args.backend == "ray" or (args.workers or 1) > 1):
         _train_first(trainings, args)
     if args.backend == "ray":
@@ -242,15 +254,18 @@ def _distinct_models(jobs) -> list:
     return out
 
 
-def _train_first(trainings, args) -> None:
-    """The first phase of a pool or Ray run: every model trained (and its dataset collected)."""
+def _train_first(trainings, args) -> int:
+    """The first phase of a pool or Ray run (and all of a --train-only run): every model trained (and its
+    dataset collected). Returns how many trainings failed."""
     from .jobs import train_job
     bar = tqdm(total=len(trainings), unit="model", desc="training", file=sys.stderr, disable=args.no_progress,
                dynamic_ncols=True)
+    failed = []
 
     def trained(job, result=None, error=None) -> None:
         bar.update(1)
         if error is not None:  # the job's own run retries the training and reports it
+            failed.append(job.job_id)
             tqdm.write(f"warpmb.ablate: training for {job.job_id} FAILED ({type(error).__name__}: {error}); "
                        f"log: {_log(job)}", file=sys.stderr)
         else:
@@ -260,9 +275,17 @@ def _train_first(trainings, args) -> None:
     running = lambda n: bar.set_postfix(running=n)  # noqa: E731
     if args.backend == "ray":
         _run_ray(trainings, args.address, args.gpu_share, trained, running, fn=train_job)
+    elif (args.workers or 1) == 1:
+        for job in trainings:
+            running(1)
+            try:
+                trained(job, train_job(job))
+            except Exception as e:  # noqa: BLE001 -- reported; a rerun retries it
+                trained(job, error=e)
     else:
         _run_pool(trainings, args.train_workers or args.workers, trained, running, fn=train_job)
     bar.close()
+    return len(failed)
 
 
 def _log(job) -> Path:
