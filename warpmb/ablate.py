@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     p = build_parser()
     args = p.parse_args(argv)
     exp, scale, tasks, device = _check(p, args)
-    from .jobs import plan_jobs, run_job
+    from .jobs import plan_jobs
     try:
         jobs = plan_jobs(exp, tasks, args.seeds, scale, args.out, device, args.data_root,
                          args.learned_backend, args.true_backend, args.train_cuda_graph)
@@ -191,10 +191,17 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {'done' if j.done() else 'todo'}  {j.job_id}  (setting {j.setting.label!r})", file=sys.stderr)
         return 0
     todo = [j for j in jobs if not j.done()]
+    t0 = time.perf_counter()
+    if args.train_only:
+        trainings = _distinct_models(todo)
+        n_failed = _train_first(trainings, args) if trainings else 0
+        print(f"warpmb.ablate: {len(trainings) - n_failed} of {len(trainings)} models trained "
+              f"({time.perf_counter() - t0:.1f} s) in {args.out / 'models'}; the same command without --train-only "
+              "evaluates them", file=sys.stderr)
+        return 1 if n_failed else 0
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="job", desc=exp.name, file=sys.stderr,
                disable=args.no_progress, dynamic_ncols=True)
     failed: list[tuple[str, str]] = []
-    t0 = time.perf_counter()
 
     def finished(job, result=None, error=None) -> None:
         bar.update(1)
@@ -210,24 +217,12 @@ def main(argv: list[str] | None = None) -> int:
         bar.set_postfix(running=n, left=len(jobs) - bar.n - n)
 
     trainings = _distinct_models(todo)
-    if args.train_only:
-        bar.close()
-        n_failed = _train_first(trainings, args) if trainings else 0
-        print(f"warpmb.ablate: {len(trainings) - n_failed} of {len(trainings)} models trained "
-              f"({time.perf_counter() - t0:.1f} s) in {args.out / 'models'}; the same command without --train-only "
-              "evaluates them", file=sys.stderr)
-        return 1 if n_failed else 0
     if trainings and (args.backend == "ray" or (args.workers or 1) > 1):
         _train_first(trainings, args)
     if args.backend == "ray":
         _run_ray(todo, args.address, args.gpu_share, finished, running)
     elif (args.workers or 1) == 1:
-        for job in todo:
-            running(1)
-            try:
-                finished(job, run_job(job))
-            except Exception as e:  # noqa: BLE001 -- reported, the other jobs go on; a rerun retries it
-                finished(job, error=e)
+        _run_serial(todo, finished, running)
     else:
         _run_pool(todo, args.workers, finished, running)
     running(0)
@@ -276,12 +271,7 @@ def _train_first(trainings, args) -> int:
     if args.backend == "ray":
         _run_ray(trainings, args.address, args.gpu_share, trained, running, fn=train_job)
     elif (args.workers or 1) == 1:
-        for job in trainings:
-            running(1)
-            try:
-                trained(job, train_job(job))
-            except Exception as e:  # noqa: BLE001 -- reported; a rerun retries it
-                trained(job, error=e)
+        _run_serial(trainings, trained, running, fn=train_job)
     else:
         _run_pool(trainings, args.train_workers or args.workers, trained, running, fn=train_job)
     bar.close()
@@ -296,6 +286,18 @@ def _log(job) -> Path:
 def _init_worker(threads: int) -> None:
     import torch
     torch.set_num_threads(threads)
+
+
+def _run_serial(todo, finished, running, fn=None) -> None:
+    """``fn(job)`` (default run_job) for every job in this process, one after another."""
+    from .jobs import run_job
+    fn = fn or run_job
+    for job in todo:
+        running(1)
+        try:
+            finished(job, fn(job))
+        except Exception as e:  # noqa: BLE001 -- reported, the other jobs go on; a rerun retries it
+            finished(job, error=e)
 
 
 def _run_pool(todo, workers: int, finished, running, fn=None) -> None:
