@@ -3,6 +3,7 @@ snapshots, job settings and hashes, and a job whose training diverges."""
 
 from __future__ import annotations
 
+import dataclasses
 
 import pytest
 import torch
@@ -11,7 +12,8 @@ from tests.test_train import synthetic_dataset, tiny
 from warpmb import train as T
 from warpmb.experiments import (EXPERIMENTS, SCALES, Setting, get_experiment, get_scale, horizon_for_span,
                                 width_for_budget)
-from warpmb.jobs import Job, estimate, plan_jobs, run_job
+from warpmb import jobs as J
+from warpmb.jobs import Job, estimate, plan_jobs, resume_interval, run_job, train_job
 from warpmb.results import RECORD_FORMAT, Store, checkpoint_name
 from warpmb.tasks import get_task
 
@@ -153,3 +155,35 @@ def test_a_diverging_job_records_what_it_has_and_is_done(tmp_path, monkeypatch):
     assert job.done() and run_job(job)["status"] == "skipped"
     log = st.log_path("exp", job.job_id).read_text()
     assert "training stopped: non-finite loss" in log
+
+
+def test_a_job_killed_mid_training_resumes_from_its_last_checkpoint(tmp_path, monkeypatch):
+    """Checkpoints every RESUME_EVERY updates, not only at the snapshots: a training killed at update
+    26 of 30 (one snapshot, at 30) continues from update 20."""
+    small = SCALES["small"]
+    assert resume_interval(small) == 1000 and resume_interval(small.with_snapshots(600)) == 600
+    assert resume_interval(dataclasses.replace(small, log_every=300)) == 900  # a multiple of log_every
+    synthetic_dataset(tmp_path / "data")
+    monkeypatch.setattr(J, "RESUME_EVERY", 10)
+    real, calls = T.multistep_loss, [0]
+
+    def killed(*a, **kw):
+        calls[0] += 1
+        if calls[0] > 26:
+            raise RuntimeError("killed")
+        return real(*a, **kw)
+
+    monkeypatch.setattr(T, "multistep_loss", killed)
+    job = _job(tmp_path, Setting("det", "det", {"dt": 0.02, "horizon": 2}), tmp_path / "data")
+    job = dataclasses.replace(job, scale=job.scale.with_snapshots(30))
+    assert resume_interval(job.scale) == 10 and job.train_config().checkpoint_every == 30
+    with pytest.raises(RuntimeError, match="killed"):
+        train_job(job)
+    assert T.load_checkpoint(job.model_path())[1]["updates_done"] == 20
+    monkeypatch.setattr(T, "multistep_loss", real)
+    assert train_job(job)["status"] == "trained"
+    _, info = T.load_checkpoint(job.model_path())
+    assert info["updates_done"] == 30 and info["finished"]
+    assert "resuming" in Store(job.store).log_path("exp", job.job_id).read_text()
+    assert sorted(T.list_snapshots(job.model_path())) == [30]
+

@@ -42,6 +42,9 @@ from .train import TrainConfig, TrainingDiverged, list_snapshots, load_checkpoin
 DATA_SEED = 0
 """Seed of the collected datasets: one dataset per (task, scale), whatever the job's seed (as the
 paper trains every seed on the same data)."""
+RESUME_EVERY = 1000
+"""Updates between a job's resumable training checkpoints (fewer where its snapshot interval is
+shorter): a training killed mid-way continues from the last one, not from scratch."""
 HIST_EDGES = np.linspace(-1.0, 1.0, 101)
 """(101,) bin edges of a record's reward-discrepancy histogram, 0.02 wide (per-step rewards are in
 [0, 1], so a finite discrepancy is in [-1, 1]); the record keeps the (100,) counts."""
@@ -346,13 +349,21 @@ def _train(job: Job, store: Store, timings: dict, progress: bool) -> str | None:
     diverged = None
     with file_lock(store.lock_path(f"model-{ckpt.parent.name}")):
         try:
-            train(job.train_config(), dataset, ckpt, device=device, progress=progress, dataset_path=job.data_path,
+            # checkpoint_every leaves the results alone; the hashed train config keeps the snapshot interval
+            cfg = job.train_config().replace(checkpoint_every=resume_interval(job.scale))
+            train(cfg, dataset, ckpt, device=device, progress=progress, dataset_path=job.data_path,
                   snapshot_every=job.scale.snapshot_every, cuda_graph=job.train_cuda_graph)
         except TrainingDiverged as e:
             diverged = str(e)
             print(f"warpmb.ablate: {e}")
     timings["train_wall_s"] = time.perf_counter() - t_train
     return diverged
+
+
+def resume_interval(scale: Scale) -> int:
+    """Updates between a job's training checkpoints: RESUME_EVERY rounded down to a multiple of the
+    scale's log_every (at least one), at most its snapshot interval."""
+    return min(scale.snapshot_every, max(scale.log_every, RESUME_EVERY // scale.log_every * scale.log_every))
 
 
 def _run(job: Job, store: Store, t0: float, progress: bool) -> tuple[str, int]:
