@@ -12,7 +12,6 @@ from tests.test_train import synthetic_dataset, tiny
 from warpmb import train as T
 from warpmb.experiments import (EXPERIMENTS, SCALES, Setting, get_experiment, get_scale, horizon_for_span,
                                 width_for_budget)
-from warpmb import jobs as J
 from warpmb.jobs import Job, estimate, plan_jobs, resume_interval, run_job, train_job
 from warpmb.results import RECORD_FORMAT, Store, checkpoint_name
 from warpmb.tasks import get_task
@@ -164,7 +163,7 @@ def test_a_job_killed_mid_training_resumes_from_its_last_checkpoint(tmp_path, mo
     assert resume_interval(small) == 1000 and resume_interval(small.with_snapshots(600)) == 600
     assert resume_interval(dataclasses.replace(small, log_every=300)) == 900  # a multiple of log_every
     synthetic_dataset(tmp_path / "data")
-    monkeypatch.setattr(J, "RESUME_EVERY", 10)
+    monkeypatch.setattr("warpmb.jobs.RESUME_EVERY", 10)
     real, calls = T.multistep_loss, [0]
 
     def killed(*a, **kw):
@@ -186,4 +185,3 @@ def test_a_job_killed_mid_training_resumes_from_its_last_checkpoint(tmp_path, mo
     assert info["updates_done"] == 30 and info["finished"]
     assert "resuming" in Store(job.store).log_path("exp", job.job_id).read_text()
     assert sorted(T.list_snapshots(job.model_path())) == [30]
-

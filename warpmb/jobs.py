@@ -157,7 +157,8 @@ class Job:
         return self.setting.model != "true"
 
     def train_config(self) -> TrainConfig | None:
-        """The TrainConfig of the job's model (None for the true model)."""
+        """The TrainConfig of the job's model (None for the true model). Its checkpoint_every is the
+        snapshot interval, as hashed; _train checkpoints every resume_interval(scale) instead."""
         if not self.learned:
             return None
         s, sc = self.setting, self.scale
