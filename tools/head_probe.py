@@ -1,0 +1,59 @@
+"""Per-dimension one-step fit of trained ensembles on their dataset's test split.
+
+    python tools/head_probe.py --data DATASET CKPT [CKPT ...]
+
+For each checkpoint: the mean absolute error of the predicted derivative (x' - x) / dt, and for a
+Gaussian head its predicted std and the fraction of predictions within 10% of the upper bound s_max,
+all in the model's output-normalised units (divided by out_std), averaged over members and the
+test split's transitions. A Gaussian head whose std sits at s_max on some dimensions while its mean
+there fits worse than a deterministic model's has explained those dimensions as noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from warpmb.data import Dataset, subsample
+from warpmb.train import load_checkpoint
+
+
+def probe(ckpt: Path, dataset: Dataset) -> dict[str, np.ndarray]:
+    """{'abs_err': (obs_dim,), and for a Gaussian head 'std': (obs_dim,), 'at_s_max': (obs_dim,)}."""
+    model, _ = load_checkpoint(ckpt)
+    ep = subsample(dataset.split("test"), dataset.base_dt, model.dt)
+    d = ep.obs.shape[-1]
+    obs = torch.as_tensor(ep.obs[:, :-1].reshape(-1, d), dtype=torch.float32)
+    nxt = torch.as_tensor(ep.obs[:, 1:].reshape(-1, d), dtype=torch.float32)
+    act = torch.as_tensor(ep.actions.reshape(-1, ep.actions.shape[-1]), dtype=torch.float32)
+    e = model.ensemble_size
+    with torch.no_grad():
+        mean, std = model(obs.expand(e, -1, -1), act.expand(e, -1, -1))
+    target = (nxt - obs) / model.dt
+    out = {"abs_err": ((mean - target) / model.out_std).abs().mean((0, 1)).numpy()}
+    if std is not None:
+        s = std / model.out_std
+        out["std"] = s.mean((0, 1)).numpy()
+        out["at_s_max"] = (s > 0.9 * model.s_max).float().mean((0, 1)).numpy()
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", type=Path, required=True, help="the dataset folder the models were trained on")
+    ap.add_argument("ckpts", type=Path, nargs="+")
+    args = ap.parse_args()
+    dataset = Dataset.load(args.data)
+    np.set_printoptions(precision=3, suppress=True, linewidth=200)
+    for ckpt in args.ckpts:
+        model, info = load_checkpoint(ckpt)
+        print(f"{ckpt}: {model.head}, {info['updates_done']} updates, dt {model.dt}")
+        for name, v in probe(ckpt, dataset).items():
+            print(f"  {name:9s} {v}")
+
+
+if __name__ == "__main__":
+    main()
