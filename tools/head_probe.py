@@ -3,10 +3,11 @@
     python tools/head_probe.py --data DATASET CKPT [CKPT ...]
 
 For each checkpoint: the mean absolute error of the predicted derivative (x' - x) / dt, and for a
-Gaussian head its predicted std and the fraction of predictions within 10% of the upper bound s_max,
-all in the model's output-normalised units (divided by out_std), averaged over members and the
-test split's transitions. A Gaussian head whose std sits at s_max on some dimensions while its mean
-there fits worse than a deterministic model's has explained those dimensions as noise.
+Gaussian head its predicted std and the fraction of predictions within 10% of the largest std the
+head can give (s_min + softplus(s_max - s_min), warpmb.ensemble.bound_std's supremum), all in the
+model's output-normalised units (divided by out_std), averaged over members and the test split's
+transitions. A Gaussian head whose std sits at that bound on some dimensions while its mean there
+fits worse than a deterministic model's has explained those dimensions as noise.
 """
 
 from __future__ import annotations
@@ -18,12 +19,12 @@ import numpy as np
 import torch
 
 from warpmb.data import Dataset, subsample
+from warpmb.ensemble import EnsembleMLP
 from warpmb.train import load_checkpoint
 
 
-def probe(ckpt: Path, dataset: Dataset) -> dict[str, np.ndarray]:
-    """{'abs_err': (obs_dim,), and for a Gaussian head 'std': (obs_dim,), 'at_s_max': (obs_dim,)}."""
-    model, _ = load_checkpoint(ckpt)
+def probe(model: EnsembleMLP, dataset: Dataset) -> dict[str, np.ndarray]:
+    """{'abs_err': (obs_dim,), and for a Gaussian head 'std': (obs_dim,), 'at_bound': (obs_dim,)}."""
     ep = subsample(dataset.split("test"), dataset.base_dt, model.dt)
     d = ep.obs.shape[-1]
     obs = torch.as_tensor(ep.obs[:, :-1].reshape(-1, d), dtype=torch.float32)
@@ -37,7 +38,8 @@ def probe(ckpt: Path, dataset: Dataset) -> dict[str, np.ndarray]:
     if std is not None:
         s = std / model.out_std
         out["std"] = s.mean((0, 1)).numpy()
-        out["at_s_max"] = (s > 0.9 * model.s_max).float().mean((0, 1)).numpy()
+        sup = model.s_min + float(torch.nn.functional.softplus(torch.tensor(model.s_max - model.s_min)))
+        out["at_bound"] = (s > 0.9 * sup).float().mean((0, 1)).numpy()
     return out
 
 
@@ -51,7 +53,7 @@ def main() -> None:
     for ckpt in args.ckpts:
         model, info = load_checkpoint(ckpt)
         print(f"{ckpt}: {model.head}, {info['updates_done']} updates, dt {model.dt}")
-        for name, v in probe(ckpt, dataset).items():
+        for name, v in probe(model, dataset).items():
             print(f"  {name:9s} {v}")
 
 
