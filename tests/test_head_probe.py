@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from warpmb.data import subsample
-from warpmb.ensemble import EnsembleMLP, bound_std
+from warpmb.ensemble import EnsembleMLP, bound_std, std_supremum
 
 from .test_train import BASE_DT, synthetic_dataset
 
@@ -46,3 +46,4 @@ def test_head_probe_of_a_constant_gaussian_ensemble(tmp_path):
     np.testing.assert_array_equal(got["at_bound"], want_at)
     sup = model.s_min + math.log1p(math.exp(model.s_max - model.s_min))
     assert s0 < 0.9 * sup < s_hi < sup
+    assert math.isclose(std_supremum(model.s_min, model.s_max), sup, rel_tol=1e-12)

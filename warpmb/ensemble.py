@@ -66,6 +66,11 @@ def bound_std(raw: torch.Tensor, s_min: float, s_max: float) -> torch.Tensor:
     return s_min + F.softplus(upper - s_min)
 
 
+def std_supremum(s_min: float, s_max: float) -> float:
+    """The least upper bound of bound_std(raw, s_min, s_max) over raw: s_min + S(s_max - s_min)."""
+    return s_min + math.log1p(math.exp(s_max - s_min))
+
+
 class EnsembleMLP(nn.Module):
     """E independent MLPs x' = x + dt * f(x, u), evaluated together by batched matmul.
 
