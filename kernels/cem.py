@@ -312,6 +312,28 @@ def _advance_seed(seed: wp.array(dtype=wp.int32)):
 
 
 @wp.kernel
+def _penalize_disagreement(
+    # In:
+    member_returns: wp.array3d(dtype=float),
+    lam: float,
+    # In/out:
+    returns: wp.array2d(dtype=float),
+):
+    """Launch dim (B, P): returns[b, p] -= lam * std_e member_returns[e, b, p] (population std)."""
+    b, p = wp.tid()
+    n_e = member_returns.shape[0]
+    m = float(0.0)
+    for e in range(n_e):
+        m += member_returns[e, b, p]
+    m = m / float(n_e)
+    v = float(0.0)
+    for e in range(n_e):
+        d = member_returns[e, b, p] - m
+        v += d * d
+    returns[b, p] = returns[b, p] - lam * wp.sqrt(v / float(n_e))
+
+
+@wp.kernel
 def _mask_returns(
     # In:
     returns_in: wp.array2d(dtype=float),
@@ -538,6 +560,24 @@ def mask_returns(returns: wp.array, masked_out: wp.array, n_diverged: wp.array) 
     _check("masked_out", masked_out, tuple(returns.shape), wp.float32)
     _check("n_diverged", n_diverged, (returns.shape[0],), wp.int32)
     wp.launch(_mask_returns, dim=returns.shape, inputs=[returns], outputs=[masked_out, n_diverged], device=returns.device)
+
+
+def penalize_disagreement(member_returns: wp.array, lam: float, returns: wp.array) -> None:
+    """returns[b, p] -= lam * std over e of member_returns[e, b, p], in place (capturable).
+
+    Args:
+        member_returns: (E, B, P) float32, each ensemble member's return of every sequence.
+        lam: the penalty weight, finite and >= 0.
+        returns: (B, P) float32, the members' mean returns; overwritten with the penalized ones.
+    """
+    if member_returns.ndim != 3 or member_returns.dtype != wp.float32:
+        raise ValueError("member_returns must be a float32 array of shape (E, B, P), got "
+                         f"{member_returns.dtype} {tuple(member_returns.shape)}")
+    _check("returns", returns, tuple(member_returns.shape[1:]), wp.float32)
+    if not (math.isfinite(lam) and lam >= 0):
+        raise ValueError(f"lam={lam!r} must be finite and >= 0")
+    wp.launch(_penalize_disagreement, dim=returns.shape, inputs=[member_returns, float(lam)], outputs=[returns],
+              device=returns.device)
 
 
 def shift_control_points(cp: wp.array, shift_cp: float, cp_out: wp.array) -> None:

@@ -1,12 +1,14 @@
 """CEM planner pieces: colored noise, interpolation, config validation, selection, and planning quality."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
 from warpmb.agent import MPCAgent
 from warpmb.episodes import step_physics
-from warpmb.backends.protocol import Rollout
+from warpmb.backends.protocol import Rollout, StartStates
 from warpmb.colored_noise import colored_noise
 from warpmb.config import PlannerConfig, paper_planner
 from warpmb.planner import CEMPlanner, interpolation_matrix
@@ -69,10 +71,28 @@ def test_paper_grid_sizes():
     ("execute", "best", "execute='best' must be one of"),
     ("momentum", 1.0, r"momentum=1.0 must be in \[0, 1\)"),
     ("n_elites", 500, r"n_elites=500 must be in \[1, n_particles=200\]"),
+    ("disagreement_penalty", -0.5, "disagreement_penalty=-0.5 must be finite and >= 0"),
+    ("disagreement_penalty", float("nan"), "disagreement_penalty=nan must be finite and >= 0"),
 ])
 def test_invalid_planner_values_name_the_field(field, value, match):
     with pytest.raises(ValueError, match=match):
         paper_planner("cartpole").replace(**{field: value})
+
+
+def test_settings_leave_out_a_zero_disagreement_penalty():
+    """Stores made before the option existed keep their settings hashes."""
+    cfg = paper_planner("cartpole")
+    assert "disagreement_penalty" not in cfg.settings()
+    assert cfg.settings() == {k: v for k, v in dataclasses.asdict(cfg).items() if k != "disagreement_penalty"}
+    assert cfg.replace(disagreement_penalty=1.5).settings()["disagreement_penalty"] == 1.5
+
+
+def test_disagreement_penalty_needs_member_returns():
+    cfg = PlannerConfig(horizon=0.1, plan_dt=0.01, cp_dt=0.02, n_particles=8, n_elites=2, disagreement_penalty=1.0)
+    planner = CEMPlanner(cfg, np.array([-1.0]), np.array([1.0]), n_envs=1)
+    start = StartStates(torch.zeros(1, 1), np.zeros((1, 1)), np.zeros((1, 1)))
+    with pytest.raises(ValueError, match="disagreement_penalty > 0 needs per-member returns"):
+        planner.plan(_QuadraticDynamics(0.6), start)
 
 
 def test_shift_by_one_control_point_moves_the_plan():

@@ -134,14 +134,19 @@ class _InjectedCEM(CEMPlanner):
 
 
 class _Recorder:
-    """Passes rollouts through and records the returns (to rebuild the reference's elites and std)."""
+    """Passes rollouts through and records the returns the planner ranks (to rebuild the reference's
+    elites and std): the mean return, less ``lam`` times the members' std (torch's formula)."""
 
-    def __init__(self, dyn):
-        self.dyn, self.plan_dt, self.returns = dyn, dyn.plan_dt, []
+    def __init__(self, dyn, lam=0.0):
+        self.dyn, self.plan_dt, self.lam, self.returns, self.unpenalized = dyn, dyn.plan_dt, lam, [], []
 
     def rollout(self, start, actions, *, need_obs=False):
         out = self.dyn.rollout(start, actions, need_obs=need_obs)
-        self.returns.append(out.rewards.sum(-1))
+        ret = out.rewards.sum(-1)
+        self.unpenalized.append(ret)
+        if self.lam:
+            ret = ret - self.lam * out.member_returns.std(0, unbiased=False)
+        self.returns.append(ret)
         return out
 
 
@@ -166,19 +171,20 @@ def _reference_elites_and_std(cfg, ref, rec, b):
     return idx, std
 
 
-def _compare(cfg, dyn, start, b, bounds, graph=False, n_plans=1, shift=None):
-    """Plans n_plans times with both planners on the same normals; returns the last results."""
+def _compare(cfg, dyn, start, b, bounds, graph=False, n_plans=1, shift=None, protocol=False):
+    """Plans n_plans times with both planners on the same normals; returns the last results.
+    ``protocol``: WarpCEMPlanner calls ``dyn`` through the protocol too (not its all-Warp path)."""
     low, high = bounds
     normals_all = [torch.randn(cfg.n_iterations, b, cfg.n_particles, len(low), cfg.n_control_points,
                                generator=torch.Generator().manual_seed(11 + i)) for i in range(n_plans)]
     ref = _InjectedCEM(cfg, low, high, n_envs=b, normals=[z for zs in normals_all for z in zs])
     warp_planner = WarpCEMPlanner(cfg, low, high, n_envs=b, graph=graph)
     for i in range(n_plans):
-        rec = _Recorder(dyn)
+        rec = _Recorder(dyn, cfg.disagreement_penalty)
         ref.samples.clear()
         want = ref.plan(rec, start)
         warp_planner.set_normals(normals_all[i])
-        got = warp_planner.plan(dyn, start)
+        got = warp_planner.plan(_Recorder(dyn) if protocol else dyn, start)
         for field in ("actions", "control_points", "expected_return", "expected_rewards"):
             torch.testing.assert_close(getattr(got, field), getattr(want, field), **SAME_TOL, msg=f"plan {i} {field}")
         assert torch.equal(got.n_diverged, want.n_diverged)
@@ -187,6 +193,10 @@ def _compare(cfg, dyn, start, b, bounds, graph=False, n_plans=1, shift=None):
         idx, std = _reference_elites_and_std(cfg, ref, rec, b)
         assert torch.equal(warp_planner.elites.long().sort(1).values, idx.sort(1).values), f"plan {i} elites"
         torch.testing.assert_close(warp_planner.std, std, **SAME_TOL)
+        if cfg.disagreement_penalty:  # the penalty changed the ranking, so ignoring it would fail above
+            assert any(not torch.equal(torch.topk(r, cfg.n_elites, dim=1).indices.sort(1).values,
+                                       torch.topk(u, cfg.n_elites, dim=1).indices.sort(1).values)
+                       for r, u in zip(rec.returns, rec.unpenalized))
         if shift is not None:
             ref.shift(shift)
             warp_planner.shift(shift)
@@ -229,6 +239,46 @@ def test_same_choices_as_cem_planner_on_a_warp_ensemble(graph):
     _, planner = _compare(cfg, dyn, start, b, task.action_bounds, graph=graph, n_plans=3, shift=0.01)
     entry = planner._rollouts[id(dyn)]
     assert (entry.graph is not None) == graph
+
+
+def test_penalize_disagreement_matches_torch():
+    g = torch.Generator().manual_seed(2)
+    member = torch.randn(5, 3, 7, generator=g) * 4
+    member[2, 1, 4] = float("nan")
+    returns = member.mean(0) + 0.25
+    want = returns - 0.7 * member.std(0, unbiased=False)
+    cem.penalize_disagreement(wp.from_torch(member), 0.7, wp.from_torch(returns))
+    torch.testing.assert_close(returns, want, rtol=1e-6, atol=1e-5, equal_nan=True)
+    assert torch.isnan(returns[1, 4])  # a diverged member makes the sequence diverge (masked later)
+    with pytest.raises(ValueError, match=r"returns must be .*\(3, 7\)"):
+        cem.penalize_disagreement(wp.from_torch(member), 0.7, wp.from_torch(torch.zeros(3, 6)))
+    with pytest.raises(ValueError, match="lam=-1.0 must be finite and >= 0"):
+        cem.penalize_disagreement(wp.from_torch(member), -1.0, wp.from_torch(returns))
+
+
+@pytest.mark.parametrize("path", ["warp", "warp-graph", "protocol"])
+def test_same_choices_as_cem_planner_with_a_disagreement_penalty(path):
+    """Ranking by mean - lambda * std of the members' returns: the all-Warp path (eager and graphed)
+    and WarpCEMPlanner's protocol path pick what CEMPlanner picks with torch's std."""
+    task, dyn = _tiny_cartpole()
+    cfg = PlannerConfig(horizon=0.2, plan_dt=0.01, cp_dt=0.05, n_particles=32, n_iterations=2, n_elites=4,
+                        sigma=0.5, beta=2.0, momentum=0.1, disagreement_penalty=20.0)
+    b = 2
+    obs = torch.randn(b, task.obs_dim, generator=torch.Generator().manual_seed(0))
+    start = StartStates(obs, np.zeros((b, 1)), np.zeros((b, 1)))
+    _compare(cfg, dyn, start, b, task.action_bounds, graph=path == "warp-graph", n_plans=2, shift=0.01,
+             protocol=path == "protocol")
+
+
+def test_disagreement_penalty_refuses_dynamics_without_member_returns():
+    cfg = PlannerConfig(horizon=0.1, plan_dt=0.01, cp_dt=0.05, n_particles=8, n_elites=2, disagreement_penalty=1.0)
+    task, dyn = _tiny_cartpole("random")
+    start = StartStates(torch.zeros(1, task.obs_dim), np.zeros((1, 1)), np.zeros((1, 1)))
+    planner = WarpCEMPlanner(cfg, *task.action_bounds, n_envs=1)
+    with pytest.raises(ValueError, match="needs per-member returns"):
+        planner.plan(dyn, start)
+    with pytest.raises(ValueError, match="needs per-member returns"):
+        planner.plan(_QuadraticDynamics(0.6), StartStates(torch.zeros(1, 1), np.zeros((1, 1)), np.zeros((1, 1))))
 
 
 @pytest.mark.parametrize("member_mode", ["fixed", "random"])

@@ -39,6 +39,9 @@ class PlannerConfig:
     """Lower bound of the sampling std after an update."""
     include_mean: bool = True
     """Evaluate the (shifted) current mean as one of the particles, without noise."""
+    disagreement_penalty: float = 0.0
+    """lambda >= 0: sequences are ranked by mean_e R_e - lambda * std_e R_e over the ensemble members'
+    returns R_e (a learned ensemble rolled out with each member fixed); 0 is the paper's mean return."""
 
     def __post_init__(self) -> None:
         _positive(self, "horizon", "plan_dt", "cp_dt", "replan_interval")
@@ -57,6 +60,8 @@ class PlannerConfig:
             raise ValueError(f"momentum={self.momentum} must be in [0, 1)")
         if self.std_floor < 0:
             raise ValueError(f"std_floor={self.std_floor} must be >= 0")
+        if not (math.isfinite(self.disagreement_penalty) and self.disagreement_penalty >= 0):
+            raise ValueError(f"disagreement_penalty={self.disagreement_penalty} must be finite and >= 0")
 
     @property
     def n_steps(self) -> int:
@@ -66,6 +71,14 @@ class PlannerConfig:
     @property
     def n_control_points(self) -> int:
         return max(1, math.ceil(self.horizon / self.cp_dt - 1e-9))
+
+    def settings(self) -> dict:
+        """The fields as a dict for settings hashes; a zero disagreement_penalty is left out, so results
+        stored before the option existed keep their hashes."""
+        d = dataclasses.asdict(self)
+        if d["disagreement_penalty"] == 0:
+            del d["disagreement_penalty"]
+        return d
 
     def replace(self, **changes) -> "PlannerConfig":
         """A copy with ``changes`` applied (validated again)."""

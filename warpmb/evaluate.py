@@ -217,7 +217,7 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
     max_steps = task.episode_steps if max_steps is None else max_steps
     settings = dict(task=task.name, model="true" if not model.learned else str(model.checkpoint),
                     backend=model.backend, seed=seed, max_steps=max_steps, control_dt=task.control_dt,
-                    planner=dataclasses.asdict(cfg))
+                    planner=cfg.settings())
     if precision != "fp32":  # (fp32 runs keep the settings hash they had before the option existed)
         if not model.learned:
             raise ValueError(f"precision={precision!r} applies to learned models; the true model plans in fp32/fp64")
@@ -312,7 +312,8 @@ def planner_from_args(task: Task, args: argparse.Namespace) -> PlannerConfig:
     """The paper's planner for the task with the command line's overrides."""
     changes = {k: v for k, v in dict(n_particles=args.particles, horizon=args.horizon, n_iterations=args.iterations,
                                      execute=args.execute, replan_interval=args.replan_interval,
-                                     sigma=args.sigma, beta=args.beta).items() if v is not None}
+                                     sigma=args.sigma, beta=args.beta,
+                                     disagreement_penalty=args.disagreement_penalty).items() if v is not None}
     cfg = paper_planner(task.domain)
     if "n_particles" in changes:
         changes.setdefault("n_elites", max(2, min(cfg.n_elites, changes["n_particles"] // 10)))
@@ -328,6 +329,9 @@ def add_planner_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--replan-interval", type=float, help="seconds between replans")
     g.add_argument("--sigma", type=float, help="exploration noise std")
     g.add_argument("--beta", type=float, help="colored-noise exponent")
+    g.add_argument("--disagreement-penalty", type=float, metavar="LAMBDA",
+                   help="rank sequences by mean - LAMBDA * std of the ensemble members' returns (learned model; "
+                        "default 0, the paper's mean)")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -374,6 +378,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.precision != "fp32" and not ckpt:
             raise ValueError(f"--precision {args.precision} applies to a learned model (--model CKPT), not the true one")
         cfg = planner_from_args(task, args)
+        if cfg.disagreement_penalty > 0 and not ckpt:
+            raise ValueError(f"--disagreement-penalty {cfg.disagreement_penalty} applies to a learned ensemble "
+                             "(--model CKPT), not the true model")
         if ckpt:
             from .train import load_checkpoint
             cfg = cfg.replace(plan_dt=float(load_checkpoint(ckpt, "cpu")[1]["dt"]))  # same CEM, the model's step

@@ -193,7 +193,7 @@ class Job:
         sc = self.scale
         return dict(task=self.task, train_task=self.train_task, model=self.setting.model, seed=self.seed,
                     train=None if tc is None else tc.to_dict(),
-                    planner=dataclasses.asdict(self.planner_config(None if tc is None else tc.dt)),
+                    planner=self.planner_config(None if tc is None else tc.dt).settings(),
                     evaluation=dict(episodes=sc.eval_episodes, max_steps=sc.eval_max_steps),
                     snapshot_every=sc.snapshot_every if self.learned else None, dataset=self.data_id)
 

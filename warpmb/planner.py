@@ -47,6 +47,18 @@ def check_plan_inputs(cfg: PlannerConfig, n_envs: int, dynamics: Dynamics, start
         raise ValueError(f"dynamics.plan_dt={dynamics.plan_dt} differs from the planner's plan_dt={cfg.plan_dt}")
 
 
+def member_spread(member_returns: torch.Tensor | None) -> torch.Tensor:
+    """(E, B, P) per-member returns -> (B, P) their std over the members (population std).
+
+    Raises ValueError when the dynamics gave no per-member returns (the true model, or an ensemble
+    that draws a member per particle), which a disagreement penalty needs.
+    """
+    if member_returns is None:
+        raise ValueError("disagreement_penalty > 0 needs per-member returns: a learned ensemble rolled out "
+                         "with member_mode 'fixed' (not the true model, not member_mode 'random')")
+    return member_returns.std(0, unbiased=False)
+
+
 @dataclass
 class PlanResult:
     """The outcome of one planning step for B environments.
@@ -137,8 +149,11 @@ class CEMPlanner:
         elite_ret = best_ret
         for _ in range(cfg.n_iterations):
             cps = self.sample(mean, std)
-            rewards = dynamics.rollout(start, self.to_actions(cps)).rewards  # (B, P, T)
+            rollout = dynamics.rollout(start, self.to_actions(cps))
+            rewards = rollout.rewards  # (B, P, T)
             returns = rewards.sum(-1)
+            if cfg.disagreement_penalty > 0:
+                returns = returns - cfg.disagreement_penalty * member_spread(rollout.member_returns)
             finite = torch.isfinite(returns)
             n_diverged += (~finite).sum(1)
             returns = torch.where(finite, returns, torch.full_like(returns, -torch.inf))

@@ -40,7 +40,7 @@ from .colored_noise import colored_noise_matrix
 from .config import PlannerConfig
 from .kernels import cem
 from .kernels.rollout import allocate_rollout_workspace, ensemble_rollout
-from .planner import PlanResult, check_plan_inputs
+from .planner import PlanResult, check_plan_inputs, member_spread
 
 
 @dataclasses.dataclass
@@ -51,6 +51,8 @@ class _WarpRollout:
     workspace: object
     start: torch.Tensor
     start_wp: wp.array
+    member_returns: torch.Tensor | None = None  # (E, B, P), allocated when the planner has a disagreement penalty
+    member_returns_wp: wp.array | None = None
     graph: object | None = None
 
 
@@ -212,6 +214,12 @@ class WarpCEMPlanner:
                                             dyn.member_mode, dyn.path, dyn.tiling_for(self.n_envs, cfg.n_particles))
             buf = torch.zeros(self.n_envs, dyn.model.obs_dim, dtype=torch.float32, device=self.device)
             entry = _WarpRollout(dyn._params, ws, buf, wp.from_torch(buf))
+            if cfg.disagreement_penalty > 0:
+                if dyn.member_mode != "fixed":
+                    member_spread(None)  # raises: the penalty needs every member's return
+                entry.member_returns = torch.zeros(dyn._params.ensemble_size, self.n_envs, cfg.n_particles,
+                                                   dtype=torch.float32, device=self.device)
+                entry.member_returns_wp = wp.from_torch(entry.member_returns)
             self._rollouts[id(dyn)] = entry
         use_graph = self.graph if self.graph is not None else self.device.type == "cuda"
         if self.device.type != "cuda":
@@ -245,15 +253,22 @@ class WarpCEMPlanner:
         w = self._w
         draws = dyn.member_mode == "random" or dyn.model.gaussian
         ensemble_rollout(entry.params, dyn.task.name, entry.start_wp, w["actions"], w["returns"], entry.workspace,
-                         rewards_out=w["rewards"], seed=dyn._seed_wp if draws else None)
+                         member_returns_out=entry.member_returns_wp, rewards_out=w["rewards"],
+                         seed=dyn._seed_wp if draws else None)
+        if entry.member_returns_wp is not None:
+            cem.penalize_disagreement(entry.member_returns_wp, self.cfg.disagreement_penalty, w["returns"])
         dyn._last_tiled = entry.workspace.tiled
         if draws:  # as WarpEnsembleDynamics.rollout: one seed step per rollout, on the device
             cem.advance_seed(dyn._seed_wp)
 
     def _rollout_protocol(self, dynamics: Dynamics, start: StartStates) -> None:
-        rewards = dynamics.rollout(start, self._t["actions"]).rewards
-        self._t["rewards"].copy_(rewards)
+        rollout = dynamics.rollout(start, self._t["actions"])
+        self._t["rewards"].copy_(rollout.rewards)
         cem.sum_rewards(self._w["rewards"], self._w["returns"])
+        if self.cfg.disagreement_penalty > 0:
+            member_spread(rollout.member_returns)  # raises when there are none
+            cem.penalize_disagreement(wp.from_torch(rollout.member_returns.contiguous()),
+                                      self.cfg.disagreement_penalty, self._w["returns"])
 
     def _launch_step(self, rollout) -> None:
         """Every launch of one planning step (graph-safe: no host reads, no allocations)."""
