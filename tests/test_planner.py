@@ -9,7 +9,9 @@ import torch
 from warpmb.agent import MPCAgent
 from warpmb.episodes import step_physics
 from warpmb.backends.protocol import Rollout, StartStates
+from warpmb.backends.learned import TorchEnsembleDynamics
 from warpmb.colored_noise import colored_noise
+from warpmb.ensemble import EnsembleMLP
 from warpmb.config import PlannerConfig, paper_planner
 from warpmb.planner import CEMPlanner, interpolation_matrix
 from warpmb.tasks import get_task
@@ -93,6 +95,13 @@ def test_disagreement_penalty_needs_member_returns():
     start = StartStates(torch.zeros(1, 1), np.zeros((1, 1)), np.zeros((1, 1)))
     with pytest.raises(ValueError, match="disagreement_penalty > 0 needs per-member returns"):
         planner.plan(_QuadraticDynamics(0.6), start)
+    task = get_task("cartpole-swingup")
+    model = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=2, hidden_layers=2, hidden_units=8,
+                        activation="relu", head="deterministic", dt=0.01)
+    planner = CEMPlanner(cfg, *task.action_bounds, n_envs=1)
+    start = StartStates(torch.zeros(1, task.obs_dim), np.zeros((1, 1)), np.zeros((1, 1)))
+    with pytest.raises(ValueError, match="member_mode 'random'"):  # torch's random mode computes every member
+        planner.plan(TorchEnsembleDynamics(model, task, member_mode="random"), start)
 
 
 def test_shift_by_one_control_point_moves_the_plan():

@@ -45,6 +45,8 @@ def check_plan_inputs(cfg: PlannerConfig, n_envs: int, dynamics: Dynamics, start
         raise ValueError(f"start has {start.n_envs} environments, the planner was built for {n_envs}")
     if abs(dynamics.plan_dt - cfg.plan_dt) > 1e-9:
         raise ValueError(f"dynamics.plan_dt={dynamics.plan_dt} differs from the planner's plan_dt={cfg.plan_dt}")
+    if cfg.disagreement_penalty > 0 and getattr(dynamics, "member_mode", "fixed") != "fixed":
+        member_spread(None)  # raises: one member per sequence has no spread to penalize
 
 
 def member_spread(member_returns: torch.Tensor | None) -> torch.Tensor:

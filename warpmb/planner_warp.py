@@ -214,9 +214,7 @@ class WarpCEMPlanner:
                                             dyn.member_mode, dyn.path, dyn.tiling_for(self.n_envs, cfg.n_particles))
             buf = torch.zeros(self.n_envs, dyn.model.obs_dim, dtype=torch.float32, device=self.device)
             entry = _WarpRollout(dyn._params, ws, buf, wp.from_torch(buf))
-            if cfg.disagreement_penalty > 0:
-                if dyn.member_mode != "fixed":
-                    member_spread(None)  # raises: the penalty needs every member's return
+            if cfg.disagreement_penalty > 0:  # (check_plan_inputs refused member_mode 'random')
                 entry.member_returns = torch.zeros(dyn._params.ensemble_size, self.n_envs, cfg.n_particles,
                                                    dtype=torch.float32, device=self.device)
                 entry.member_returns_wp = wp.from_torch(entry.member_returns)
