@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .backends.protocol import Dynamics, StartStates
+from .backends.protocol import Dynamics, Rollout, StartStates
 from .colored_noise import colored_noise
 from .config import PlannerConfig
 
@@ -46,19 +46,19 @@ def check_plan_inputs(cfg: PlannerConfig, n_envs: int, dynamics: Dynamics, start
     if abs(dynamics.plan_dt - cfg.plan_dt) > 1e-9:
         raise ValueError(f"dynamics.plan_dt={dynamics.plan_dt} differs from the planner's plan_dt={cfg.plan_dt}")
     if cfg.disagreement_penalty > 0 and getattr(dynamics, "member_mode", "fixed") != "fixed":
-        member_spread(None)  # raises: one member per sequence has no spread to penalize
+        raise ValueError(NEEDS_MEMBER_RETURNS)  # one member per sequence has no spread to penalize
 
 
-def member_spread(member_returns: torch.Tensor | None) -> torch.Tensor:
-    """(E, B, P) per-member returns -> (B, P) their std over the members (population std).
+NEEDS_MEMBER_RETURNS = ("disagreement_penalty > 0 needs per-member returns: a learned ensemble rolled out "
+                        "with member_mode 'fixed' (not the true model, not member_mode 'random')")
 
-    Raises ValueError when the dynamics gave no per-member returns (the true model, or an ensemble
-    that draws a member per particle), which a disagreement penalty needs.
-    """
-    if member_returns is None:
-        raise ValueError("disagreement_penalty > 0 needs per-member returns: a learned ensemble rolled out "
-                         "with member_mode 'fixed' (not the true model, not member_mode 'random')")
-    return member_returns.std(0, unbiased=False)
+
+def member_returns_of(rollout: Rollout) -> torch.Tensor:
+    """(E, B, P) the rollout's per-member returns, which a disagreement penalty needs; ValueError when
+    the dynamics gave none (the true model)."""
+    if rollout.member_returns is None:
+        raise ValueError(NEEDS_MEMBER_RETURNS)
+    return rollout.member_returns
 
 
 @dataclass
@@ -155,7 +155,7 @@ class CEMPlanner:
             rewards = rollout.rewards  # (B, P, T)
             returns = rewards.sum(-1)
             if cfg.disagreement_penalty > 0:
-                returns = returns - cfg.disagreement_penalty * member_spread(rollout.member_returns)
+                returns = returns - cfg.disagreement_penalty * member_returns_of(rollout).std(0, unbiased=False)
             finite = torch.isfinite(returns)
             n_diverged += (~finite).sum(1)
             returns = torch.where(finite, returns, torch.full_like(returns, -torch.inf))

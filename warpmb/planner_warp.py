@@ -40,7 +40,7 @@ from .colored_noise import colored_noise_matrix
 from .config import PlannerConfig
 from .kernels import cem
 from .kernels.rollout import allocate_rollout_workspace, ensemble_rollout
-from .planner import PlanResult, check_plan_inputs, member_spread
+from .planner import PlanResult, check_plan_inputs, member_returns_of
 
 
 @dataclasses.dataclass
@@ -264,8 +264,7 @@ class WarpCEMPlanner:
         self._t["rewards"].copy_(rollout.rewards)
         cem.sum_rewards(self._w["rewards"], self._w["returns"])
         if self.cfg.disagreement_penalty > 0:
-            member_spread(rollout.member_returns)  # raises when there are none
-            cem.penalize_disagreement(wp.from_torch(rollout.member_returns.contiguous()),
+            cem.penalize_disagreement(wp.from_torch(member_returns_of(rollout).contiguous()),
                                       self.cfg.disagreement_penalty, self._w["returns"])
 
     def _launch_step(self, rollout) -> None:
