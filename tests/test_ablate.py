@@ -79,6 +79,10 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
             (a, b) for a in tasks for b in tasks}
     if name == "replan-interval":
         assert {r["settings"]["planner"]["replan_interval"] for r in recs} == {0.01, 0.02, 0.04, 0.1}
+    if name == "disagreement-penalty":  # a zero penalty is left out of the settings (the paper's planner)
+        lam = {(r["model"], r["settings"]["planner"].get("disagreement_penalty", 0.0)) for r in recs}
+        assert lam == {("true", 0.0)} | {(m, x) for m in ("det", "stoch") for x in (0.0, 0.3, 1.0, 3.0)}
+        assert {r["planner"]["disagreement_penalty"] for r in recs if r["model"] == "det"} == {0.0, 0.3, 1.0, 3.0}
     # a second run finds every job done and runs nothing
     mtimes = {p: p.stat().st_mtime_ns for p in (store / "records" / name).glob("*/*.json")}
     assert ablate.main([name, "--tasks", *tasks, *COMMON, "--out", str(store)]) == 0

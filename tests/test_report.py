@@ -74,3 +74,19 @@ def test_report_cli_refuses_a_folder_that_is_no_store(tmp_path, capsys):
 def test_report_cli(store, tmp_path):
     assert report.main([str(store), "--out", str(tmp_path / "r")]) == 0
     assert (tmp_path / "r" / "index.md").is_file()
+
+
+def test_a_sweep_draws_a_model_without_x_values_as_a_reference_line(tmp_path, monkeypatch):
+    """disagreement-penalty: the true model (no x) is a horizontal line, the penalties a numeric axis."""
+    recs = [_rec("disagreement-penalty", "finger-spin", "true", "true", 0, None, [900, 1000], final=True)]
+    recs += [_rec("disagreement-penalty", "finger-spin", f"det penalty={lam:g}", "det", 0, 100, [200 + 100 * lam],
+                  final=True, x=lam) for lam in (0.0, 0.3, 1.0, 3.0)]
+    figs = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: figs.append(fig))
+    report.plot_sweep("disagreement-penalty", recs, tmp_path / "s.png")
+    (ax,) = figs[0].axes
+    by_label = {ln.get_label(): ln for ln in ax.get_lines()}
+    assert list(by_label["det"].get_xdata()) == [0.0, 0.3, 1.0, 3.0]
+    assert list(by_label["det"].get_ydata()) == [200.0, 230.0, 300.0, 500.0]
+    assert list(by_label["true"].get_ydata()) == [950.0, 950.0]  # axhline at the true model's mean
+    assert ax.get_xscale() == "linear"

@@ -35,6 +35,9 @@ of a task's dataset step apply to it)."""
 REPLAN_INTERVALS = (0.01, 0.02, 0.04, 0.1)
 """Seconds between replans of the replan-frequency ablation (the paper's default is 1/100 s)."""
 
+PENALTIES = (0.0, 0.3, 1.0, 3.0)
+"""Disagreement penalties lambda of the planner (PlannerConfig.disagreement_penalty; 0 is the paper's)."""
+
 
 @dataclass(frozen=True)
 class Setting:
@@ -149,6 +152,13 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
                plots=("curves", "sweep"), x_label="final multi-step horizon H"),
     Experiment("reward-discrepancy", "predicted minus observed reward of the chosen plans: true, det, stoch "
                "(Fig. 6)", TRUE_DET_STOCH, default_tasks=FIVE_DOMAINS, curves=False, plots=("hist",)),
+    Experiment("disagreement-penalty", "rank plans by the members' mean return less lambda x their std, "
+               "lambda in 0, 0.3, 1, 3: det and stoch models, the true model for reference (beyond the paper)",
+               (Setting("true", "true"),)
+               + tuple(Setting(f"{m} penalty={lam:g}", m, planner={"disagreement_penalty": lam}, x=lam)
+                       for lam in PENALTIES for m in ("det", "stoch")),
+               default_tasks=("cartpole-swingup", "finger-spin", "walker-walk"), curves=False, plots=("sweep",),
+               x_label="disagreement penalty lambda"),
     Experiment("fixed-compute", "ensemble size against network width at the FLOPs of 5 members per planning "
                "step (the paper's open question)",
                tuple(Setting(f"{m} E={e}", m, {"ensemble_size": e}, flop_members=5, x=e)
