@@ -124,7 +124,13 @@ def test_plan_and_estimate(tmp_path):
     est = estimate(jobs)
     assert est["jobs"] == 2 * 2 * 12 and est["done"] == 0
     assert est["datasets"] == 2 and est["models"] == 2 * 2 * 2  # tasks x model types x seeds
-    assert est["updates"] == est["models"] * 12_000
+    assert est["updates"] == est["models"] * 12_000 and est["models_trained"] == 0
+    mp = jobs[1].model_path()  # a model whose last snapshot is in the store counts as trained
+    mp.parent.mkdir(parents=True)
+    (mp.parent / f"{mp.name}.u00006000.pt").touch()
+    assert estimate(jobs)["models_trained"] == 0
+    (mp.parent / f"{mp.name}.u00012000.pt").touch()
+    assert estimate(jobs)["models_trained"] == 1
     # final model only: one evaluation per job, 2 episodes of 1000 steps each
     assert est["eval_episodes"] == 48 * 2
     steps = 2 * 12 * 2 * (1000 + 1000)

@@ -163,7 +163,8 @@ def _print_plan(exp, scale, jobs, device, out) -> None:
     print(f"warpmb.ablate: {exp.name} at {scale.name} scale: {est['jobs']} jobs ({est['done']} done, "
           f"{est['jobs'] - est['done']} to run) on {device}; store {out}", file=sys.stderr)
     print(f"  estimated compute (all jobs): {est['datasets']} datasets to collect "
-          f"({est['collect_env_steps']:,} env steps), {est['models']} models ({est['updates']:,} updates), "
+          f"({est['collect_env_steps']:,} env steps), {est['models']} models ({est['updates']:,} updates"
+          f"{f'; {n} already trained' if (n := est['models_trained']) else ''}), "
           f"{est['eval_episodes']:,} evaluation episodes ({est['eval_env_steps']:,} env steps, "
           f"{est['planning_steps']:,} planning steps)", file=sys.stderr)
 

@@ -261,9 +261,10 @@ def plan_jobs(experiment: Experiment, tasks: tuple[str, ...], seeds: int, scale:
 
 def estimate(jobs: list[Job]) -> dict[str, int]:
     """What ``jobs`` cost: datasets and their env steps, distinct models and their updates, evaluation
-    episodes, env steps and planning steps (counted for every job, done or not)."""
+    episodes, env steps and planning steps (counted for every job, done or not); ``models_trained``:
+    those of the models whose last snapshot is already in the store (shared with another experiment)."""
     out = dict(jobs=len(jobs), done=sum(j.done() for j in jobs), datasets=0, collect_env_steps=0, models=0,
-               updates=0, eval_episodes=0, eval_env_steps=0, planning_steps=0)
+               models_trained=0, updates=0, eval_episodes=0, eval_env_steps=0, planning_steps=0)
     data, models = set(), set()
     for j in jobs:
         task = get_task(j.task)
@@ -279,6 +280,7 @@ def estimate(jobs: list[Job]) -> dict[str, int]:
                 models.add(mp)
                 out["models"] += 1
                 out["updates"] += j.scale.updates
+                out["models_trained"] += j.scale.updates in list_snapshots(mp)
         n_eps = len(j.checkpoints()) * j.scale.eval_episodes
         steps = n_eps * (j.scale.eval_max_steps or task.episode_steps)
         out["eval_episodes"] += n_eps
