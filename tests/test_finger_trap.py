@@ -1,0 +1,52 @@
+"""tools/finger_trap.py on hand-made episodes: a finger held at its limit is trapped, one that visits
+it briefly or keeps earning reward is not; the CLI reads a store's records."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+
+_spec = importlib.util.spec_from_file_location("finger_trap", Path(__file__).parents[1] / "tools" / "finger_trap.py")
+finger_trap = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(finger_trap)
+
+
+def _episode(path: Path, proximal: np.ndarray, rewards: np.ndarray) -> Path:
+    obs = np.zeros((len(rewards) + 1, 9))
+    obs[:-1, 0] = proximal
+    np.savez(path, observations=obs, rewards=rewards)
+    return path
+
+
+def test_trap_statistics(tmp_path):
+    t = np.arange(1000)
+    held = _episode(tmp_path / "a.npz", np.where(t >= 400, 1.97, 0.5), np.where(t < 400, 0.8, 0.0))
+    s = finger_trap.episode_stats(held)
+    assert s["longest"] == 600 and abs(s["at_limit"] - 0.6) < 1e-12 and s["trapped"]
+    assert abs(s["normalized"] - 320.0) < 1e-9 and s["tail"] == 0.0
+    visits = _episode(tmp_path / "b.npz", np.where(t % 100 < 50, 1.95, 0.0), np.full(1000, 0.9))
+    s = finger_trap.episode_stats(visits)
+    assert s["longest"] == 50 and not s["trapped"] and abs(s["tail"] - 900.0) < 1e-9
+    # long at the limit but still earning (the tail is not zero): not trapped
+    earning = _episode(tmp_path / "c.npz", np.full(1000, 1.95), np.full(1000, 0.5))
+    assert finger_trap.episode_stats(earning)["longest"] == 1000 and not finger_trap.episode_stats(earning)["trapped"]
+
+
+def test_cli_reads_the_stores_final_finger_records(tmp_path, capsys):
+    ev = tmp_path / "evals" / "e"
+    ev.mkdir(parents=True)
+    t = np.arange(1000)
+    _episode(ev / "episode_0.npz", np.where(t >= 400, 1.97, 0.5), np.where(t < 400, 0.8, 0.0))
+    _episode(ev / "episode_1.npz", np.zeros(1000), np.full(1000, 0.9))
+    rec = dict(experiment="x", task="finger-spin", final=True, eval_dir=str(ev), setting="det", seed=0,
+               episode_rewards=[320.0, 900.0])
+    d = tmp_path / "records" / "x" / "job"
+    d.mkdir(parents=True)
+    (d / "u1.json").write_text(json.dumps(rec))
+    (d / "u0.json").write_text(json.dumps(dict(rec, final=False)))
+    assert finger_trap.main([str(tmp_path)]) == 0
+    rows = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| x |")]
+    assert rows == ["| x | det | 0 | 0 | 320.0 | 0.60 | 600 | 0 | yes |", "| x | det | 0 | 1 | 900.0 | 0.00 | 0 | 900 | no |"]

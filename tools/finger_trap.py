@@ -1,0 +1,63 @@
+"""Which finger-spin episodes of an ablation store got trapped at the joint limits.
+
+    python tools/finger_trap.py STORE [EXPERIMENT ...]
+
+For every finger-spin record (final checkpoint) of the experiments (default: all), reads its
+evaluation's stored episodes and prints, per episode: the normalized reward, the fraction of steps
+with the proximal joint beyond LIMIT rad, the longest run of consecutive such steps, and the
+normalized reward over the last TAIL steps. An episode counts as trapped when that run is at least
+TRAPPED steps and the tail earns nothing: the finger held against its limits, motionless, while the
+plans predict reward that never comes (README, det-vs-stoch on the CPU).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+LIMIT = 1.9
+"""Proximal joint angle [rad] counted as at the limit (the joint's range ends near 2.0 rad)."""
+TAIL = 250
+TRAPPED = 300
+
+
+def episode_stats(path: Path) -> dict:
+    """Trap statistics of one stored episode (observations (T+1, 9), rewards (T,))."""
+    z = np.load(path)
+    at = z["observations"][:-1, 0] > LIMIT  # observation 0: the proximal joint angle
+    longest = run = 0
+    for v in at:
+        run = run + 1 if v else 0
+        longest = max(longest, run)
+    r = z["rewards"]
+    tail = float(1000 * r[-TAIL:].mean())
+    return dict(normalized=float(1000 * r.mean()), at_limit=float(at.mean()), longest=longest, tail=tail,
+                trapped=bool(longest >= TRAPPED and tail < 1.0))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("store", type=Path)
+    p.add_argument("experiments", nargs="*")
+    a = p.parse_args(argv)
+    recs = [json.loads(f.read_text()) for f in sorted((a.store / "records").glob("*/*/*.json"))]
+    recs = [r for r in recs if r["task"] == "finger-spin" and r["final"] and r.get("eval_dir")
+            and (not a.experiments or r["experiment"] in a.experiments)]
+    if not recs:
+        p.error(f"no final finger-spin records with evaluations in {a.store}")
+    print("| experiment | setting | seed | episode | normalized | at limit | longest run | last 250 | trapped |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for r in recs:
+        eps = sorted(Path(r["eval_dir"]).glob("episode_*.npz"), key=lambda q: int(q.stem.split("_")[1]))
+        for q in eps[:len(r["episode_rewards"])]:
+            s = episode_stats(q)
+            print(f"| {r['experiment']} | {r['setting']} | {r['seed']} | {q.stem.split('_')[1]} | {s['normalized']:.1f} "
+                  f"| {s['at_limit']:.2f} | {s['longest']} | {s['tail']:.0f} | {'yes' if s['trapped'] else 'no'} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
