@@ -32,7 +32,8 @@ def test_trap_statistics(tmp_path):
     assert s["longest"] == 50 and not s["trapped"] and abs(s["tail"] - 900.0) < 1e-9
     # long at the limit but still earning (the tail is not zero): not trapped
     earning = _episode(tmp_path / "c.npz", np.full(1000, 1.95), np.full(1000, 0.5))
-    assert finger_trap.episode_stats(earning)["longest"] == 1000 and not finger_trap.episode_stats(earning)["trapped"]
+    stats = finger_trap.episode_stats(earning)
+    assert stats["longest"] == 1000 and not stats["trapped"]
 
 
 def test_cli_reads_the_stores_final_finger_records(tmp_path, capsys):

@@ -143,12 +143,14 @@ def plot_sweep(experiment: str, records: list[dict], path: Path) -> None:
         ax = axes[0, col]
         rec_t = [r for r in final if r["task"] == task]
         # a model without x values beside a sweep (the true model of disagreement-penalty): a reference line
-        ref_models = {r["model"] for r in rec_t} - {r["model"] for r in rec_t if r["x"] is not None}
-        if len(ref_models) < len({r["model"] for r in rec_t}):
+        models = {r["model"] for r in rec_t}
+        ref_models = models - {r["model"] for r in rec_t if r["x"] is not None}
+        if len(ref_models) < len(models):
             for model in sorted(ref_models, key=lambda m: _MODEL_ORDER.get(m, 9)):
                 mean, lo, hi = _stats([v for r in rec_t if r["model"] == model for v in r["episode_rewards"]])
-                ax.axhline(mean, color="black" if model == "true" else "gray", ls="--", label=model)
-                ax.axhspan(lo, hi, color="black" if model == "true" else "gray", alpha=0.08)
+                color = "black" if model == "true" else "gray"
+                ax.axhline(mean, color=color, ls="--", label=model)
+                ax.axhspan(lo, hi, color=color, alpha=0.08)
             rec_t = [r for r in rec_t if r["model"] not in ref_models]
         xs_all = list(dict.fromkeys(r["x"] if r["x"] is not None else r["setting"] for r in
                                     sorted(rec_t, key=lambda r: (_sortable(r["x"]), r["setting"]))))
