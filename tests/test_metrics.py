@@ -100,7 +100,10 @@ def test_gaussian_models_are_scored_on_their_mean():
             wd.copy_(wg[..., : wd.shape[-1]])
             bd.copy_(bg[..., : bd.shape[-1]])
     eps = synthetic_episodes(n=2, k=60)
-    assert metrics.multistep_mse(g, eps, BASE_DT, 0.2) == metrics.multistep_mse(d, eps, BASE_DT, 0.2)
+    # equal up to float rounding: the two last layers differ in width, so BLAS may sum them in another
+    # order (seen at 4e-12 relative in CI); scoring a sample of the Gaussian would differ by far more
+    mse_d = metrics.multistep_mse(d, eps, BASE_DT, 0.2)
+    assert metrics.multistep_mse(g, eps, BASE_DT, 0.2) == pytest.approx(mse_d, rel=1e-6)
 
 
 def test_horizon_steps_and_bad_input():
