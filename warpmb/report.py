@@ -164,8 +164,9 @@ def plot_sweep(experiment: str, records: list[dict], path: Path) -> None:
             xs = [x for x in xs_all if x in by_x]
             st = np.array([_stats(by_x[x]) for x in xs])
             p = [pos(x) for x in xs]
-            ax.plot(p, st[:, 0], marker="o", label=model, color="black" if model == "true" else None)
-            ax.fill_between(p, st[:, 1], st[:, 2], alpha=0.2, color="black" if model == "true" else None)
+            color = "black" if model == "true" else None
+            ax.plot(p, st[:, 0], marker="o", label=model, color=color)
+            ax.fill_between(p, st[:, 1], st[:, 2], alpha=0.2, color=color)
         ds = next((r.get("dataset_returns") for r in rec_t if r.get("dataset_returns")), None)
         if experiment == "dataset-level" and ds:
             lv = [x for x in xs_all if str(x) in ds]
