@@ -1,6 +1,6 @@
 """Compiling the fused rollout for a GPU on a machine without one (tools/aot_compile.py): the cubin
 lands under the cache entry a CUDA launch with the tiling's block_dim looks up; the CUDA source has one
-cuBLASDx GEMM per matmul shape in both precisions, or none with the scalar GEMM."""
+cuBLASDx GEMM per matmul shape for TF32, or none with the scalar GEMM."""
 
 import re
 
@@ -29,21 +29,21 @@ def test_aot_cubin_is_where_a_cuda_launch_looks():
     assert files[0].parent.name == entry and files[0].stat().st_size > 10_000
 
 
-@pytest.mark.parametrize("precision", ["fp32", "tf32"])
-def test_every_matmul_shape_gets_its_own_gemm(monkeypatch, precision):
-    """The 2x32 cartpole network's rollout multiplies (8x16)(16x32) in the input layer, (8x32)(32x32) in
-    the hidden one and (8x32)(32x5) in the head: three cuBLASDx GEMMs in the sm_90 source (WARPMB_GEMM
-    mathdx; auto takes them for TF32). With the matmul in one generic @wp.func, TF32 got a single GEMM for
-    all three (the H100 crash of 2026-12-16)."""
+def test_every_matmul_shape_gets_its_own_gemm(monkeypatch):
+    """The 2x32 cartpole network's TF32 rollout multiplies (8x16)(16x32) in the input layer, (8x32)(32x32)
+    in the hidden one and (8x32)(32x5) in the head: three TF32 cuBLASDx GEMMs in the sm_90 source. With
+    the matmul in one generic @wp.func, TF32 got a single GEMM for all three (the H100 crash of
+    2026-12-16). The fp32 cuBLASDx build (WARPMB_GEMM=mathdx, not the default) goes through the same
+    code with another dtype; it is checked on a GPU (tests/test_gpu.py), not compiled here: each of
+    these builds costs CI ~55 s."""
     monkeypatch.setattr(rollout, "GEMM", "mathdx")
     params = _small_cartpole_params()
-    tiling = rollout.TileConfig(8, 32, 128, precision)
+    tiling = rollout.TileConfig(8, 32, 128, "tf32")
     cubin = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0]
     src = (cubin.parent / f"{cubin.parent.name}.cu").read_text()
     gemms = set(re.findall(r"\bdot_(\d+)_(\d+)_(\d+)_90_128_\d+_\d+_\d+_(\d+)_(\d+)_", src))
-    # (M, N, K, A and B precision codes: 5 fp32, 4 tf32 in the symbols Warp 1.19/1.20 generate)
-    ab = ("4", "4") if precision == "tf32" else ("5", "5")
-    assert gemms == {("8", "32", "16", *ab), ("8", "32", "32", *ab), ("8", "5", "32", *ab)}
+    # (M, N, K, A and B precision codes: 4 tf32, 5 fp32 in the symbols Warp 1.19/1.20 generate)
+    assert gemms == {("8", "32", "16", "4", "4"), ("8", "32", "32", "4", "4"), ("8", "5", "32", "4", "4")}
 
 
 def _cubin_register_count(path) -> int:
@@ -92,19 +92,25 @@ def _has_cublasdx_gemm(cubin) -> bool:
 
 def test_gemm_choice_reaches_the_cuda_source(monkeypatch):
     """WARPMB_GEMM (rollout.GEMM): auto and scalar build the fp32 rollout with Warp's scalar GEMM (no
-    cuBLASDx GEMM in the sm_90 source; one cache entry), mathdx with cuBLASDx (another); auto takes
-    cuBLASDx for TF32, and the scalar GEMM refuses TF32 (it would compute in fp32)."""
+    cuBLASDx GEMM in the sm_90 source; one cache entry); mathdx sets the module's enable_mathdx_gemm, so
+    another cache entry (not compiled here, see above); auto takes cuBLASDx for TF32 (in its source),
+    and the scalar GEMM refuses TF32 (it would compute in fp32)."""
     params = _small_cartpole_params()
     fp32, tf32 = rollout.TileConfig(8, 32, 128), rollout.TileConfig(8, 32, 128, "tf32")
-    cubins = {}
+    cubins, entries = {}, {}
     for gemm in ("auto", "scalar", "mathdx"):
         monkeypatch.setattr(rollout, "GEMM", gemm)
-        cubins[gemm] = rollout.compile_rollout_aot(params, "cartpole-swingup", fp32, arch=90)[0]
+        module = rollout._fused_kernel_for(params, "cartpole-swingup", fp32)[0].module
+        entries[gemm] = (module.get_module_identifier(fp32.block_dim), module.options["enable_mathdx_gemm"])
+        if gemm != "mathdx":
+            cubins[gemm] = rollout.compile_rollout_aot(params, "cartpole-swingup", fp32, arch=90)[0]
     assert not _has_cublasdx_gemm(cubins["auto"]) and not _has_cublasdx_gemm(cubins["scalar"])
-    assert _has_cublasdx_gemm(cubins["mathdx"]) and cubins["mathdx"].parent != cubins["scalar"].parent
-    assert cubins["auto"].parent == cubins["scalar"].parent
+    assert cubins["auto"].parent == cubins["scalar"].parent and cubins["scalar"].parent.name == entries["scalar"][0]
+    assert entries["auto"] == entries["scalar"] == (entries["scalar"][0], False)
+    assert entries["mathdx"][1] is True and entries["mathdx"][0] != entries["scalar"][0]
     monkeypatch.setattr(rollout, "GEMM", "auto")
     assert rollout.gemm_for("tf32") == "mathdx" and rollout.gemm_for("fp32") == "scalar"
+    assert _has_cublasdx_gemm(rollout.compile_rollout_aot(params, "cartpole-swingup", tf32, arch=90)[0])
     monkeypatch.setattr(rollout, "GEMM", "scalar")
     with pytest.raises(ValueError, match="tf32.*WARPMB_GEMM=mathdx or auto"):
         rollout._fused_kernel_for(params, "cartpole-swingup", tf32)
