@@ -83,6 +83,9 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
         lam = {(r["model"], r["settings"]["planner"].get("disagreement_penalty", 0.0)) for r in recs}
         assert lam == {("true", 0.0)} | {(m, x) for m in ("det", "stoch") for x in (0.0, 0.3, 1.0, 3.0)}
         assert {r["planner"]["disagreement_penalty"] for r in recs if r["model"] == "det"} == {0.0, 0.3, 1.0, 3.0}
+    if name == "beta-nll":  # a zero beta is left out of the settings (the paper's NLL, det-vs-stoch's model)
+        betas = {(r["model"], (r["settings"]["train"] or {}).get("nll_beta")) for r in recs}
+        assert betas == {("true", None), ("det", None), ("stoch", None), ("stoch", 0.5), ("stoch", 1.0)}
     # a second run finds every job done and runs nothing
     mtimes = {p: p.stat().st_mtime_ns for p in (store / "records" / name).glob("*/*.json")}
     assert ablate.main([name, "--tasks", *tasks, *COMMON, "--out", str(store)]) == 0

@@ -169,6 +169,36 @@ def test_gaussian_loss_is_the_one_step_nll_in_normalised_units():
     torch.testing.assert_close(T.multistep_loss(model, obs3, act3), want, rtol=1e-5, atol=1e-6)
 
 
+def test_beta_nll_weights_each_term_by_the_detached_variance():
+    """beta-NLL (Seitzer et al. 2022): each NLL term times sg[(sigma / std_Delta)^(2 beta)]. At beta = 1 the
+    mean's gradient is that of 0.5 ((Delta - mu) / std_Delta)^2 (no 1 / sigma^2 in it); at beta = 0 it is
+    the NLL's, which differs."""
+    model = _model("gaussian")
+    g = torch.Generator().manual_seed(3)
+    obs_w, act_w = torch.randn(2, 9, 2, 5, generator=g), torch.randn(2, 9, 1, 1, generator=g)
+    mean, std = model(obs_w[:, :, 0], act_w[:, :, 0])
+    delta = (obs_w[:, :, 1] - obs_w[:, :, 0]) / 0.02
+    nll = -torch.distributions.Normal(mean, std).log_prob(delta) - torch.log(model.out_std)
+    w = (std / model.out_std).detach()
+    torch.testing.assert_close(T.multistep_loss(model, obs_w, act_w, nll_beta=0.5), (nll * w).mean(dim=(1, 2)),
+                               rtol=1e-5, atol=1e-6)
+    mean_w = model.weights[-1]  # its first obs_dim columns produce the mean alone
+
+    def mean_grad(loss):
+        (grad,) = torch.autograd.grad(loss.sum(), mean_w)
+        return grad[..., :5]
+    mse = 0.5 * (((delta - mean) / model.out_std) ** 2).mean(dim=(1, 2))
+    want = mean_grad(mse)
+    torch.testing.assert_close(mean_grad(T.multistep_loss(model, obs_w, act_w, nll_beta=1.0)), want,
+                               rtol=1e-4, atol=1e-7)
+    assert not torch.allclose(mean_grad(T.multistep_loss(model, obs_w, act_w)), want, rtol=1e-2)
+    # the option is checked, and a zero beta leaves the settings (and so the hashes) as they were
+    assert "nll_beta" not in T.paper_train_config(TASK, "stoch").to_dict()
+    assert T.paper_train_config(TASK, "stoch", nll_beta=0.5).to_dict()["nll_beta"] == 0.5
+    with pytest.raises(ValueError, match="--nll-beta 0.5 applies to --model stoch only"):
+        T.paper_train_config(TASK, "det", nll_beta=0.5)
+
+
 def test_horizon_schedule_grows_linearly_from_one_to_h():
     hs = [T.horizon_at(u, 5, 100, True) for u in range(100)]
     assert hs[0] == 1 and hs[-1] == 5 and all(b - a in (0, 1) for a, b in zip(hs, hs[1:]))
@@ -359,6 +389,8 @@ def test_cli_defaults_come_from_the_paper_table():
     (["--model", "bayes"], "--model 'bayes' is not known; allowed: det, stoch"),
     (["--levels", "3"], "--levels [3] not in the dataset; it has levels [0]"),
     (["--model", "stoch", "--standardize"], "--standardize applies to --model det only"),
+    (["--nll-beta", "0.5"], "--nll-beta 0.5 applies to --model stoch only"),
+    (["--model", "stoch", "--nll-beta", "1.5"], "--nll-beta 1.5 is not allowed; it must be a number in [0, 1]"),
     (["--horizon", "51"], "--horizon 51 needs episodes of >= 51 steps of 0.02 s; the dataset's have 50"),
     (["--device", "tpu"], "--device 'tpu' is not valid"),
     (["--cuda-graph"], "--cuda-graph needs CUDA; this run is on cpu"),

@@ -37,6 +37,8 @@ REPLAN_INTERVALS = (0.01, 0.02, 0.04, 0.1)
 
 PENALTIES = (0.0, 0.3, 1.0, 3.0)
 """Disagreement penalties lambda of the planner (PlannerConfig.disagreement_penalty; 0 is the paper's)."""
+NLL_BETAS = (0.0, 0.5, 1.0)
+"""beta of the Gaussian head's beta-NLL (TrainConfig.nll_beta; 0 is the paper's NLL)."""
 
 
 @dataclass(frozen=True)
@@ -159,6 +161,12 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
                        for lam in PENALTIES for m in ("det", "stoch")),
                default_tasks=("cartpole-swingup", "finger-spin", "walker-walk"), curves=False, plots=("sweep",),
                x_label="disagreement penalty lambda"),
+    Experiment("beta-nll", "stochastic ensembles trained with the beta-NLL, beta in 0 (the paper's NLL), 0.5, 1; "
+               "det and true models for reference (beyond the paper)",
+               (Setting("true", "true"), Setting("det", "det"))
+               + tuple(Setting(f"stoch beta={b:g}", "stoch", {"nll_beta": b}, x=b) for b in NLL_BETAS),
+               default_tasks=("cartpole-swingup", "finger-spin", "walker-walk"), curves=False, plots=("sweep",),
+               x_label="beta of the beta-NLL"),
     Experiment("fixed-compute", "ensemble size against network width at the FLOPs of 5 members per planning "
                "step (the paper's open question)",
                tuple(Setting(f"{m} E={e}", m, {"ensemble_size": e}, flop_members=5, x=e)

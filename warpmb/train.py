@@ -37,6 +37,11 @@ member sees its own minibatch order and composition; the members' different init
       is the bounded std of EnsembleMLP before de-normalisation); H > 1 is the NLL of each observed
       next observation given the fed-back mean.
 
+  stoch --nll-beta BETA (beta-NLL, Seitzer et al., ICLR 2022; beyond the paper): each term of the NLL
+      above weighted by sg[(sigma / std_Delta)^(2 beta)] (sg: no gradient through the weight). beta = 0
+      is the NLL; at beta = 1 the mean's gradient is that of 0.5 ((Delta^_i - mu) / std_Delta)^2, as if
+      the std were not there, so a dimension the head calls noise (std at its bound) is still fitted.
+
   The optimised quantity is sum_e L_e (each member's gradient is its own loss's); the history
   records the mean over members. With ``--schedule`` the horizon of update u (0-based) of U is
   h(u) = min(H, 1 + floor(H * u / U)): every horizon 1 ... H is trained for U / H updates, in order.
@@ -122,6 +127,8 @@ class TrainConfig:
     """Lower std bound of the Gaussian head (normalised output units)."""
     s_max: float = 1.0
     """Upper std bound of the Gaussian head (normalised output units)."""
+    nll_beta: float = 0.0
+    """stoch only: beta of the beta-NLL, in [0, 1] (0: the paper's NLL)."""
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
     log_every: int = DEFAULT_LOG_EVERY
     """Updates per loss-history record (a divisor of checkpoint_every)."""
@@ -145,6 +152,12 @@ class TrainConfig:
         if not (isinstance(self.input_noise, (int, float)) and math.isfinite(self.input_noise)
                 and self.input_noise >= 0):
             raise ValueError(f"--noise {self.input_noise!r} is not allowed; it must be a finite number >= 0")
+        if not (isinstance(self.nll_beta, (int, float)) and not isinstance(self.nll_beta, bool)
+                and 0 <= self.nll_beta <= 1):
+            raise ValueError(f"--nll-beta {self.nll_beta!r} is not allowed; it must be a number in [0, 1]")
+        if self.nll_beta and self.model_type != "stoch":
+            raise ValueError(f"--nll-beta {self.nll_beta:g} applies to --model stoch only (the deterministic "
+                             "head has no NLL)")
         if self.standardize and self.model_type != "det":
             raise ValueError("--standardize applies to --model det only (the Gaussian NLL is already in "
                              "standardised units)")
@@ -174,8 +187,12 @@ class TrainConfig:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
+        """The fields as JSON values; a zero nll_beta (the paper's NLL) is left out, so the settings hashes
+        and checkpoints of runs from before the option stay valid."""
         d = dataclasses.asdict(self)
         d["levels"] = None if self.levels is None else list(self.levels)
+        if not self.nll_beta:
+            del d["nll_beta"]
         return d
 
     def resume_settings(self) -> dict[str, Any]:
@@ -265,7 +282,8 @@ def gather_windows(obs: torch.Tensor, act: torch.Tensor, episode: torch.Tensor, 
 
 
 def multistep_loss(model: EnsembleMLP, obs_w: torch.Tensor, act_w: torch.Tensor, *,
-                   state_weight: torch.Tensor | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+                   state_weight: torch.Tensor | None = None, noise: torch.Tensor | None = None,
+                   nll_beta: float = 0.0) -> torch.Tensor:
     """Per-member loss over H fed-back steps (the module docstring gives the formulas).
 
     Args:
@@ -275,6 +293,7 @@ def multistep_loss(model: EnsembleMLP, obs_w: torch.Tensor, act_w: torch.Tensor,
         1 / var_D (variance-normalised MSE) or 1 / (dt * std_Delta)^2 (standardised). Ignored by
         the Gaussian head (its NLL is in the model's normalised units).
       noise: (E, B, D) input noise added to the network input of the first step, or None.
+      nll_beta: the Gaussian head's beta-NLL weight exponent (0: the NLL).
 
     Returns:
       (E,) mean over steps, windows and dimensions of each member's loss.
@@ -295,7 +314,10 @@ def multistep_loss(model: EnsembleMLP, obs_w: torch.Tensor, act_w: torch.Tensor,
             per_step.append(err.mean(dim=(1, 2)))
         else:
             z = ((target - x) / dt - mean) / std
-            nll = 0.5 * z.square() + torch.log(std / model.out_std) + 0.5 * math.log(2 * math.pi)
+            std_n = std / model.out_std
+            nll = 0.5 * z.square() + torch.log(std_n) + 0.5 * math.log(2 * math.pi)
+            if nll_beta:
+                nll = nll * std_n.detach().pow(2 * nll_beta)
             per_step.append(nll.mean(dim=(1, 2)))
             x = x + dt * mean
     return torch.stack(per_step).mean(0)
@@ -303,12 +325,12 @@ def multistep_loss(model: EnsembleMLP, obs_w: torch.Tensor, act_w: torch.Tensor,
 
 def gradient_update(model: EnsembleMLP, opt: torch.optim.Optimizer, obs: torch.Tensor, act: torch.Tensor,
                     episode: torch.Tensor, start: torch.Tensor, h: int, *, state_weight: torch.Tensor | None = None,
-                    noise: torch.Tensor | None = None) -> torch.Tensor:
+                    noise: torch.Tensor | None = None, nll_beta: float = 0.0) -> torch.Tensor:
     """One update on the windows (episode, start) (E, B) of h steps of obs (N, K+1, D) / act (N, K, A):
     the multi-step loss, backward, an optimizer step. Returns the (E,) per-member losses (detached)."""
     opt.zero_grad(set_to_none=True)
     obs_w, act_w = gather_windows(obs, act, episode, start, h)
-    loss_e = multistep_loss(model, obs_w, act_w, state_weight=state_weight, noise=noise)
+    loss_e = multistep_loss(model, obs_w, act_w, state_weight=state_weight, noise=noise, nll_beta=nll_beta)
     loss_e.sum().backward()
     opt.step()
     return loss_e.detach()
@@ -353,10 +375,11 @@ class GraphedUpdate:
     """
 
     def __init__(self, model: EnsembleMLP, opt: torch.optim.Optimizer, obs: torch.Tensor, act: torch.Tensor,
-                 state_weight: torch.Tensor | None, e: int, b: int, with_noise: bool):
+                 state_weight: torch.Tensor | None, e: int, b: int, with_noise: bool, nll_beta: float = 0.0):
         if obs.device.type != "cuda":
             raise ValueError(f"CUDA-graph training needs CUDA; the data is on {obs.device}")
         self.model, self.opt, self.obs, self.act, self.state_weight = model, opt, obs, act, state_weight
+        self.nll_beta = nll_beta
         self.episode = torch.zeros((e, b), dtype=torch.long, device=obs.device)
         self.start = torch.zeros((e, b), dtype=torch.long, device=obs.device)
         self.noise = torch.zeros((e, b, obs.shape[-1]), device=obs.device) if with_noise else None
@@ -364,7 +387,7 @@ class GraphedUpdate:
 
     def _update(self, h: int) -> torch.Tensor:
         return gradient_update(self.model, self.opt, self.obs, self.act, self.episode, self.start, h,
-                               state_weight=self.state_weight, noise=self.noise)
+                               state_weight=self.state_weight, noise=self.noise, nll_beta=self.nll_beta)
 
     def _capture(self, h: int) -> tuple[torch.cuda.CUDAGraph, torch.Tensor]:
         with undone_updates(self.model, self.opt):  # the warm-up updates leave no trace; capturing runs nothing
@@ -625,7 +648,8 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
     else:
         state_weight = None
     e, b = cfg.ensemble_size, cfg.batch_size
-    graphed = GraphedUpdate(model, opt, obs_t, act_t, state_weight, e, b, cfg.input_noise > 0) if cuda_graph else None
+    graphed = (GraphedUpdate(model, opt, obs_t, act_t, state_weight, e, b, cfg.input_noise > 0, cfg.nll_beta)
+               if cuda_graph else None)
     end = cfg.updates if stop_after is None else min(cfg.updates, max(stop_after, done))
 
     def state(n_done: int) -> dict:
@@ -663,7 +687,7 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
                 losses.append(graphed(h, ep, st_idx, noise))
             else:
                 losses.append(gradient_update(model, opt, obs_t, act_t, ep.to(device), st_idx.to(device), h,
-                                              state_weight=state_weight,
+                                              state_weight=state_weight, nll_beta=cfg.nll_beta,
                                               noise=None if noise is None else noise.to(device)))
             horizons.append(h)
         lc = torch.stack(losses).cpu().double()  # (n, E): one synchronisation per record
@@ -756,6 +780,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="det: train on standardised derivative targets instead of the variance-normalised MSE")
     p.add_argument("--s-min", type=float, default=None, help="stoch: lower std bound (normalised units)")
     p.add_argument("--s-max", type=float, default=None, help="stoch: upper std bound (normalised units)")
+    p.add_argument("--nll-beta", type=float, default=None,
+                   help="stoch: beta of the beta-NLL in [0, 1] (default 0, the paper's NLL)")
     p.add_argument("--levels", type=_levels, default=None, help="dataset levels, e.g. 0,1,2 (default all)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: the GPU if present)")
@@ -779,7 +805,7 @@ def main(argv: list[str] | None = None) -> int:
             input_noise=args.noise, dt=args.dt, updates=args.updates, batch_size=args.batch_size,
             learning_rate=args.lr, hidden_layers=args.hidden_layers, hidden_units=args.hidden_units,
             activation=args.activation, standardize=args.standardize, s_min=args.s_min, s_max=args.s_max,
-            levels=None if args.levels is None else tuple(args.levels), seed=args.seed,
+            nll_beta=args.nll_beta, levels=None if args.levels is None else tuple(args.levels), seed=args.seed,
             checkpoint_every=ckpt_every, log_every=log_every)
         device = resolve_device(args.device)
         if args.cuda_graph and device.type != "cuda":
