@@ -106,7 +106,7 @@ def test_gemm_choice_reaches_the_cuda_source(monkeypatch):
             cubins[gemm] = rollout.compile_rollout_aot(params, "cartpole-swingup", fp32, arch=90)[0]
     assert not _has_cublasdx_gemm(cubins["auto"]) and not _has_cublasdx_gemm(cubins["scalar"])
     assert cubins["auto"].parent == cubins["scalar"].parent and cubins["scalar"].parent.name == entries["scalar"][0]
-    assert entries["auto"] == entries["scalar"] == (entries["scalar"][0], False)
+    assert entries["auto"] == entries["scalar"] and entries["scalar"][1] is False
     assert entries["mathdx"][1] is True and entries["mathdx"][0] != entries["scalar"][0]
     monkeypatch.setattr(rollout, "GEMM", "auto")
     assert rollout.gemm_for("tf32") == "mathdx" and rollout.gemm_for("fp32") == "scalar"

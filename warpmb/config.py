@@ -6,6 +6,8 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from .storage import settings_dict
+
 EXECUTE_MODES = ("argmax", "mean")
 
 
@@ -75,10 +77,7 @@ class PlannerConfig:
     def settings(self) -> dict:
         """The fields as a dict for settings hashes; a zero disagreement_penalty is left out, so results
         stored before the option existed keep their hashes."""
-        d = dataclasses.asdict(self)
-        if d["disagreement_penalty"] == 0:
-            del d["disagreement_penalty"]
-        return d
+        return settings_dict(self, added_later=("disagreement_penalty",))
 
     def replace(self, **changes) -> "PlannerConfig":
         """A copy with ``changes`` applied (validated again)."""

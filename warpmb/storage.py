@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import hashlib
 import json
@@ -34,6 +35,18 @@ def versions() -> dict[str, str]:
 def settings_hash(settings: dict[str, Any]) -> str:
     """A short, stable hash of JSON-serialisable settings."""
     return hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def settings_dict(cfg: Any, added_later: tuple[str, ...] = ()) -> dict[str, Any]:
+    """``dataclasses.asdict(cfg)`` for settings hashes, without the fields named in ``added_later``
+    while they hold their default: an option added after results were stored leaves those results'
+    hashes (and checkpoints) as they were wherever it is not used."""
+    d = dataclasses.asdict(cfg)
+    defaults = {f.name: f.default for f in dataclasses.fields(cfg)}
+    for name in added_later:
+        if d[name] == defaults[name]:
+            del d[name]
+    return d
 
 
 def _atomic(path: Path, write) -> None:

@@ -189,10 +189,8 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         """The fields as JSON values; a zero nll_beta (the paper's NLL) is left out, so the settings hashes
         and checkpoints of runs from before the option stay valid."""
-        d = dataclasses.asdict(self)
+        d = storage.settings_dict(self, added_later=("nll_beta",))
         d["levels"] = None if self.levels is None else list(self.levels)
-        if not self.nll_beta:
-            del d["nll_beta"]
         return d
 
     def resume_settings(self) -> dict[str, Any]:
