@@ -17,7 +17,10 @@
 # FINAL_EPISODES [5], FINAL_STEPS
 # [full episode], FINAL_CONCURRENCY [4], SCALE [small], DEVICE [cuda], WAIT [500], GRAPH_TEST [1; 0 skips
 # the CUDA-graph training test and trains eagerly], COLLECT_BACKEND (see gpu_pipeline.sh); BENCH_WARM [1]
-# compiles tools/gpu_bench.sh's kernels (BENCH_TASKS, NEW_TILINGS, both precisions) niced beside it.
+# compiles tools/gpu_bench.sh's kernels (BENCH_TASKS, NEW_TILINGS, both precisions) niced beside it;
+# THEN ['EXPERIMENT|SETTING|SETTING;EXPERIMENT|...', e.g. 'beta-nll|stoch beta=0.5;disagreement-penalty|det
+# penalty=1'] runs more ablations on the same store and tasks once the first is done, all at once
+# (THEN_WORKERS [6] jobs each; stage "then" when they are done).
 set -u
 R=$PWD
 source "$R/tools/device_setup.sh"
@@ -65,6 +68,16 @@ epid=
   epid=\$!; }
 wait \$apid \$tpid
 echo "ablated \$(date +%s)" >> "$RUNS/stage"
+n=0; thpids=
+while IFS='|' read -r -a spec; do  # THEN: more experiments on the same store, all at once
+  [ \${#spec[@]} -gt 0 ] || continue; n=\$((n + 1))
+  python -m warpmb.ablate \${spec[0]} --tasks $TASKS --seeds ${SEEDS:-3} --scale ${SCALE:-small} --settings "\${spec[@]:1}" \
+    --device ${DEVICE:-cuda} --workers ${THEN_WORKERS:-6} \$TG --data-root "$RUNS/data" --out "$RUNS/ablate" --no-progress ${ABLATE_ARGS:-} \
+    > "$RUNS/logs/then-\$n-\${spec[0]}.log" 2>&1 &
+  thpids="\$thpids \$!"
+done < <(printf '%s\n' "${THEN:-}" | tr ';' '\n')
+[ -n "\$thpids" ] && wait \$thpids
+echo "then \$(date +%s)" >> "$RUNS/stage"
 [ -n "\$epid" ] && wait \$epid
 echo "finals \$(date +%s)" >> "$RUNS/stage"
 for m in ${TF32_EVAL-walker-walk-det-s0 cartpole-swingup-det-s0}; do  # the same models planned with TF32 matmuls
@@ -76,7 +89,7 @@ done
 wait
 echo "done \$(date +%s)" >> "$RUNS/stage"
 EOS
-# RUNS/stage: warm, collect, collected (the pipeline), ablate, ablated, finals, done (after the TF32 evaluations
+# RUNS/stage: warm, collect, collected (the pipeline), ablate, ablated, then, finals, done (after the TF32 evaluations
 # of TF32_EVAL [walker-walk-det-s0 cartpole-swingup-det-s0]).
 setsid nohup bash "$RUNS/run.sh" > "$RUNS/logs/run.log" 2>&1 < /dev/null &
 sleep 5
