@@ -63,6 +63,7 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
         assert r["settings"]["planner"]["n_particles"] == 16 and r["job_hash"]
         if r["model"] != "true":
             assert r["mse"] is not None and np.isfinite(r["mse"]) and r["settings"]["train"]["updates"] == 30
+            assert np.mean(r["mse_per_dim"]) == pytest.approx(r["mse"])
             assert r["backend"] == "torch" and r["updates"] in (15, 30)
     # the settings reach the jobs
     if name == "timestep":

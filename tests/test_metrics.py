@@ -45,6 +45,9 @@ def test_constant_rate_models_give_the_analytic_mse_per_step_member_and_mean():
     np.testing.assert_allclose(r.per_step, per_step_member.mean(0), rtol=1e-5)
     np.testing.assert_allclose(r.per_member, per_step_member.mean(1), rtol=1e-5)
     np.testing.assert_allclose(r.mse, per_step_member.mean(), rtol=1e-5)
+    per_dim = ((k * 0.02 * c[:, None, :]) ** 2 / var).mean((0, 1))  # (D,)
+    np.testing.assert_allclose(r.per_dim, per_dim, rtol=1e-5)
+    assert r.per_dim.mean() == pytest.approx(r.mse)
     assert r.n_nonfinite == 0 and not r.diverged
     # stride: every 5th start of the 26 per episode
     s = metrics.multistep_mse_detail(_constant_rate_model(c), _still_episodes(), BASE_DT, 0.5, var, stride=5)
@@ -64,6 +67,7 @@ def test_matches_a_brute_force_rollout_with_the_recorded_actions():
     obs, act = eps.obs[:, ::3], eps.actions[:, ::3][:, :20]  # dt = 3 base steps, 20 model steps
     t_steps = 9  # ceil(0.25 / 0.03)
     errs = np.zeros((2, t_steps))
+    errs_dim = np.zeros(5)
     n = 0
     for i in range(3):
         for t in range(0, 20 - t_steps + 1, 3):
@@ -71,10 +75,13 @@ def test_matches_a_brute_force_rollout_with_the_recorded_actions():
             x = torch.tensor(obs[i, t]).expand(2, 1, 5)
             for s in range(t_steps):
                 x = model.step(x, torch.tensor(act[i, t + s]).expand(2, 1, 1))
-                errs[:, s] += (((x[:, 0].detach().double().numpy() - obs[i, t + s + 1]) ** 2) / var).mean(-1)
+                e2 = ((x[:, 0].detach().double().numpy() - obs[i, t + s + 1]) ** 2) / var  # (E, D)
+                errs[:, s] += e2.mean(-1)
+                errs_dim += e2.mean(0) / t_steps
     assert r.n_starts == n and r.horizon_steps == t_steps
     np.testing.assert_allclose(r.per_member, errs.mean(1) / n, rtol=1e-4)
     np.testing.assert_allclose(r.per_step, errs.mean(0) / n, rtol=1e-4)
+    np.testing.assert_allclose(r.per_dim, errs_dim / n, rtol=1e-3)  # fp32 batched vs one-by-one matmuls, per dimension
     # obs_var=None normalises by the variance of the episodes' observations (at the model step)
     v = obs[:, :21].reshape(-1, 5).astype(np.float64).var(0)
     np.testing.assert_allclose(metrics.multistep_mse(model, eps, BASE_DT, 0.25, None, stride=3),

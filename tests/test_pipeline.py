@@ -30,6 +30,7 @@ def test_evaluate_plans_with_a_checkpoint(checkpoint, backend):
     s = json.loads((out / "summary.json").read_text())
     assert s["model"] == str(ckpt) and s["backend"] == backend and s["planner"]["plan_dt"] == 0.01
     assert np.isfinite(s["mse"]) and s["mse"] > 0 and s["mse_data"] == str(data)
+    assert len(s["mse_per_dim"]) == 5 and np.mean(s["mse_per_dim"]) == pytest.approx(s["mse"])  # cartpole's 5 obs dims
     if backend == "torch":  # the same metric on the training episodes (every 4th start)
         from warpmb.data import Dataset
         from warpmb.metrics import multistep_mse

@@ -199,7 +199,8 @@ def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
     except ValueError as e:  # e.g. test episodes shorter than the 0.5 s horizon
         print(f"warpmb: no multi-step MSE: {e}", file=sys.stderr)
         return dict(mse=None, mse_error=str(e), mse_data=str(data))
-    return dict(mse=r.mse, mse_nonfinite_rollouts=r.n_nonfinite, mse_train=r_train.mse, mse_data=str(data))
+    return dict(mse=r.mse, mse_per_dim=[float(v) for v in r.per_dim], mse_nonfinite_rollouts=r.n_nonfinite,
+                mse_train=r_train.mse, mse_data=str(data))
 
 
 def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed: int, max_steps: int | None,

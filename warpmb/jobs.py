@@ -50,7 +50,7 @@ HIST_EDGES = np.linspace(-1.0, 1.0, 101)
 [0, 1], so a finite discrepancy is in [-1, 1]); the record keeps the (100,) counts."""
 METRICS = ("normalized_reward_mean", "normalized_reward_p20", "normalized_reward_p80", "dmc_return_mean",
            "reward_discrepancy_mean", "reward_discrepancy_abs_mean", "horizon_reward_discrepancy_mean", "n_diverged",
-           "mse", "mse_train", "mse_nonfinite_rollouts")
+           "mse", "mse_per_dim", "mse_train", "mse_nonfinite_rollouts")
 """What a record copies from evaluate's summary.json."""
 
 

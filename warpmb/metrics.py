@@ -40,6 +40,9 @@ class MultiStepMSE:
     """(T,) normalised squared error at predicted step k = 1 ... T, mean over members, starts, dims."""
     per_member: np.ndarray
     """(E,) MSE of every member."""
+    per_dim: np.ndarray
+    """(D,) normalised squared error of every observation dimension, mean over members, starts and
+    steps (``mse`` is its mean): shows which dimensions dominate the MSE, e.g. finger's touch sensors."""
     n_rollouts: int
     """E x S open-loop rollouts."""
     n_nonfinite: int
@@ -115,7 +118,7 @@ def multistep_mse_detail(model, episodes, base_dt: float, horizon_s: float = 0.5
     inv_var = torch.tensor(1.0 / obs_var, dtype=torch.float64, device=device)
     obs_t = torch.tensor(obs, dtype=torch.float32, device=device)
     act_t = torch.tensor(act, dtype=torch.float32, device=device)
-    sq = torch.zeros(e, n_steps, dtype=torch.float64, device=device)  # sums over starts and dims
+    sq = torch.zeros(e, n_steps, model.obs_dim, dtype=torch.float64, device=device)  # sums over starts
     nonfinite = 0
     steps = torch.arange(n_steps + 1, device=device)
     for lo in range(0, len(pairs), chunk):
@@ -129,12 +132,13 @@ def multistep_mse_detail(model, episodes, base_dt: float, horizon_s: float = 0.5
             mean, _ = model(x, a[:, s].expand(e, -1, -1))
             x = x + dt * mean
             bad |= ~torch.isfinite(x).all(-1)
-            sq[:, s] += ((x.double() - true[:, s + 1].double()).square() * inv_var).sum(dim=(1, 2))
+            sq[:, s] += ((x.double() - true[:, s + 1].double()).square() * inv_var).sum(dim=1)
         nonfinite += int(bad.sum())
-    denom = len(pairs) * model.obs_dim
-    per_member_step = (sq / denom).cpu().numpy()  # (E, T)
+    per_member_step_dim = (sq / len(pairs)).cpu().numpy()  # (E, T, D)
+    per_member_step = per_member_step_dim.mean(2)  # (E, T)
     per_member = per_member_step.mean(1)
     return MultiStepMSE(mse=float(per_member.mean()), per_step=per_member_step.mean(0), per_member=per_member,
+                        per_dim=per_member_step_dim.mean((0, 1)),
                         n_rollouts=e * len(pairs), n_nonfinite=nonfinite, n_starts=len(pairs),
                         horizon_steps=n_steps, dt=dt)
 
