@@ -90,3 +90,20 @@ def test_a_sweep_draws_a_model_without_x_values_as_a_reference_line(tmp_path, mo
     assert list(by_label["det"].get_ydata()) == [200.0, 230.0, 300.0, 500.0]
     assert list(by_label["true"].get_ydata()) == [950.0, 950.0]  # axhline at the true model's mean
     assert ax.get_xscale() == "linear"
+
+
+def test_the_mse_by_observation_field(tmp_path):
+    """Finger's 9 dims are position (4), velocity (3), touch (2): each field's mean over its dims and the
+    seeds; records without mse_per_dim (older stores) are left out, and a store of only those gets none."""
+    st = Store(tmp_path / "store")
+    dims = [[1, 1, 1, 1, 2, 2, 2, 10, 20], [3, 1, 1, 1, 2, 2, 2, 10, 20]]
+    for seed, d in enumerate(dims):
+        st.write({**_rec("det-vs-stoch", "finger-spin", "det", "det", seed, 200, [500], final=True,
+                         mse=float(np.mean(d))), "mse_per_dim": d})
+    st.write(_rec("det-vs-stoch", "cartpole-swingup", "det", "det", 0, 200, [500], final=True))
+    recs = list(st.records("det-vs-stoch"))
+    assert report.mse_field_table("det-vs-stoch", recs).splitlines()[2] == \
+        "| finger-spin | det | 4.56 | position (4) 1.25, velocity (3) 2, touch (2) 15 |"
+    assert "cartpole-swingup" not in report.mse_field_table("det-vs-stoch", recs)
+    assert "| finger-spin | det | 4.56 |" in report.report(st.root).read_text()
+    assert report.mse_field_table("det-vs-stoch", [r for r in recs if r["task"] == "cartpole-swingup"]) == ""

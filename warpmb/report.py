@@ -9,7 +9,8 @@ For every experiment (and scale) in ``DIR/records`` (warpmb.results), as the pap
 - ``hist``: histograms of the reward discrepancy (predicted minus observed reward) of the final models.
 - ``table``: the walker-transfer table (20th percentile / mean / 80th percentile) in markdown.
 
-``index.md`` links every figure and table and lists the final rewards of every experiment.
+``index.md`` links every figure and table and lists the final rewards of every experiment, and the
+final models' multi-step MSE by observation field (records that have ``mse_per_dim``).
 """
 
 from __future__ import annotations
@@ -261,6 +262,29 @@ def final_table(experiment: str, records: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def mse_field_table(experiment: str, records: list[dict]) -> str:
+    """The final models' multi-step MSE split by observation field (mean over the field's dimensions
+    and the seeds), one row per (task, setting); "" when no record has ``mse_per_dim`` (older ones)."""
+    from .tasks import get_task
+    final = [r for r in _final(records) if r.get("mse_per_dim")]
+    rows = []
+    for t in _tasks(final):
+        fields = get_task(t).obs_fields
+        for lab in _setting_order(experiment, final):
+            rs = [r for r in final if r["task"] == t and r["setting"] == lab]
+            if not rs:
+                continue
+            dims = np.asarray([r["mse_per_dim"] for r in rs], dtype=np.float64).mean(0)  # (D,)
+            bounds = np.cumsum([0] + [n for _, n in fields])
+            if len(dims) != bounds[-1]:
+                continue
+            parts = [f"{name} ({n}) {dims[lo:lo + n].mean():.3g}" for (name, n), lo in zip(fields, bounds)]
+            rows.append(f"| {t} | {lab} | {dims.mean():.3g} | " + ", ".join(parts) + " |")
+    if not rows:
+        return ""
+    return "\n".join(["| task | setting | MSE | by field (dims) |", "|---|---|---:|---|"] + rows) + "\n"
+
+
 PLOTS = {"curves": plot_curves, "sweep": plot_sweep, "hist": plot_hist}
 
 
@@ -298,6 +322,10 @@ def report(root: Path, out: Path | None = None) -> Path:
                     index += [f"![{stem}]({stem}.png)", ""]
             index += ["Final models: normalized reward mean (20th / 80th percentile over seeds and episodes).", "",
                       final_table(name, rs)]
+            fields = mse_field_table(name, rs)
+            if fields:
+                index += ["Final models' 0.5 s multi-step MSE by observation field (mean over the field's "
+                          "dimensions and the seeds; the MSE is the mean over all dimensions).", "", fields]
     path = out / "index.md"
     storage.write_text(path, "\n".join(index) + "\n")
     return path
