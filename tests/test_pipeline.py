@@ -59,3 +59,22 @@ def test_learned_backend_names_are_checked(checkpoint, tmp_path, capsys):
         evaluate.main(["--task", "cartpole-swingup", "--model", str(ckpt), "--backend", "mujoco-c", "--device", "cpu",
                        "--out", str(tmp_path)])
     assert e.value.code == 2 and "allowed: warp-graph, warp, torch, torch-graph" in capsys.readouterr().err
+
+
+def test_the_mse_by_dimension_tool_reads_a_checkpoint(checkpoint, capsys):
+    """tools/mse_by_dim.py prints warpmb.metrics' per-dimension MSE, grouped by cartpole's fields."""
+    import importlib.util
+    from pathlib import Path
+    root, data, ckpt = checkpoint
+    spec = importlib.util.spec_from_file_location("mse_by_dim", Path(__file__).parents[1] / "tools" / "mse_by_dim.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    assert tool.main([str(ckpt), "--data", str(data), "--stride", "1"]) == 0
+    line = capsys.readouterr().out.strip()
+    from warpmb.data import Dataset
+    from warpmb.metrics import multistep_mse_detail
+    model, info = train.load_checkpoint(ckpt, "cpu")
+    ds = Dataset.load(data)
+    r = multistep_mse_detail(model, ds.split("test"), ds.base_dt, 0.5, info["obs_var"])
+    assert f"MSE {r.mse:.4g} over {r.n_starts} starts" in line
+    assert "; position " + " ".join(f"{v:.3g}" for v in r.per_dim[:3]) + "; velocity " in line
