@@ -103,7 +103,7 @@ def test_the_mse_by_observation_field(tmp_path):
     st.write(_rec("det-vs-stoch", "cartpole-swingup", "det", "det", 0, 200, [500], final=True))
     recs = list(st.records("det-vs-stoch"))
     assert report.mse_field_table("det-vs-stoch", recs).splitlines()[2] == \
-        "| finger-spin | det | 4.56 | position (4) 1.25, velocity (3) 2, touch (2) 15 |"
+        "| finger-spin | det | 4.56 | position (4) 1.25, velocity (3) 2, touch (2) 15 | 2 |"
     assert "cartpole-swingup" not in report.mse_field_table("det-vs-stoch", recs)
     assert "| finger-spin | det | 4.56 |" in report.report(st.root).read_text()
     assert report.mse_field_table("det-vs-stoch", [r for r in recs if r["task"] == "cartpole-swingup"]) == ""

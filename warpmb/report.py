@@ -279,10 +279,10 @@ def mse_field_table(experiment: str, records: list[dict]) -> str:
             if len(dims) != bounds[-1]:
                 continue
             parts = [f"{name} ({n}) {dims[lo:lo + n].mean():.3g}" for (name, n), lo in zip(fields, bounds)]
-            rows.append(f"| {t} | {lab} | {dims.mean():.3g} | " + ", ".join(parts) + " |")
+            rows.append(f"| {t} | {lab} | {dims.mean():.3g} | " + ", ".join(parts) + f" | {len(rs)} |")
     if not rows:
         return ""
-    return "\n".join(["| task | setting | MSE | by field (dims) |", "|---|---|---:|---|"] + rows) + "\n"
+    return "\n".join(["| task | setting | MSE | by field (dims) | seeds with it |", "|---|---|---:|---|---:|"] + rows) + "\n"
 
 
 PLOTS = {"curves": plot_curves, "sweep": plot_sweep, "hist": plot_hist}
