@@ -19,7 +19,7 @@
 # the CUDA-graph training test and trains eagerly], COLLECT_BACKEND (see gpu_pipeline.sh); BENCH_WARM [1]
 # compiles tools/gpu_bench.sh's kernels (BENCH_TASKS, NEW_TILINGS, both precisions) niced beside it;
 # THEN ['EXPERIMENT|SETTING|SETTING;EXPERIMENT|...', e.g. 'beta-nll|stoch beta=0.5;disagreement-penalty|det
-# penalty=1'] runs more ablations on the same store and tasks once the first is done, all at once
+# penalty=1'; every entry names its settings] runs more ablations on the same store and tasks once the first is done, all at once
 # (THEN_WORKERS [6] jobs each; stage "then" when they are done).
 set -u
 R=$PWD
@@ -71,8 +71,8 @@ echo "ablated \$(date +%s)" >> "$RUNS/stage"
 n=0; thpids=
 while IFS='|' read -r -a spec; do  # THEN: more experiments on the same store, all at once
   [ \${#spec[@]} -gt 0 ] || continue; n=\$((n + 1))
-  python -m warpmb.ablate \${spec[0]} --tasks $TASKS --seeds ${SEEDS:-3} --scale ${SCALE:-small} --settings "\${spec[@]:1}" \
-    --device ${DEVICE:-cuda} --workers ${THEN_WORKERS:-6} \$TG --data-root "$RUNS/data" --out "$RUNS/ablate" --no-progress ${ABLATE_ARGS:-} \
+  python -m warpmb.ablate \${spec[0]} --tasks $TASKS --seeds ${SEEDS:-3} --scale ${SCALE:-small} --settings "\${spec[@]:1}" \\
+    --device ${DEVICE:-cuda} --workers ${THEN_WORKERS:-6} \$TG --data-root "$RUNS/data" --out "$RUNS/ablate" --no-progress ${ABLATE_ARGS:-} \\
     > "$RUNS/logs/then-\$n-\${spec[0]}.log" 2>&1 &
   thpids="\$thpids \$!"
 done < <(printf '%s\n' "${THEN:-}" | tr ';' '\n')
