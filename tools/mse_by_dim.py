@@ -13,8 +13,6 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
-
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -31,10 +29,9 @@ def main(argv: list[str] | None = None) -> int:
         model, info = load_checkpoint(ckpt, "cpu")
         ds = Dataset.load(args.data, task=info["task"])
         r = multistep_mse_detail(model, ds.split("test"), ds.base_dt, 0.5, info["obs_var"], stride=args.stride)
-        fields, lo = [], 0
-        for name, n in get_task(info["task"]).obs_fields:
-            fields.append(f"{name} " + " ".join(f"{v:.3g}" for v in r.per_dim[lo:lo + n]))
-            lo += n
+        task = get_task(info["task"])
+        fields = [f"{name} " + " ".join(f"{v:.3g}" for v in r.per_dim[task.obs_slice(name)])
+                  for name, _ in task.obs_fields]
         print(f"{ckpt}: {info['task']}, MSE {r.mse:.4g} over {r.n_starts} starts; "
               + "; ".join(fields))
     return 0

@@ -269,16 +269,15 @@ def mse_field_table(experiment: str, records: list[dict]) -> str:
     final = [r for r in _final(records) if r.get("mse_per_dim")]
     rows = []
     for t in _tasks(final):
-        fields = get_task(t).obs_fields
+        task = get_task(t)
         for lab in _setting_order(experiment, final):
             rs = [r for r in final if r["task"] == t and r["setting"] == lab]
             if not rs:
                 continue
             dims = np.asarray([r["mse_per_dim"] for r in rs], dtype=np.float64).mean(0)  # (D,)
-            bounds = np.cumsum([0] + [n for _, n in fields])
-            if len(dims) != bounds[-1]:
+            if len(dims) != task.obs_dim:
                 continue
-            parts = [f"{name} ({n}) {dims[lo:lo + n].mean():.3g}" for (name, n), lo in zip(fields, bounds)]
+            parts = [f"{name} ({n}) {dims[task.obs_slice(name)].mean():.3g}" for name, n in task.obs_fields]
             rows.append(f"| {t} | {lab} | {dims.mean():.3g} | " + ", ".join(parts) + f" | {len(rs)} |")
     if not rows:
         return ""
