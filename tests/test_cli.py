@@ -58,6 +58,7 @@ def test_evaluate_writes_summary_and_episodes_and_resumes(tmp_path, capsys):
     (["--task", "walker-walk", "--precision", "fp16"], "argument --precision: invalid choice: 'fp16'"),
     (["--task", "walker-walk", "--disagreement-penalty", "1"], "--disagreement-penalty 1.0 applies to a learned ensemble"),
     (["--task", "walker-walk", "--disagreement-penalty", "-1"], "disagreement_penalty=-1.0 must be finite and >= 0"),
+    (["--task", "walker-walk", "--gaussian-mean"], "--gaussian-mean applies to a stochastic checkpoint"),
 ])
 def test_evaluate_usage_errors_exit_2_with_a_clear_message(tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit) as e:

@@ -80,6 +80,42 @@ def test_gaussian_head_is_seeded_and_stochastic():
     assert float((a[0, 0] - a[0, 1]).abs().max()) > 0  # same actions, different noise per sequence
 
 
+def test_mean_model_is_the_gaussian_heads_mean_with_xi_zero():
+    """EnsembleMLP.mean_model(): its f is the Gaussian head's mu (float64, to 1e-12), a planner rollout
+    with it equals the Gaussian model stepped by hand with xi = 0, and it is a copy."""
+    task = get_task("cartpole-swingup")
+    gauss = _model(task, 3, head="gaussian").double()
+    with torch.no_grad():
+        gauss.set_normalization(torch.rand(gauss.in_dim) - 0.5, torch.rand(gauss.in_dim) + 0.5,
+                                torch.rand(task.obs_dim) - 0.5, torch.rand(task.obs_dim) + 0.5)
+    det = gauss.mean_model()
+    assert det.head == "deterministic" and det.ensemble_size == 3 and det.in_mean.dtype == torch.float64
+    x = torch.randn(3, 7, task.obs_dim, dtype=torch.float64)
+    a = torch.rand(3, 7, task.act_dim, dtype=torch.float64) * 2 - 1
+    with torch.no_grad():
+        mu, std = gauss(x, a)
+        f, none = det(x, a)
+    assert none is None and float(std.min()) > 0
+    torch.testing.assert_close(f, mu, rtol=1e-12, atol=1e-12)
+
+    gauss32, det32 = gauss.float(), gauss.float().mean_model()
+    start = _start(task, 2)
+    acts = torch.rand(2, 4, 5, task.act_dim) * 2 - 1
+    out = TorchEnsembleDynamics(det32, task).rollout(start, acts, need_obs=True)
+    x = start.obs[None, :, None].expand(3, 2, 4, task.obs_dim).reshape(3, 8, task.obs_dim)
+    rewards = []
+    for k in range(5):
+        ak = acts[:, :, k].reshape(1, 8, -1).expand(3, -1, -1)
+        x = gauss32.step(x, ak, xi=torch.zeros_like(x))
+        rewards.append(task.reward(x, ak))
+    torch.testing.assert_close(out.rewards, torch.stack(rewards, -1).mean(0).reshape(2, 4, 5), rtol=1e-5, atol=1e-6)
+    with torch.no_grad():
+        gauss32.weights[0].zero_()
+    assert float(det32.weights[0].abs().max()) > 0  # a copy, not a view
+    with pytest.raises(ValueError, match="needs a Gaussian head"):
+        det32.mean_model()
+
+
 def test_planner_runs_on_a_learned_model_and_reports_divergence():
     task = get_task("cartpole-swingup")
     model = _model(task, 2)

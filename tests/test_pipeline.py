@@ -61,6 +61,30 @@ def test_learned_backend_names_are_checked(checkpoint, tmp_path, capsys):
     assert e.value.code == 2 and "allowed: warp-graph, warp, torch, torch-graph" in capsys.readouterr().err
 
 
+def test_gaussian_mean_plans_a_stochastic_checkpoint_with_its_mean(checkpoint, tmp_path, capsys):
+    """--gaussian-mean: part of the settings (its own hash, so no episodes are reused across it), the same
+    multi-step MSE as sampling (that metric rolls out the mean), and refused for a deterministic model."""
+    root, data, det_ckpt = checkpoint
+    ckpt = tmp_path / "stoch.pt"
+    assert train.main(["--task", "cartpole-swingup", "--data", str(data), "--out", str(ckpt), "--model", "stoch",
+                       "--ensemble", "2", "--hidden-units", "16", "--updates", "20", "--batch-size", "32",
+                       "--device", "cpu", "--no-progress"]) == 0
+    base = ["--task", "cartpole-swingup", "--model", str(ckpt), "--backend", "warp", "--episodes", "1",
+            "--max-steps", "3", "--device", "cpu", "--particles", "8", "--no-progress", "--out", str(tmp_path / "e")]
+    assert evaluate.main(base) == 0
+    sampled = json.loads((tmp_path / "e" / "summary.json").read_text())
+    capsys.readouterr()
+    assert evaluate.main([*base, "--gaussian-mean"]) == 0
+    assert "resuming" not in capsys.readouterr().err
+    mean = json.loads((tmp_path / "e" / "summary.json").read_text())
+    assert mean["gaussian_mean"] is True and "gaussian_mean" not in sampled
+    assert mean["settings_hash"] != sampled["settings_hash"]
+    assert mean["mse"] == pytest.approx(sampled["mse"], rel=1e-4)
+    with pytest.raises(SystemExit) as e:
+        evaluate.main([*base[:3], str(det_ckpt), *base[4:], "--gaussian-mean"])
+    assert e.value.code == 2 and "--gaussian-mean needs a stochastic (Gaussian) checkpoint" in capsys.readouterr().err
+
+
 def test_the_mse_by_dimension_tool_reads_a_checkpoint(checkpoint, capsys):
     """tools/mse_by_dim.py prints warpmb.metrics' per-dimension MSE, grouped by cartpole's fields."""
     import importlib.util

@@ -217,6 +217,23 @@ class EnsembleMLP(nn.Module):
         std = bound_std(h[..., self.obs_dim :], self.s_min, self.s_max) * self.out_std
         return mean, std
 
+    @torch.no_grad()
+    def mean_model(self) -> "EnsembleMLP":
+        """The deterministic ensemble x' = x + dt * mu(x, u) of this Gaussian one: the same weights with
+        the head's std half dropped (a copy), so that every backend plans with the mean (xi = 0)."""
+        if not self.gaussian:
+            raise ValueError("mean_model() needs a Gaussian head; this ensemble is deterministic already")
+        det = EnsembleMLP(self.obs_dim, self.act_dim, ensemble_size=self.ensemble_size,
+                          hidden_layers=self.hidden_layers, hidden_units=self.hidden_units,
+                          activation=self.activation, head="deterministic", dt=self.dt,
+                          s_min=self.s_min, s_max=self.s_max).to(self.in_mean)
+        for mine, theirs in ((det.weights, self.weights), (det.biases, self.biases)):
+            for d, g in zip(mine[:-1], theirs[:-1]):
+                d.copy_(g)
+            mine[-1].copy_(theirs[-1][..., : self.obs_dim])
+        det.set_normalization(self.in_mean, self.in_std, self.out_mean, self.out_std)
+        return det
+
     def step(
         self,
         obs: torch.Tensor,

@@ -205,8 +205,11 @@ def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
 
 def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed: int, max_steps: int | None,
              device: torch.device, model: ModelChoice, out: Path, progress: bool = True,
-             transfer: bool = False, precision: str = "fp32") -> dict:
+             transfer: bool = False, precision: str = "fp32", gaussian_mean: bool = False) -> dict:
     """Runs (or resumes) the episodes and writes the summary; returns it.
+
+    ``gaussian_mean=True`` plans with a Gaussian checkpoint's mean (``EnsembleMLP.mean_model``: no
+    sampled noise in the rollouts); it is part of the settings.
 
     ``precision`` "tf32" plans with TF32 matmuls (a learned model: the Warp rollout's tile matmuls,
     torch's with ``allow_tf32``); it is part of the settings.
@@ -223,6 +226,10 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
         if not model.learned:
             raise ValueError(f"precision={precision!r} applies to learned models; the true model plans in fp32/fp64")
         settings["precision"] = precision
+    if gaussian_mean and not model.learned:
+        raise ValueError("gaussian_mean applies to a learned Gaussian model, not the true one")
+    if gaussian_mean:  # (left out when off: earlier results keep their settings hashes)
+        settings["gaussian_mean"] = True
     extra: dict = {}
     net = info = None
     if model.learned:
@@ -235,6 +242,10 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
                                  + (" (a model transfers only between tasks of one domain)" if transfer else ""))
             settings["trained_task"] = info["task"]
         settings["checkpoint_sha"] = _file_hash(model.checkpoint)
+        if gaussian_mean:
+            if not net.gaussian:
+                raise ValueError(f"gaussian_mean applies to a Gaussian checkpoint; {model.checkpoint} is deterministic")
+            net = net.mean_model()  # (the multi-step MSE rolls out the mean either way)
         extra = _learned_metrics(net, info, task, model.data)  # before the episodes: a bad --data fails early
     h = storage.settings_hash(settings)
     out.mkdir(parents=True, exist_ok=True)
@@ -353,6 +364,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--precision", default="fp32", choices=PRECISIONS,
                    help="a learned model's matmul precision (default fp32); tf32: the Warp rollout's tile matmuls "
                         "and torch's take TF32 inputs")
+    p.add_argument("--gaussian-mean", action="store_true",
+                   help="plan with a stochastic (Gaussian) checkpoint's mean, xi = 0: no sampled noise in the "
+                        "planner's rollouts")
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--no-progress", action="store_true")
     add_planner_args(p)
@@ -379,18 +393,23 @@ def main(argv: list[str] | None = None) -> int:
         if args.precision != "fp32" and not ckpt:
             raise ValueError(f"--precision {args.precision} applies to a learned model (--model CKPT), not the true one")
         cfg = planner_from_args(task, args)
+        if args.gaussian_mean and not ckpt:
+            raise ValueError("--gaussian-mean applies to a stochastic checkpoint (--model CKPT), not the true model")
         if cfg.disagreement_penalty > 0 and not ckpt:
             raise ValueError(f"--disagreement-penalty {cfg.disagreement_penalty} applies to a learned ensemble "
                              "(--model CKPT), not the true model")
         if ckpt:
             from .train import load_checkpoint
-            cfg = cfg.replace(plan_dt=float(load_checkpoint(ckpt, "cpu")[1]["dt"]))  # same CEM, the model's step
+            net, info = load_checkpoint(ckpt, "cpu")
+            if args.gaussian_mean and not net.gaussian:
+                raise ValueError(f"--gaussian-mean needs a stochastic (Gaussian) checkpoint; {ckpt} is deterministic")
+            cfg = cfg.replace(plan_dt=float(info["dt"]))  # same CEM, the model's step
         n_envs = args.envs or (args.episodes if device.type == "cuda" else 1)
     except ValueError as e:
         p.error(str(e))
     summary = evaluate(task, cfg, episodes=args.episodes, n_envs=n_envs, seed=args.seed, max_steps=args.max_steps,
                        device=device, model=ModelChoice(backend, ckpt, args.data), out=args.out,
-                       progress=not args.no_progress, precision=args.precision)
+                       progress=not args.no_progress, precision=args.precision, gaussian_mean=args.gaussian_mean)
     print(json.dumps({k: summary[k] for k in ("task", "normalized_reward_mean", "dmc_return_mean", "wall_time_s",
                                                 "device_name")}, indent=1))
     return 0
