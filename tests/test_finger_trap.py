@@ -34,6 +34,10 @@ def test_trap_statistics(tmp_path):
     earning = _episode(tmp_path / "c.npz", np.full(1000, 1.95), np.full(1000, 0.5))
     stats = finger_trap.episode_stats(earning)
     assert stats["longest"] == 1000 and not stats["trapped"]
+    # held at the lower limit from step 7 on (the stochastic ensembles' trap): trapped too
+    lower = _episode(tmp_path / "d.npz", np.where(t >= 7, -1.97, 0.0), np.zeros(1000))
+    s = finger_trap.episode_stats(lower)
+    assert s["longest"] == 993 and s["trapped"]
 
 
 def test_cli_reads_the_stores_final_finger_records(tmp_path, capsys):

@@ -4,10 +4,11 @@
 
 For every finger-spin record (final checkpoint) of the experiments (default: all), reads its
 evaluation's stored episodes and prints, per episode: the normalized reward, the fraction of steps
-with the proximal joint beyond LIMIT rad, the longest run of consecutive such steps, and the
+with the proximal joint beyond LIMIT rad at either end of its range (+-1.92 rad), the longest run of consecutive such steps, and the
 normalized reward over the last TAIL steps. An episode counts as trapped when that run is at least
 TRAPPED steps and the tail earns nothing: the finger held against its limits, motionless, while the
-plans predict reward that never comes (README, det-vs-stoch on the CPU).
+plans predict reward that never comes (README, det-vs-stoch on the CPU: the det ensembles at the upper
+limit; the input-noise / --gaussian-mean runs: the stochastic ones at the lower limit).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 LIMIT = 1.9
-"""Proximal joint angle [rad] counted as at the limit (the joint's range ends near 2.0 rad)."""
+"""|Proximal joint angle| [rad] counted as at a limit (the joint's range is +-110 degrees, 1.92 rad)."""
 TAIL = 250
 TRAPPED = 300
 
@@ -27,7 +28,7 @@ TRAPPED = 300
 def episode_stats(path: Path) -> dict:
     """Trap statistics of one stored episode (observations (T+1, 9), rewards (T,))."""
     z = np.load(path)
-    at = z["observations"][:-1, 0] > LIMIT  # observation 0: the proximal joint angle
+    at = np.abs(z["observations"][:-1, 0]) > LIMIT  # observation 0: the proximal joint angle
     longest = run = 0
     for v in at:
         run = run + 1 if v else 0
