@@ -88,7 +88,9 @@ def test_mean_model_is_the_gaussian_heads_mean_with_xi_zero():
     with torch.no_grad():
         gauss.set_normalization(torch.rand(gauss.in_dim) - 0.5, torch.rand(gauss.in_dim) + 0.5,
                                 torch.rand(task.obs_dim) - 0.5, torch.rand(task.obs_dim) + 0.5)
+    state = torch.random.get_rng_state()
     det = gauss.mean_model()
+    assert torch.equal(torch.random.get_rng_state(), state)  # no hidden draw from torch's global RNG
     assert det.head == "deterministic" and det.ensemble_size == 3 and det.in_mean.dtype == torch.float64
     x = torch.randn(3, 7, task.obs_dim, dtype=torch.float64)
     a = torch.rand(3, 7, task.act_dim, dtype=torch.float64) * 2 - 1

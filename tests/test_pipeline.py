@@ -61,7 +61,7 @@ def test_learned_backend_names_are_checked(checkpoint, tmp_path, capsys):
     assert e.value.code == 2 and "allowed: warp-graph, warp, torch, torch-graph" in capsys.readouterr().err
 
 
-def test_gaussian_mean_plans_a_stochastic_checkpoint_with_its_mean(checkpoint, tmp_path, capsys):
+def test_gaussian_mean_plans_a_stochastic_checkpoint_with_its_mean(checkpoint, tmp_path, capsys, monkeypatch):
     """--gaussian-mean: part of the settings (its own hash, so no episodes are reused across it), the same
     multi-step MSE as sampling (that metric rolls out the mean), and refused for a deterministic model."""
     root, data, det_ckpt = checkpoint
@@ -74,7 +74,11 @@ def test_gaussian_mean_plans_a_stochastic_checkpoint_with_its_mean(checkpoint, t
     assert evaluate.main(base) == 0
     sampled = json.loads((tmp_path / "e" / "summary.json").read_text())
     capsys.readouterr()
+    heads = []
+    make = evaluate.make_learned_dynamics
+    monkeypatch.setattr(evaluate, "make_learned_dynamics", lambda net, *a, **k: heads.append(net.head) or make(net, *a, **k))
     assert evaluate.main([*base, "--gaussian-mean"]) == 0
+    assert heads == ["deterministic"]  # the planner got the mean model, not the Gaussian one
     assert "resuming" not in capsys.readouterr().err
     mean = json.loads((tmp_path / "e" / "summary.json").read_text())
     assert mean["gaussian_mean"] is True and "gaussian_mean" not in sampled

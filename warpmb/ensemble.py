@@ -223,10 +223,11 @@ class EnsembleMLP(nn.Module):
         the head's std half dropped (a copy), so that every backend plans with the mean (xi = 0)."""
         if not self.gaussian:
             raise ValueError("mean_model() needs a Gaussian head; this ensemble is deterministic already")
-        det = EnsembleMLP(self.obs_dim, self.act_dim, ensemble_size=self.ensemble_size,
-                          hidden_layers=self.hidden_layers, hidden_units=self.hidden_units,
-                          activation=self.activation, head="deterministic", dt=self.dt,
-                          s_min=self.s_min, s_max=self.s_max).to(self.in_mean)
+        with torch.random.fork_rng(devices=[]):  # (its random init is overwritten: leave torch's RNG as it was)
+            det = EnsembleMLP(self.obs_dim, self.act_dim, ensemble_size=self.ensemble_size,
+                              hidden_layers=self.hidden_layers, hidden_units=self.hidden_units,
+                              activation=self.activation, head="deterministic", dt=self.dt,
+                              s_min=self.s_min, s_max=self.s_max).to(self.in_mean)
         for mine, theirs in ((det.weights, self.weights), (det.biases, self.biases)):
             for d, g in zip(mine[:-1], theirs[:-1]):
                 d.copy_(g)
