@@ -3,15 +3,14 @@ it briefly or keeps earning reward is not; the CLI reads a store's records."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 
-_spec = importlib.util.spec_from_file_location("finger_trap", Path(__file__).parents[1] / "tools" / "finger_trap.py")
-finger_trap = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(finger_trap)
+from .helpers import load_tool
+
+finger_trap = load_tool("finger_trap")
 
 
 def _episode(path: Path, proximal: np.ndarray, rewards: np.ndarray) -> Path:

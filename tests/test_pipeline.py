@@ -7,6 +7,8 @@ import pytest
 
 from warpmb import collect, evaluate, train
 
+from .helpers import load_tool
+
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
@@ -91,12 +93,8 @@ def test_gaussian_mean_plans_a_stochastic_checkpoint_with_its_mean(checkpoint, t
 
 def test_the_mse_by_dimension_tool_reads_a_checkpoint(checkpoint, capsys):
     """tools/mse_by_dim.py prints warpmb.metrics' per-dimension MSE, grouped by cartpole's fields."""
-    import importlib.util
-    from pathlib import Path
     root, data, ckpt = checkpoint
-    spec = importlib.util.spec_from_file_location("mse_by_dim", Path(__file__).parents[1] / "tools" / "mse_by_dim.py")
-    tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tool)
+    tool = load_tool("mse_by_dim")
     assert tool.main([str(ckpt), "--data", str(data), "--stride", "1"]) == 0
     line = capsys.readouterr().out.strip()
     from warpmb.data import Dataset
