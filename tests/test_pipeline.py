@@ -104,3 +104,32 @@ def test_the_mse_by_dimension_tool_reads_a_checkpoint(checkpoint, capsys):
     r = multistep_mse_detail(model, ds.split("test"), ds.base_dt, 0.5, info["obs_var"])
     assert f"MSE {r.mse:.4g} over {r.n_starts} starts" in line
     assert "; position " + " ".join(f"{v:.3g}" for v in r.per_dim[:3]) + "; velocity " in line
+
+
+def test_the_plan_disagreement_tool_reads_a_checkpoint_and_an_episode(checkpoint, tmp_path, capsys):
+    """tools/plan_disagreement.py: the planner's ranking returns are the members' mean, the members
+    disagree (two independently initialised members), and the CLI prints one line per step or names a
+    step outside the episode."""
+    from warpmb.backends import make_learned_dynamics
+    from warpmb.config import paper_planner
+    from warpmb.data import Dataset
+    from warpmb.tasks import get_task
+    root, data, ckpt = checkpoint
+    tool = load_tool("plan_disagreement")
+    model, info = train.load_checkpoint(ckpt, "cpu")
+    task = get_task("cartpole-swingup")
+    cfg = paper_planner("cartpole").replace(plan_dt=float(info["dt"]), n_particles=16, n_elites=4)
+    obs = Dataset.load(data).split("train").obs[0]  # (T + 1, 5) one episode's observations
+    d = tool.disagreement_at(make_learned_dynamics(model, task, "torch"), task, cfg, obs[3], warm=2)
+    m = d["member_returns"]
+    assert m.shape == (2, 16) and np.isfinite(m).all() and np.isfinite(d["plan_return"])
+    np.testing.assert_allclose(d["returns"], m.mean(0), rtol=1e-5, atol=1e-5)
+    assert (m.std(0) > 0).all()
+    episode = tmp_path / "episode_0.npz"
+    np.savez(episode, observations=obs)
+    assert tool.main([str(ckpt), str(episode), "--steps", "0,3", "--warm", "1"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [ln.split(":")[0] for ln in lines] == ["step 0", "step 3"] and "corr(mean, std)" in lines[0]
+    with pytest.raises(SystemExit) as e:
+        tool.main([str(ckpt), str(episode), "--steps", f"0,{len(obs)}"])
+    assert e.value.code == 2 and f"--steps [{len(obs)}] outside the episode's 0..{len(obs) - 1}" in capsys.readouterr().err
