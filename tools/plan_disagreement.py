@@ -59,8 +59,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--gaussian-mean", action="store_true", help="a stochastic checkpoint's mean model")
     args = p.parse_args(argv)
-    import torch
-
     from warpmb.backends import make_learned_dynamics
     from warpmb.config import paper_planner
     from warpmb.tasks import get_task
@@ -83,8 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         model = model.mean_model()
     task = get_task(info["task"])
     cfg = paper_planner(task.domain).replace(plan_dt=float(info["dt"]))
-    dynamics = make_learned_dynamics(model, task, "torch")
-    torch.manual_seed(args.seed)
+    dynamics = make_learned_dynamics(model, task, "torch", seed=args.seed)
     for t in steps:
         d = disagreement_at(dynamics, task, cfg, obs[t], warm=args.warm, seed=args.seed + t)
         m = d["member_returns"]
