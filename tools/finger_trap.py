@@ -6,9 +6,10 @@ For every finger-spin record (final checkpoint) of the experiments (default: all
 evaluation's stored episodes and prints, per episode: the normalized reward, the fraction of steps
 with the proximal joint beyond LIMIT rad at either end of its range (+-1.92 rad), the longest run of
 consecutive such steps, and the normalized reward over the last TAIL steps. An episode counts as
-trapped when that run is at least TRAPPED steps and the tail earns nothing: the finger held against its limits, motionless, while the
-plans predict reward that never comes (README, det-vs-stoch on the CPU: the det ensembles at the upper
-limit; the input-noise / --gaussian-mean runs: the stochastic ones at the lower limit).
+trapped when that run is at least TRAPPED steps and the tail earns nothing: the finger held against
+its limits, motionless, while the plans predict reward that never comes (README, det-vs-stoch on the
+CPU: the det ensembles at the upper limit; the input-noise / --gaussian-mean runs: the stochastic ones
+at the lower limit).
 """
 
 from __future__ import annotations

@@ -37,10 +37,10 @@ def disagreement_at(dynamics, task, cfg, obs: np.ndarray, *, warm: int = 3, seed
     from warpmb.backends.protocol import StartStates
     from warpmb.planner import CEMPlanner, member_returns_of
 
-    start = StartStates(torch.tensor(obs[None], dtype=torch.float32), None, None)
-    planner = CEMPlanner(cfg, *task.action_bounds, 1, seed=seed)
     if warm < 1:
         raise ValueError(f"warm={warm} must be >= 1")
+    start = StartStates(torch.tensor(obs[None], dtype=torch.float32), None, None)
+    planner = CEMPlanner(cfg, *task.action_bounds, 1, seed=seed)
     for _ in range(warm):
         result = planner.plan(dynamics, start)
     cps = planner.sample(planner.mean, torch.full_like(planner.mean, cfg.sigma))
