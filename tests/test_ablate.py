@@ -15,7 +15,7 @@ import pytest
 
 from warpmb import ablate, report
 from warpmb.experiments import EXPERIMENTS, SCALES
-from warpmb.jobs import ensure_dataset
+from warpmb.jobs import ensure_dataset, plan_jobs
 from warpmb.results import Store
 
 SMOKE = SCALES["smoke"]
@@ -87,6 +87,9 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
     if name == "beta-nll":  # a zero beta is left out of the settings (the paper's NLL, det-vs-stoch's model)
         betas = {(r["model"], (r["settings"]["train"] or {}).get("nll_beta")) for r in recs}
         assert betas == {("true", None), ("det", None), ("stoch", None), ("stoch", 0.5), ("stoch", 1.0)}
+    if name == "stoch-multistep":  # H = 1 is the paper's stochastic model, the det-vs-stoch job's
+        hs = {(r["model"], (r["settings"]["train"] or {}).get("horizon")) for r in recs}
+        assert hs == {("true", None), ("det", 20), ("stoch", 1), ("stoch", 3), ("stoch", 5), ("stoch", 10)}
     # a second run finds every job done and runs nothing
     mtimes = {p: p.stat().st_mtime_ns for p in (store / "records" / name).glob("*/*.json")}
     assert ablate.main([name, "--tasks", *tasks, *COMMON, "--out", str(store)]) == 0
@@ -222,6 +225,22 @@ def test_a_data_root_of_another_task_is_refused(tmp_path, data_root, capsys):
                      "--out", str(tmp_path / "store")])
     assert "no dataset of walker-walk" in capsys.readouterr().err
     assert not (tmp_path / "store").exists()
+
+
+@pytest.mark.parametrize("name,labels", [
+    ("beta-nll", ("det", "stoch beta=0")),
+    ("stoch-multistep", ("det", "stoch H=1")),
+    ("disagreement-penalty", ("det penalty=0", "stoch penalty=0")),
+])
+def test_the_paper_settings_of_later_experiments_reuse_the_det_vs_stoch_models(tmp_path, name, labels):
+    """Their paper settings train exactly det-vs-stoch's models, so one store trains them once."""
+    plan = lambda exp: {j.setting.label: j for j in plan_jobs(  # noqa: E731
+        EXPERIMENTS[exp], ("finger-spin",), 1, SCALES["small"], tmp_path, "cpu") if j.learned}
+    base, other = plan("det-vs-stoch"), plan(name)
+    for model, label in zip(("det", "stoch"), labels):
+        assert other[label].model_path() == base[model].model_path()
+    trainings = {(j.setting.model, tuple(sorted(j.setting.train.items()))) for j in other.values()}
+    assert len({j.model_path() for j in other.values()}) == len(trainings)  # one model per training
 
 
 def test_help_lists_every_experiment_with_one_line(capsys):

@@ -39,6 +39,8 @@ PENALTIES = (0.0, 0.3, 1.0, 3.0)
 """Disagreement penalties lambda of the planner (PlannerConfig.disagreement_penalty; 0 is the paper's)."""
 NLL_BETAS = (0.0, 0.5, 1.0)
 """beta of the Gaussian head's beta-NLL (TrainConfig.nll_beta; 0 is the paper's NLL)."""
+STOCH_HORIZONS = (1, 3, 5, 10)
+"""Multi-step NLL horizons of the stochastic ensembles (TrainConfig.horizon; 1 is the paper's)."""
 
 
 @dataclass(frozen=True)
@@ -167,6 +169,12 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
                + tuple(Setting(f"stoch beta={b:g}", "stoch", {"nll_beta": b}, x=b) for b in NLL_BETAS),
                default_tasks=("cartpole-swingup", "finger-spin", "walker-walk"), curves=False, plots=("sweep",),
                x_label="beta of the beta-NLL"),
+    Experiment("stoch-multistep", "stochastic ensembles trained with the multi-step NLL (the mean fed back), "
+               "H in 1 (the paper's), 3, 5, 10; det and true models for reference (beyond the paper)",
+               (Setting("true", "true"), Setting("det", "det"))
+               + tuple(Setting(f"stoch H={h}", "stoch", {"horizon": h}, x=h) for h in STOCH_HORIZONS),
+               default_tasks=("cartpole-swingup", "finger-spin", "walker-walk"), curves=False, plots=("sweep",),
+               x_label="multi-step NLL horizon H"),
     Experiment("fixed-compute", "ensemble size against network width at the FLOPs of 5 members per planning "
                "step (the paper's open question)",
                tuple(Setting(f"{m} E={e}", m, {"ensemble_size": e}, flop_members=5, x=e)
