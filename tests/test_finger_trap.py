@@ -13,9 +13,11 @@ from .helpers import load_tool
 finger_trap = load_tool("finger_trap")
 
 
-def _episode(path: Path, proximal: np.ndarray, rewards: np.ndarray) -> Path:
+def _episode(path: Path, proximal: np.ndarray, rewards: np.ndarray, distal: np.ndarray | None = None) -> Path:
     obs = np.zeros((len(rewards) + 1, 9))
     obs[:-1, 0] = proximal
+    if distal is not None:
+        obs[:-1, 1] = distal
     np.savez(path, observations=obs, rewards=rewards)
     return path
 
@@ -24,11 +26,20 @@ def test_trap_statistics(tmp_path):
     t = np.arange(1000)
     held = _episode(tmp_path / "a.npz", np.where(t >= 400, 1.97, 0.5), np.where(t < 400, 0.8, 0.0))
     s = finger_trap.episode_stats(held)
-    assert s["longest"] == 600 and abs(s["at_limit"] - 0.6) < 1e-12 and s["trapped"]
+    assert s["longest"] == 600 and abs(s["at_limit"] - 0.6) < 1e-12 and s["trapped"] and s["joint"] == "proximal"
     assert abs(s["normalized"] - 320.0) < 1e-9 and s["tail"] == 0.0
     visits = _episode(tmp_path / "b.npz", np.where(t % 100 < 50, 1.95, 0.0), np.full(1000, 0.9))
     s = finger_trap.episode_stats(visits)
     assert s["longest"] == 50 and not s["trapped"] and abs(s["tail"] - 900.0) < 1e-9
+    # the distal joint at its lower limit (beta-NLL beta = 1 seed 2), then both joints for a while
+    distal = _episode(tmp_path / "d.npz", np.where((t >= 500) & (t < 600), -1.95, 0.9), np.zeros(1000),
+                      distal=np.where(t >= 100, -2.08, 0.0))
+    s = finger_trap.episode_stats(distal)
+    assert s["longest"] == 900 and abs(s["at_limit"] - 0.9) < 1e-12 and s["trapped"] and s["joint"] == "distal"
+    both = _episode(tmp_path / "e.npz", np.full(1000, 1.97), np.zeros(1000), distal=np.full(1000, -1.95))
+    assert finger_trap.episode_stats(both)["joint"] == "both"
+    free = finger_trap.episode_stats(_episode(tmp_path / "f.npz", np.zeros(1000), np.zeros(1000)))
+    assert free["longest"] == 0 and free["joint"] == "-" and not free["trapped"]
     # long at the limit but still earning (the tail is not zero): not trapped
     earning = _episode(tmp_path / "c.npz", np.full(1000, 1.95), np.full(1000, 0.5))
     stats = finger_trap.episode_stats(earning)
@@ -53,4 +64,5 @@ def test_cli_reads_the_stores_final_finger_records(tmp_path, capsys):
     (d / "u0.json").write_text(json.dumps(dict(rec, final=False)))
     assert finger_trap.main([str(tmp_path)]) == 0
     rows = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| x |")]
-    assert rows == ["| x | det | 0 | 0 | 320.0 | 0.60 | 600 | 0 | yes |", "| x | det | 0 | 1 | 900.0 | 0.00 | 0 | 900 | no |"]
+    assert rows == ["| x | det | 0 | 0 | 320.0 | 0.60 | 600 | proximal | 0 | yes |",
+                    "| x | det | 0 | 1 | 900.0 | 0.00 | 0 | - | 900 | no |"]

@@ -4,12 +4,13 @@
 
 For every finger-spin record (final checkpoint) of the experiments (default: all), reads its
 evaluation's stored episodes and prints, per episode: the normalized reward, the fraction of steps
-with the proximal joint beyond LIMIT rad at either end of its range (+-1.92 rad), the longest run of
-consecutive such steps, and the normalized reward over the last TAIL steps. An episode counts as
-trapped when that run is at least TRAPPED steps and the tail earns nothing: the finger held against
-its limits, motionless, while the plans predict reward that never comes (README, det-vs-stoch on the
-CPU: the det ensembles at the upper limit; the input-noise / --gaussian-mean runs: the stochastic ones
-at the lower limit).
+with a finger joint (proximal or distal) beyond LIMIT rad at either end of its range (+-1.92 rad), the
+longest run of consecutive such steps and the joint(s) held at the limit over it, and the normalized
+reward over the last TAIL steps. An episode counts as trapped when that run is at least TRAPPED steps
+and the tail earns nothing: the finger held against its limits, motionless, while the plans predict
+reward that never comes (README, det-vs-stoch on the CPU: the det ensembles with the proximal joint at
+its upper limit; the input-noise / --gaussian-mean runs: the stochastic ones at its lower limit; beta-NLL
+beta = 1 seed 2: the distal joint at its lower limit).
 """
 
 from __future__ import annotations
@@ -21,23 +22,30 @@ from pathlib import Path
 import numpy as np
 
 LIMIT = 1.9
-"""|Proximal joint angle| [rad] counted as at a limit (the joint's range is +-110 degrees, 1.92 rad)."""
+"""|Joint angle| [rad] counted as at a limit (both finger joints' range is +-110 degrees, 1.92 rad)."""
+JOINTS = ("proximal", "distal")
+"""Observations 0 and 1 (dm_control's ``position``: the two joint angles, then the tip position)."""
 TAIL = 250
 TRAPPED = 300
 
 
 def episode_stats(path: Path) -> dict:
-    """Trap statistics of one stored episode (observations (T+1, 9), rewards (T,))."""
+    """Trap statistics of one stored episode (observations (T+1, 9), rewards (T,)); ``joint`` names the
+    joint(s) at a limit over most of the longest run ('proximal', 'distal', 'both'; '-' without a run)."""
     z = np.load(path)
-    at = np.abs(z["observations"][:-1, 0]) > LIMIT  # observation 0: the proximal joint angle
-    longest = run = 0
-    for v in at:
+    per_joint = np.abs(z["observations"][:-1, :len(JOINTS)]) > LIMIT  # (T, 2)
+    at = per_joint.any(axis=1)
+    longest = run = end = 0
+    for i, v in enumerate(at):
         run = run + 1 if v else 0
-        longest = max(longest, run)
+        if run > longest:
+            longest, end = run, i + 1
+    held = per_joint[end - longest:end].mean(axis=0) > 0.5 if longest else np.zeros(len(JOINTS), bool)
+    joint = "both" if held.all() else next((j for j, h in zip(JOINTS, held) if h), "-")
     r = z["rewards"]
     tail = float(1000 * r[-TAIL:].mean())
-    return dict(normalized=float(1000 * r.mean()), at_limit=float(at.mean()), longest=longest, tail=tail,
-                trapped=bool(longest >= TRAPPED and tail < 1.0))
+    return dict(normalized=float(1000 * r.mean()), at_limit=float(at.mean()), longest=longest, joint=joint,
+                tail=tail, trapped=bool(longest >= TRAPPED and tail < 1.0))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,14 +58,14 @@ def main(argv: list[str] | None = None) -> int:
             and (not a.experiments or r["experiment"] in a.experiments)]
     if not recs:
         p.error(f"no final finger-spin records with evaluations in {a.store}")
-    print("| experiment | setting | seed | episode | normalized | at limit | longest run | last 250 | trapped |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| experiment | setting | seed | episode | normalized | at limit | longest run | joint | last 250 | trapped |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in recs:
         eps = sorted(Path(r["eval_dir"]).glob("episode_*.npz"), key=lambda q: int(q.stem.split("_")[1]))
         for q in eps[:len(r["episode_rewards"])]:
             s = episode_stats(q)
             print(f"| {r['experiment']} | {r['setting']} | {r['seed']} | {q.stem.split('_')[1]} | {s['normalized']:.1f} "
-                  f"| {s['at_limit']:.2f} | {s['longest']} | {s['tail']:.0f} | {'yes' if s['trapped'] else 'no'} |")
+                  f"| {s['at_limit']:.2f} | {s['longest']} | {s['joint']} | {s['tail']:.0f} | {'yes' if s['trapped'] else 'no'} |")
     return 0
 
 
