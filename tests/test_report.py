@@ -107,3 +107,31 @@ def test_the_mse_by_observation_field(tmp_path):
     assert "cartpole-swingup" not in report.mse_field_table("det-vs-stoch", recs)
     assert "| finger-spin | det | 4.56 |" in report.report(st.root).read_text()
     assert report.mse_field_table("det-vs-stoch", [r for r in recs if r["task"] == "cartpole-swingup"]) == ""
+
+
+def test_several_stores_are_reported_as_one(store, tmp_path, capsys):
+    """A second store's cartpole seed 2 joins the first's; a job in both is taken from the first, and
+    the index counts the shadowed records and those among them with other settings."""
+    other = Store(tmp_path / "other")
+    other.write(_rec("det-vs-stoch", "cartpole-swingup", "det", "det", 2, 200, [100, 100], final=True))
+    other.write(_rec("det-vs-stoch", "cartpole-swingup", "true", "true", 0, None, [800, 820], final=True))
+    other.write(dict(_rec("det-vs-stoch", "walker-walk", "det", "det", 0, 200, [1, 2], final=True), job_hash="x"))
+    merged, shadowed = report.merged_records([store, other.root])
+    assert shadowed == {store: (0, 0), other.root: (2, 1)}
+    finals = [r for r in merged["det-vs-stoch"] if r["final"] and r["task"] == "cartpole-swingup"]
+    assert sorted((r["model"], r["seed"]) for r in finals) == [
+        ("det", 0), ("det", 1), ("det", 2), ("stoch", 0), ("stoch", 1), ("true", 0), ("true", 1)]
+    out = tmp_path / "r"
+    assert report.main([str(store), str(other.root), "--out", str(out)]) == 0
+    text = (out / "index.md").read_text()
+    assert text.startswith(f"# Ablation report: {store}, {other.root}\n\n2 records of {other.root} are shadowed "
+                           "by the same job's in an earlier store (1 of them with other settings).")
+    section = text.split("## det-vs-stoch (smoke scale)")[1].split("\n## ")[0]
+    rows = {ln.split(" | ")[0][2:]: ln.rstrip(" |").split(" | ")[1:] for ln in section.splitlines()
+            if ln.startswith("| ") and "seed" in ln}
+    assert rows["det"][0].endswith(", 3 seeds") and rows["det"][1].endswith(", 2 seeds")  # cartpole, walker
+    assert rows["det"][1].startswith("705.2 (")  # walker seed 0 from the first store, not the [1, 2] one
+    assert rows["true"][0].endswith(", 2 seeds")  # the record in both stores counted once
+    with pytest.raises(SystemExit) as e:
+        report.main([str(store), str(tmp_path / "missing")])
+    assert e.value.code == 2 and "is not an ablation store" in capsys.readouterr().err

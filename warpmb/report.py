@@ -1,4 +1,4 @@
-"""Figures and tables of an ablation store: ``python -m warpmb.report DIR [--out DIR/report]``.
+"""Figures and tables of ablation stores: ``python -m warpmb.report DIR [DIR ...] [--out DIR/report]``.
 
 For every experiment (and scale) in ``DIR/records`` (warpmb.results), as the paper draws them:
 
@@ -11,6 +11,11 @@ For every experiment (and scale) in ``DIR/records`` (warpmb.results), as the pap
 
 ``index.md`` links every figure and table and lists the final rewards of every experiment, and the
 final models' multi-step MSE by observation field (records that have ``mse_per_dim``).
+
+Several stores (e.g. a GPU run's and the CPU runs beside it) are reported as one, the first ones
+shadowing the later: a (experiment, job, checkpoint) found in more than one store is taken from the
+first that has it, and ``index.md`` says how many records of each store were shadowed (and how many
+of those had other settings, a different ``job_hash``).
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections import defaultdict
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -287,17 +293,44 @@ def mse_field_table(experiment: str, records: list[dict]) -> str:
 PLOTS = {"curves": plot_curves, "sweep": plot_sweep, "hist": plot_hist}
 
 
-def report(root: Path, out: Path | None = None) -> Path:
-    """Writes the figures, tables and ``index.md`` of the store ``root`` into ``out``; returns index.md."""
-    store = Store(root)
-    out = Path(out) if out is not None else Path(root) / "report"
+def merged_records(roots: Sequence[Path]) -> tuple[dict[str, list[dict]], dict[Path, tuple[int, int]]]:
+    """The records of the stores ``roots`` by experiment (names sorted, records in store then path
+    order), a (experiment, job_id, checkpoint) in several stores kept from the first one; and per
+    store, how many of its records were shadowed so, and how many of those had another job_hash."""
+    seen: dict[tuple[str, str, str], str | None] = {}
+    merged: dict[str, list[dict]] = defaultdict(list)
+    shadowed: dict[Path, tuple[int, int]] = {}
+    for root in map(Path, roots):
+        n = n_other = 0
+        for rec in Store(root).records():
+            key = (rec["experiment"], rec["job_id"], rec["checkpoint"])
+            if key in seen:
+                n, n_other = n + 1, n_other + (rec.get("job_hash") != seen[key])
+                continue
+            seen[key] = rec.get("job_hash")
+            merged[rec["experiment"]].append(rec)
+        shadowed[root] = (n, n_other)
+    return dict(sorted(merged.items())), shadowed
+
+
+def report(roots: Path | Sequence[Path], out: Path | None = None) -> Path:
+    """Writes the figures, tables and ``index.md`` of the store(s) ``roots`` into ``out`` (default: the
+    first store's ``report/``); returns index.md."""
+    roots = [Path(roots)] if isinstance(roots, (str, Path)) else [Path(r) for r in roots]
+    if not roots:
+        raise ValueError("report needs at least one store")
+    by_experiment, shadowed = merged_records(roots)
+    out = Path(out) if out is not None else roots[0] / "report"
     out.mkdir(parents=True, exist_ok=True)
-    index = [f"# Ablation report: {root}", ""]
-    names = store.experiments()
-    if not names:
+    index = [f"# Ablation report: {', '.join(map(str, roots))}", ""]
+    notes = [f"{n} records of {root} are shadowed by the same job's in an earlier store"
+             + (f" ({n_other} of them with other settings)" if n_other else "")
+             for root, (n, n_other) in shadowed.items() if n]
+    if notes:
+        index += ["; ".join(notes) + ".", ""]
+    if not by_experiment:
         index.append("No records yet: run `python -m warpmb.ablate EXPERIMENT --out DIR` first.")
-    for name in names:
-        recs = list(store.records(name))
+    for name, recs in by_experiment.items():
         exp = EXPERIMENTS.get(name)
         for scale in sorted({r["scale"] for r in recs}):
             rs = [r for r in recs if r["scale"] == scale]
@@ -332,11 +365,13 @@ def report(root: Path, out: Path | None = None) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m warpmb.report", description=__doc__.split("\n\n")[0])
-    p.add_argument("store", type=Path, help="the results store of python -m warpmb.ablate (its --out)")
-    p.add_argument("--out", type=Path, default=None, help="where figures go (default STORE/report)")
+    p.add_argument("store", type=Path, nargs="+",
+                   help="results store(s) of python -m warpmb.ablate (their --out); several are merged")
+    p.add_argument("--out", type=Path, default=None, help="where figures go (default: the first STORE/report)")
     args = p.parse_args(argv)
-    if not (args.store / "records").is_dir():
-        p.error(f"{args.store} is not an ablation store: {args.store / 'records'} is missing")
+    for store in args.store:
+        if not (store / "records").is_dir():
+            p.error(f"{store} is not an ablation store: {store / 'records'} is missing")
     try:
         _plt()
     except ImportError:
