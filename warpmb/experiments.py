@@ -124,6 +124,18 @@ def _walker_transfer(tasks: tuple[str, ...]) -> list[tuple[Setting, str]]:
 
 
 TRUE_DET_STOCH = (Setting("true", "true"), Setting("det", "det"), Setting("stoch", "stoch"))
+BEYOND_TASKS = ("cartpole-swingup", "finger-spin", "walker-walk")
+"""Default tasks of the experiments beyond the paper (the det-vs-stoch study's three)."""
+
+
+def _stoch_sweep(name: str, doc: str, symbol: str, field: str, values: tuple, x_label: str) -> Experiment:
+    """Stochastic ensembles with TrainConfig ``field`` at each of ``values`` (labels 'stoch SYMBOL=v'),
+    the paper's det and true models beside them for reference (beyond the paper)."""
+    return Experiment(name, f"{doc}; det and true models for reference (beyond the paper)",
+                      (Setting("true", "true"), Setting("det", "det"))
+                      + tuple(Setting(f"stoch {symbol}={v:g}", "stoch", {field: v}, x=v) for v in values),
+                      default_tasks=BEYOND_TASKS, curves=False, plots=("sweep",), x_label=x_label)
+
 
 EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
     Experiment("det-vs-stoch", "deterministic vs stochastic ensembles (and the true model) on the five "
@@ -161,20 +173,11 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
                (Setting("true", "true"),)
                + tuple(Setting(f"{m} penalty={lam:g}", m, planner={"disagreement_penalty": lam}, x=lam)
                        for lam in PENALTIES for m in ("det", "stoch")),
-               default_tasks=("cartpole-swingup", "finger-spin", "walker-walk"), curves=False, plots=("sweep",),
-               x_label="disagreement penalty lambda"),
-    Experiment("beta-nll", "stochastic ensembles trained with the beta-NLL, beta in 0 (the paper's NLL), 0.5, 1; "
-               "det and true models for reference (beyond the paper)",
-               (Setting("true", "true"), Setting("det", "det"))
-               + tuple(Setting(f"stoch beta={b:g}", "stoch", {"nll_beta": b}, x=b) for b in NLL_BETAS),
-               default_tasks=("cartpole-swingup", "finger-spin", "walker-walk"), curves=False, plots=("sweep",),
-               x_label="beta of the beta-NLL"),
-    Experiment("stoch-multistep", "stochastic ensembles trained with the multi-step NLL (the mean fed back), "
-               "H in 1 (the paper's), 3, 5, 10; det and true models for reference (beyond the paper)",
-               (Setting("true", "true"), Setting("det", "det"))
-               + tuple(Setting(f"stoch H={h}", "stoch", {"horizon": h}, x=h) for h in STOCH_HORIZONS),
-               default_tasks=("cartpole-swingup", "finger-spin", "walker-walk"), curves=False, plots=("sweep",),
-               x_label="multi-step NLL horizon H"),
+               default_tasks=BEYOND_TASKS, curves=False, plots=("sweep",), x_label="disagreement penalty lambda"),
+    _stoch_sweep("beta-nll", "stochastic ensembles trained with the beta-NLL, beta in 0 (the paper's NLL), 0.5, 1",
+                 "beta", "nll_beta", NLL_BETAS, "beta of the beta-NLL"),
+    _stoch_sweep("stoch-multistep", "stochastic ensembles trained with the multi-step NLL (the mean fed back), "
+                 "H in 1 (the paper's), 3, 5, 10", "H", "horizon", STOCH_HORIZONS, "multi-step NLL horizon H"),
     Experiment("fixed-compute", "ensemble size against network width at the FLOPs of 5 members per planning "
                "step (the paper's open question)",
                tuple(Setting(f"{m} E={e}", m, {"ensemble_size": e}, flop_members=5, x=e)
