@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from warpmb import ablate, report
-from warpmb.experiments import EXPERIMENTS, SCALES
+from warpmb.experiments import BEYOND_TASKS, EXPERIMENTS, SCALES
 from warpmb.jobs import ensure_dataset, plan_jobs
 from warpmb.results import Store
 
@@ -232,10 +232,11 @@ def test_a_data_root_of_another_task_is_refused(tmp_path, data_root, capsys):
     ("stoch-multistep", ("det", "stoch H=1")),
     ("disagreement-penalty", ("det penalty=0", "stoch penalty=0")),
 ])
-def test_the_paper_settings_of_later_experiments_reuse_the_det_vs_stoch_models(tmp_path, name, labels):
+@pytest.mark.parametrize("task", BEYOND_TASKS)
+def test_the_paper_settings_of_later_experiments_reuse_the_det_vs_stoch_models(tmp_path, name, labels, task):
     """Their paper settings train exactly det-vs-stoch's models, so one store trains them once."""
     plan = lambda exp: {j.setting.label: j for j in plan_jobs(  # noqa: E731
-        EXPERIMENTS[exp], ("finger-spin",), 1, SCALES["small"], tmp_path, "cpu") if j.learned}
+        EXPERIMENTS[exp], (task,), 1, SCALES["small"], tmp_path, "cpu") if j.learned}
     base, other = plan("det-vs-stoch"), plan(name)
     for model, label in zip(("det", "stoch"), labels):
         assert other[label].model_path() == base[model].model_path()

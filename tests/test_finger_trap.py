@@ -38,6 +38,19 @@ def test_trap_statistics(tmp_path):
     assert s["longest"] == 900 and abs(s["at_limit"] - 0.9) < 1e-12 and s["trapped"] and s["joint"] == "distal"
     both = _episode(tmp_path / "e.npz", np.full(1000, 1.97), np.zeros(1000), distal=np.full(1000, -1.95))
     assert finger_trap.episode_stats(both)["joint"] == "both"
+    # proximal, then distal, 400 steps each in one run: equal shares; distal longer: distal
+    handover = _episode(tmp_path / "g.npz", np.where(t < 400, 1.97, 0.0), np.zeros(1000),
+                        distal=np.where((t >= 400) & (t < 800), -2.0, 0.0))
+    s = finger_trap.episode_stats(handover)
+    assert s["longest"] == 800 and s["joint"] == "both"
+    later = _episode(tmp_path / "h.npz", np.where(t < 300, 1.97, 0.0), np.zeros(1000),
+                     distal=np.where((t >= 300) & (t < 800), -2.0, 0.0))
+    assert finger_trap.episode_stats(later)["joint"] == "distal"
+    # the joint of the longest run, not the episode's: proximal 200 steps twice, distal 250 once
+    runs = _episode(tmp_path / "i.npz", np.where((t < 200) | ((t >= 300) & (t < 500)), 1.97, 0.0), np.zeros(1000),
+                    distal=np.where((t >= 600) & (t < 850), -2.0, 0.0))
+    s = finger_trap.episode_stats(runs)
+    assert s["longest"] == 250 and s["joint"] == "distal" and abs(s["at_limit"] - 0.65) < 1e-12
     free = finger_trap.episode_stats(_episode(tmp_path / "f.npz", np.zeros(1000), np.zeros(1000)))
     assert free["longest"] == 0 and free["joint"] == "-" and not free["trapped"]
     # long at the limit but still earning (the tail is not zero): not trapped

@@ -116,8 +116,8 @@ def test_several_stores_are_reported_as_one(store, tmp_path, capsys):
     other.write(_rec("det-vs-stoch", "cartpole-swingup", "det", "det", 2, 200, [100, 100], final=True))
     other.write(_rec("det-vs-stoch", "cartpole-swingup", "true", "true", 0, None, [800, 820], final=True))
     other.write(dict(_rec("det-vs-stoch", "walker-walk", "det", "det", 0, 200, [1, 2], final=True), job_hash="x"))
-    merged, shadowed = report.merged_records([store, other.root])
-    assert shadowed == {store: (0, 0), other.root: (2, 1)}
+    merged, shadowed, pooled = report.merged_records([store, other.root])
+    assert shadowed == {store: (0, 0), other.root: (2, 1)} and pooled == []
     finals = [r for r in merged["det-vs-stoch"] if r["final"] and r["task"] == "cartpole-swingup"]
     assert sorted((r["model"], r["seed"]) for r in finals) == [
         ("det", 0), ("det", 1), ("det", 2), ("stoch", 0), ("stoch", 1), ("true", 0), ("true", 1)]
@@ -132,6 +132,30 @@ def test_several_stores_are_reported_as_one(store, tmp_path, capsys):
     assert rows["det"][0].endswith(", 3 seeds") and rows["det"][1].endswith(", 2 seeds")  # cartpole, walker
     assert rows["det"][1].startswith("705.2 (")  # walker seed 0 from the first store, not the [1, 2] one
     assert rows["true"][0].endswith(", 2 seeds")  # the record in both stores counted once
+    # the same store twice (once by another path) is one store
+    assert report.merged_records(report._distinct_stores([store, store / ".." / store.name]))[1] == {store: (0, 0)}
     with pytest.raises(SystemExit) as e:
         report.main([str(store), str(tmp_path / "missing")])
     assert e.value.code == 2 and "is not an ablation store" in capsys.readouterr().err
+
+
+def test_a_job_is_taken_whole_from_the_first_store_that_has_it(tmp_path):
+    """A first store with only the 100-update snapshot of a job (a run cut short) keeps the whole job:
+    the later store's 100 and 200 are both shadowed, so no curve joins two runs. The same seed under
+    another job id (another --snapshot-every) is pooled, and named."""
+    first, second = Store(tmp_path / "a"), Store(tmp_path / "b")
+    first.write(_rec("det-vs-stoch", "cartpole-swingup", "det", "det", 0, 100, [500, 500], final=False))
+    for u in (100, 200):
+        second.write(dict(_rec("det-vs-stoch", "cartpole-swingup", "det", "det", 0, u, [600, 600], final=u == 200),
+                          job_hash="other"))
+    second.write(dict(_rec("det-vs-stoch", "cartpole-swingup", "det", "det", 0, 200, [700, 700], final=True),
+                      job_id="smoke-cartpole-swingup-det-seed0-snap200"))
+    merged, shadowed, pooled = report.merged_records([first.root, second.root])
+    recs = merged["det-vs-stoch"]
+    assert sorted((r["job_id"], r["updates"], r["episode_rewards"][0]) for r in recs) == [
+        ("smoke-cartpole-swingup-det-seed0", 100, 500), ("smoke-cartpole-swingup-det-seed0-snap200", 200, 700)]
+    assert shadowed == {first.root: (0, 0), second.root: (2, 2)}
+    assert pooled == [f"det-vs-stoch smoke 'det' cartpole-swingup seed 0: smoke-cartpole-swingup-det-seed0 "
+                      f"({first.root}), smoke-cartpole-swingup-det-seed0-snap200 ({second.root})"]
+    text = report.report([first.root, second.root], tmp_path / "r").read_text()
+    assert "Pooled from several stores under different job ids" in text and pooled[0] in text

@@ -31,7 +31,8 @@ TRAPPED = 300
 
 def episode_stats(path: Path) -> dict:
     """Trap statistics of one stored episode (observations (T+1, 9), rewards (T,)); ``joint`` names the
-    joint(s) at a limit over most of the longest run ('proximal', 'distal', 'both'; '-' without a run)."""
+    joint at a limit over more of the longest run (the first longest), 'both' where both are there over
+    most of it or equally long, '-' without a run."""
     z = np.load(path)
     per_joint = np.abs(z["observations"][:-1, :len(JOINTS)]) > LIMIT  # (T, 2)
     at = per_joint.any(axis=1)
@@ -40,8 +41,13 @@ def episode_stats(path: Path) -> dict:
         run = run + 1 if v else 0
         if run > longest:
             longest, end = run, i + 1
-    held = per_joint[end - longest:end].mean(axis=0) > 0.5 if longest else np.zeros(len(JOINTS), bool)
-    joint = "both" if held.all() else next((j for j, h in zip(JOINTS, held) if h), "-")
+    share = per_joint[end - longest:end].mean(axis=0) if longest else np.zeros(len(JOINTS))
+    if not longest:
+        joint = "-"
+    elif (share > 0.5).all() or share[0] == share[1]:
+        joint = "both"
+    else:
+        joint = JOINTS[int(np.argmax(share))]
     r = z["rewards"]
     tail = float(1000 * r[-TAIL:].mean())
     return dict(normalized=float(1000 * r.mean()), at_limit=float(at.mean()), longest=longest, joint=joint,
@@ -58,14 +64,16 @@ def main(argv: list[str] | None = None) -> int:
             and (not a.experiments or r["experiment"] in a.experiments)]
     if not recs:
         p.error(f"no final finger-spin records with evaluations in {a.store}")
-    print("| experiment | setting | seed | episode | normalized | at limit | longest run | joint | last 250 | trapped |")
+    print("| experiment | setting | seed | episode | normalized | at limit | longest run | joint | last 250 "
+          "| trapped |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in recs:
         eps = sorted(Path(r["eval_dir"]).glob("episode_*.npz"), key=lambda q: int(q.stem.split("_")[1]))
         for q in eps[:len(r["episode_rewards"])]:
             s = episode_stats(q)
             print(f"| {r['experiment']} | {r['setting']} | {r['seed']} | {q.stem.split('_')[1]} | {s['normalized']:.1f} "
-                  f"| {s['at_limit']:.2f} | {s['longest']} | {s['joint']} | {s['tail']:.0f} | {'yes' if s['trapped'] else 'no'} |")
+                  f"| {s['at_limit']:.2f} | {s['longest']} | {s['joint']} | {s['tail']:.0f} "
+                  f"| {'yes' if s['trapped'] else 'no'} |")
     return 0
 
 

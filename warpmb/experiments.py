@@ -125,15 +125,15 @@ def _walker_transfer(tasks: tuple[str, ...]) -> list[tuple[Setting, str]]:
 
 TRUE_DET_STOCH = (Setting("true", "true"), Setting("det", "det"), Setting("stoch", "stoch"))
 BEYOND_TASKS = ("cartpole-swingup", "finger-spin", "walker-walk")
-"""Default tasks of the experiments beyond the paper (the det-vs-stoch study's three)."""
+"""Default tasks of the experiments beyond the paper (those of the README's small-scale det-vs-stoch study)."""
 
 
-def _stoch_sweep(name: str, doc: str, symbol: str, field: str, values: tuple, x_label: str) -> Experiment:
-    """Stochastic ensembles with TrainConfig ``field`` at each of ``values`` (labels 'stoch SYMBOL=v'),
+def _stoch_sweep(name: str, doc: str, symbol: str, train_field: str, values: tuple, x_label: str) -> Experiment:
+    """Stochastic ensembles with TrainConfig ``train_field`` at each of ``values`` (labels 'stoch SYMBOL=v'),
     the paper's det and true models beside them for reference (beyond the paper)."""
     return Experiment(name, f"{doc}; det and true models for reference (beyond the paper)",
                       (Setting("true", "true"), Setting("det", "det"))
-                      + tuple(Setting(f"stoch {symbol}={v:g}", "stoch", {field: v}, x=v) for v in values),
+                      + tuple(Setting(f"stoch {symbol}={v:g}", "stoch", {train_field: v}, x=v) for v in values),
                       default_tasks=BEYOND_TASKS, curves=False, plots=("sweep",), x_label=x_label)
 
 

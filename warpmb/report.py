@@ -13,9 +13,10 @@ For every experiment (and scale) in ``DIR/records`` (warpmb.results), as the pap
 final models' multi-step MSE by observation field (records that have ``mse_per_dim``).
 
 Several stores (e.g. a GPU run's and the CPU runs beside it) are reported as one, the first ones
-shadowing the later: a (experiment, job, checkpoint) found in more than one store is taken from the
-first that has it, and ``index.md`` says how many records of each store were shadowed (and how many
-of those had other settings, a different ``job_hash``).
+shadowing the later: a job (experiment, job id) found in more than one store is taken whole from the
+first that has any record of it, and ``index.md`` says how many records of each store were shadowed
+(and how many of those had other settings, a different ``job_hash``), and names the settings, tasks
+and seeds found under different job ids in different stores (pooled like separate seeds).
 """
 
 from __future__ import annotations
@@ -293,33 +294,55 @@ def mse_field_table(experiment: str, records: list[dict]) -> str:
 PLOTS = {"curves": plot_curves, "sweep": plot_sweep, "hist": plot_hist}
 
 
-def merged_records(roots: Sequence[Path]) -> tuple[dict[str, list[dict]], dict[Path, tuple[int, int]]]:
+def merged_records(roots: Sequence[Path]) -> tuple[dict[str, list[dict]], dict[Path, tuple[int, int]], list[str]]:
     """The records of the stores ``roots`` by experiment (names sorted, records in store then path
-    order), a (experiment, job_id, checkpoint) in several stores kept from the first one; and per
-    store, how many of its records were shadowed so, and how many of those had another job_hash."""
-    seen: dict[tuple[str, str, str], str | None] = {}
+    order). A job (experiment, job_id) is taken whole from the first store with any record of it, so a
+    job's learning curve never mixes two runs. Also returns, per store, how many of its records were
+    shadowed so and how many of those had another job_hash; and notes naming the (experiment, scale,
+    setting, task, seed) found under different job ids in different stores (e.g. runs at other
+    --snapshot-every), whose records are then pooled as separate seeds' would be."""
+    owner: dict[tuple[str, str], int] = {}
+    per_store = [list(Store(root).records()) for root in roots]
+    for i, recs in enumerate(per_store):
+        for rec in recs:
+            owner.setdefault((rec["experiment"], rec["job_id"]), i)
     merged: dict[str, list[dict]] = defaultdict(list)
     shadowed: dict[Path, tuple[int, int]] = {}
-    for root in map(Path, roots):
+    hashes = {(r["experiment"], r["job_id"]): r.get("job_hash") for i, recs in enumerate(per_store)
+              for r in recs if owner[(r["experiment"], r["job_id"])] == i}
+    where: dict[tuple, set[tuple[int, str]]] = defaultdict(set)
+    for i, (root, recs) in enumerate(zip(roots, per_store)):
         n = n_other = 0
-        for rec in Store(root).records():
-            key = (rec["experiment"], rec["job_id"], rec["checkpoint"])
-            if key in seen:
-                n, n_other = n + 1, n_other + (rec.get("job_hash") != seen[key])
+        for rec in recs:
+            job = (rec["experiment"], rec["job_id"])
+            if owner[job] != i:
+                n, n_other = n + 1, n_other + (rec.get("job_hash") != hashes[job])
                 continue
-            seen[key] = rec.get("job_hash")
             merged[rec["experiment"]].append(rec)
-        shadowed[root] = (n, n_other)
-    return dict(sorted(merged.items())), shadowed
+            where[(rec["experiment"], rec.get("scale"), rec.get("setting"), rec.get("task"), rec.get("seed"))].add(
+                (i, rec["job_id"]))
+        shadowed[Path(root)] = (n, n_other)
+    pooled = [f"{e} {sc} {st!r} {t} seed {sd}: " + ", ".join(f"{j} ({roots[i]})" for i, j in sorted(v))
+              for (e, sc, st, t, sd), v in sorted(where.items(), key=str) if len({j for _, j in v}) > 1]
+    return dict(sorted(merged.items())), shadowed, pooled
+
+
+def _distinct_stores(roots: Sequence[Path | str]) -> list[Path]:
+    """``roots`` as paths, a store named twice (also as another path to the same folder) kept once."""
+    out: list[Path] = []
+    for r in map(Path, roots):
+        if r.resolve() not in {o.resolve() for o in out}:
+            out.append(r)
+    return out
 
 
 def report(roots: Path | Sequence[Path], out: Path | None = None) -> Path:
     """Writes the figures, tables and ``index.md`` of the store(s) ``roots`` into ``out`` (default: the
     first store's ``report/``); returns index.md."""
-    roots = [Path(roots)] if isinstance(roots, (str, Path)) else [Path(r) for r in roots]
+    roots = _distinct_stores([roots] if isinstance(roots, (str, Path)) else roots)
     if not roots:
         raise ValueError("report needs at least one store")
-    by_experiment, shadowed = merged_records(roots)
+    by_experiment, shadowed, pooled = merged_records(roots)
     out = Path(out) if out is not None else roots[0] / "report"
     out.mkdir(parents=True, exist_ok=True)
     index = [f"# Ablation report: {', '.join(map(str, roots))}", ""]
@@ -328,6 +351,9 @@ def report(roots: Path | Sequence[Path], out: Path | None = None) -> Path:
              for root, (n, n_other) in shadowed.items() if n]
     if notes:
         index += ["; ".join(notes) + ".", ""]
+    if pooled:
+        index += ["Pooled from several stores under different job ids (other settings, e.g. "
+                  "--snapshot-every; counted as separate seeds):", ""] + [f"- {p}" for p in pooled] + [""]
     if not by_experiment:
         index.append("No records yet: run `python -m warpmb.ablate EXPERIMENT --out DIR` first.")
     for name, recs in by_experiment.items():
