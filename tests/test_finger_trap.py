@@ -51,6 +51,15 @@ def test_trap_statistics(tmp_path):
                     distal=np.where((t >= 600) & (t < 850), -2.0, 0.0))
     s = finger_trap.episode_stats(runs)
     assert s["longest"] == 250 and s["joint"] == "distal" and abs(s["at_limit"] - 0.65) < 1e-12
+    # at the limit all the time but every 50th step, earning nothing: no run of 300, trapped by the tail
+    flicker = _episode(tmp_path / "j.npz", np.where(t % 50 == 0, 0.0, 1.97), np.zeros(1000))
+    s = finger_trap.episode_stats(flicker)
+    assert s["longest"] == 49 and abs(s["tail_at_limit"] - 0.98) < 1e-12 and s["trapped"]
+    # the same while earning, or less than 90% of the tail at the limit: not trapped
+    assert not finger_trap.episode_stats(_episode(tmp_path / "k.npz", np.where(t % 50 == 0, 0.0, 1.97),
+                                                  np.full(1000, 0.1)))["trapped"]
+    sparse = finger_trap.episode_stats(_episode(tmp_path / "l.npz", np.where(t % 5 == 0, 0.0, 1.97), np.zeros(1000)))
+    assert abs(sparse["tail_at_limit"] - 0.8) < 1e-12 and not sparse["trapped"]
     free = finger_trap.episode_stats(_episode(tmp_path / "f.npz", np.zeros(1000), np.zeros(1000)))
     assert free["longest"] == 0 and free["joint"] == "-" and not free["trapped"]
     # long at the limit but still earning (the tail is not zero): not trapped
@@ -77,5 +86,5 @@ def test_cli_reads_the_stores_final_finger_records(tmp_path, capsys):
     (d / "u0.json").write_text(json.dumps(dict(rec, final=False)))
     assert finger_trap.main([str(tmp_path)]) == 0
     rows = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| x |")]
-    assert rows == ["| x | det | 0 | 0 | 320.0 | 0.60 | 600 | proximal | 0 | yes |",
-                    "| x | det | 0 | 1 | 900.0 | 0.00 | 0 | - | 900 | no |"]
+    assert rows == ["| x | det | 0 | 0 | 320.0 | 0.60 | 600 | proximal | 0 | 1.00 | yes |",
+                    "| x | det | 0 | 1 | 900.0 | 0.00 | 0 | - | 900 | 0.00 | no |"]

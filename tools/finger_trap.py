@@ -6,8 +6,10 @@ For every finger-spin record (final checkpoint) of the experiments (default: all
 evaluation's stored episodes and prints, per episode: the normalized reward, the fraction of steps
 with a finger joint (proximal or distal) beyond LIMIT rad at either end of its range (+-1.92 rad), the
 longest run of consecutive such steps and the joint(s) held at the limit over it, and the normalized
-reward over the last TAIL steps. An episode counts as trapped when that run is at least TRAPPED steps
-and the tail earns nothing: the finger held against its limits, motionless, while the plans predict
+reward and the fraction of steps at a limit over the last TAIL steps. An episode counts as trapped when
+the tail earns nothing and the finger is at a limit for a run of at least TRAPPED steps or for at least
+TAIL_AT of the tail (a finger that leaves the limit for a step now and then breaks every run): the
+finger held against its limits, motionless, while the plans predict
 reward that never comes (README, det-vs-stoch on the CPU: the det ensembles with the proximal joint at
 its upper limit; the input-noise / --gaussian-mean runs: the stochastic ones at its lower limit; beta-NLL
 beta = 1 seed 2: the distal joint at its lower limit).
@@ -27,6 +29,7 @@ JOINTS = ("proximal", "distal")
 """Observations 0 and 1 (dm_control's ``position``: the two joint angles, then the tip position)."""
 TAIL = 250
 TRAPPED = 300
+TAIL_AT = 0.9
 
 
 def episode_stats(path: Path) -> dict:
@@ -49,9 +52,10 @@ def episode_stats(path: Path) -> dict:
     else:
         joint = JOINTS[int(np.argmax(share))]
     r = z["rewards"]
-    tail = float(1000 * r[-TAIL:].mean())
+    tail, tail_at = float(1000 * r[-TAIL:].mean()), float(at[-TAIL:].mean())
+    trapped = tail < 1.0 and (longest >= TRAPPED or tail_at >= TAIL_AT)
     return dict(normalized=float(1000 * r.mean()), at_limit=float(at.mean()), longest=longest, joint=joint,
-                tail=tail, trapped=bool(longest >= TRAPPED and tail < 1.0))
+                tail=tail, tail_at_limit=tail_at, trapped=bool(trapped))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -65,15 +69,15 @@ def main(argv: list[str] | None = None) -> int:
     if not recs:
         p.error(f"no final finger-spin records with evaluations in {a.store}")
     print("| experiment | setting | seed | episode | normalized | at limit | longest run | joint | last 250 "
-          "| trapped |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          "| last 250 at limit | trapped |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in recs:
         eps = sorted(Path(r["eval_dir"]).glob("episode_*.npz"), key=lambda q: int(q.stem.split("_")[1]))
         for q in eps[:len(r["episode_rewards"])]:
             s = episode_stats(q)
             print(f"| {r['experiment']} | {r['setting']} | {r['seed']} | {q.stem.split('_')[1]} | {s['normalized']:.1f} "
                   f"| {s['at_limit']:.2f} | {s['longest']} | {s['joint']} | {s['tail']:.0f} "
-                  f"| {'yes' if s['trapped'] else 'no'} |")
+                  f"| {s['tail_at_limit']:.2f} | {'yes' if s['trapped'] else 'no'} |")
     return 0
 
 
