@@ -9,10 +9,10 @@ longest run of consecutive such steps and the joint(s) held at the limit over it
 reward and the fraction of steps at a limit over the last TAIL steps. An episode counts as trapped when
 the tail earns nothing and the finger is at a limit for a run of at least TRAPPED steps or for at least
 TAIL_AT of the tail (a finger that leaves the limit for a step now and then breaks every run): the
-finger held against its limits, motionless, while the plans predict
-reward that never comes (README, det-vs-stoch on the CPU: the det ensembles with the proximal joint at
-its upper limit; the input-noise / --gaussian-mean runs: the stochastic ones at its lower limit; beta-NLL
-beta = 1 seed 2: the distal joint at its lower limit).
+finger held against its limits, motionless, while the plans predict reward that never comes (README,
+det-vs-stoch on the CPU: the det ensembles with the proximal joint at its upper limit; the input-noise
+/ --gaussian-mean runs: the stochastic ones at its lower limit; beta-NLL beta = 1 seed 2: the distal
+joint at its lower limit).
 """
 
 from __future__ import annotations
@@ -44,13 +44,10 @@ def episode_stats(path: Path) -> dict:
         run = run + 1 if v else 0
         if run > longest:
             longest, end = run, i + 1
-    share = per_joint[end - longest:end].mean(axis=0) if longest else np.zeros(len(JOINTS))
-    if not longest:
-        joint = "-"
-    elif (share > 0.5).all() or share[0] == share[1]:
-        joint = "both"
-    else:
-        joint = JOINTS[int(np.argmax(share))]
+    joint = "-"
+    if longest:
+        share = per_joint[end - longest:end].mean(axis=0)  # (2,) of the longest run
+        joint = "both" if (share > 0.5).all() or share[0] == share[1] else JOINTS[int(np.argmax(share))]
     r = z["rewards"]
     tail, tail_at = float(1000 * r[-TAIL:].mean()), float(at[-TAIL:].mean())
     trapped = tail < 1.0 and (longest >= TRAPPED or tail_at >= TAIL_AT)

@@ -301,22 +301,20 @@ def merged_records(roots: Sequence[Path]) -> tuple[dict[str, list[dict]], dict[P
     shadowed so and how many of those had another job_hash; and notes naming the (experiment, scale,
     setting, task, seed) found under different job ids in different stores (e.g. runs at other
     --snapshot-every), whose records are then pooled as separate seeds' would be."""
-    owner: dict[tuple[str, str], int] = {}
+    owner: dict[tuple[str, str], tuple[int, str | None]] = {}  # job -> (first store with it, its job_hash)
     per_store = [list(Store(root).records()) for root in roots]
     for i, recs in enumerate(per_store):
         for rec in recs:
-            owner.setdefault((rec["experiment"], rec["job_id"]), i)
+            owner.setdefault((rec["experiment"], rec["job_id"]), (i, rec.get("job_hash")))
     merged: dict[str, list[dict]] = defaultdict(list)
     shadowed: dict[Path, tuple[int, int]] = {}
-    hashes = {(r["experiment"], r["job_id"]): r.get("job_hash") for i, recs in enumerate(per_store)
-              for r in recs if owner[(r["experiment"], r["job_id"])] == i}
     where: dict[tuple, set[tuple[int, str]]] = defaultdict(set)
     for i, (root, recs) in enumerate(zip(roots, per_store)):
         n = n_other = 0
         for rec in recs:
-            job = (rec["experiment"], rec["job_id"])
-            if owner[job] != i:
-                n, n_other = n + 1, n_other + (rec.get("job_hash") != hashes[job])
+            first, job_hash = owner[(rec["experiment"], rec["job_id"])]
+            if first != i:
+                n, n_other = n + 1, n_other + (rec.get("job_hash") != job_hash)
                 continue
             merged[rec["experiment"]].append(rec)
             where[(rec["experiment"], rec.get("scale"), rec.get("setting"), rec.get("task"), rec.get("seed"))].add(
@@ -329,11 +327,10 @@ def merged_records(roots: Sequence[Path]) -> tuple[dict[str, list[dict]], dict[P
 
 def _distinct_stores(roots: Sequence[Path | str]) -> list[Path]:
     """``roots`` as paths, a store named twice (also as another path to the same folder) kept once."""
-    out: list[Path] = []
+    out: dict[Path, Path] = {}  # resolved -> as given
     for r in map(Path, roots):
-        if r.resolve() not in {o.resolve() for o in out}:
-            out.append(r)
-    return out
+        out.setdefault(r.resolve(), r)
+    return list(out.values())
 
 
 def report(roots: Path | Sequence[Path], out: Path | None = None) -> Path:
