@@ -9,10 +9,10 @@ longest run of consecutive such steps and the joint(s) held at the limit over it
 reward and the fraction of steps at a limit over the last TAIL steps. An episode counts as trapped when
 the tail earns nothing and the finger is at a limit for a run of at least TRAPPED steps or for at least
 TAIL_AT of the tail (a finger that leaves the limit for a step now and then breaks every run): the
-finger held against its limits, motionless, while the plans predict reward that never comes (README,
-det-vs-stoch on the CPU: the det ensembles with the proximal joint at its upper limit; the input-noise
-/ --gaussian-mean runs: the stochastic ones at its lower limit; beta-NLL beta = 1 seed 2: the distal
-joint at its lower limit).
+finger held against its limits, motionless, while the plans predict reward that never comes
+(docs/finger-spin_cpu_2026-12-18.md: the det ensembles with the proximal joint at its upper limit;
+the input-noise / --gaussian-mean runs: the stochastic ones at its lower limit; beta-NLL beta = 1
+seed 2: the distal joint at its lower limit).
 """
 
 from __future__ import annotations
