@@ -92,6 +92,19 @@ def test_a_sweep_draws_a_model_without_x_values_as_a_reference_line(tmp_path, mo
     assert ax.get_xscale() == "linear"
 
 
+def test_reward_axes_span_zero_to_a_thousand_even_when_every_reward_is_zero(tmp_path, monkeypatch):
+    """An all-zero sweep (stoch-multistep on finger) is drawn on the 0-1000 scale, not matplotlib's +-0.05."""
+    recs = [_rec("stoch-multistep", "finger-spin", f"stoch H={h}", "stoch", 0, 100, [0.0, 0.0], final=True, x=h)
+            for h in (3, 5)]
+    figs = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: figs.append(fig))
+    report.plot_sweep("stoch-multistep", recs, tmp_path / "s.png")
+    report.plot_curves("stoch-multistep", recs, tmp_path / "c.png")
+    sweep_ax, (reward_ax, mse_ax) = figs[0].axes[0], figs[1].axes
+    assert sweep_ax.get_ylim() == reward_ax.get_ylim() == report.REWARD_YLIM
+    assert mse_ax.get_ylim() != report.REWARD_YLIM
+
+
 def test_the_mse_by_observation_field(tmp_path):
     """Finger's 9 dims are position (4), velocity (3), touch (2): each field's mean over its dims and the
     seeds; records without mse_per_dim (older stores) are left out, and a store of only those gets none."""

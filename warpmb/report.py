@@ -34,6 +34,9 @@ from .experiments import EXPERIMENTS
 from .results import Store
 
 _MODEL_ORDER = {"true": 0, "det": 1, "stoch": 2}
+REWARD_YLIM = (0.0, 1030.0)
+"""Every reward axis spans the normalized reward's range [0, 1000] (an all-zero line is then read as
+none of 1000, and panels compare at a glance, as in the paper's figures)."""
 
 
 def _plt():
@@ -129,6 +132,7 @@ def plot_curves(experiment: str, records: list[dict], path: Path) -> None:
         ax_r.set_xlim(0, max_u * 1.02)
         ax_m.set_xlim(0, max_u * 1.02)
         ax_r.set_ylabel("normalized reward")
+        ax_r.set_ylim(*REWARD_YLIM)
         ax_m.set_ylabel("multi-step MSE (0.5 s)")
         ax_m.set_xlabel("updates")
         ys = np.concatenate([ln.get_ydata() for ln in ax_m.lines] or [np.zeros(0)])
@@ -187,6 +191,7 @@ def plot_sweep(experiment: str, records: list[dict], path: Path) -> None:
         ax.set_title(task)
         ax.set_xlabel(exp.x_label if exp else "setting")
         ax.set_ylabel("normalized reward (final model)")
+        ax.set_ylim(*REWARD_YLIM)
     if tasks:
         axes[0, -1].legend(fontsize=7)
     _title(fig, f"{experiment}: final reward (mean, 20/80 percentile band)", records)
