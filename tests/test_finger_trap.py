@@ -13,11 +13,14 @@ from .helpers import load_tool
 finger_trap = load_tool("finger_trap")
 
 
-def _episode(path: Path, proximal: np.ndarray, rewards: np.ndarray, distal: np.ndarray | None = None) -> Path:
+def _episode(path: Path, proximal: np.ndarray, rewards: np.ndarray, distal: np.ndarray | None = None,
+             touch: np.ndarray | None = None) -> Path:
     obs = np.zeros((len(rewards) + 1, 9))
     obs[:-1, 0] = proximal
     if distal is not None:
         obs[:-1, 1] = distal
+    if touch is not None:
+        obs[:-1, 8] = touch  # the second touch sensor; the first stays 0
     np.savez(path, observations=obs, rewards=rewards)
     return path
 
@@ -28,9 +31,11 @@ def test_trap_statistics(tmp_path):
     s = finger_trap.episode_stats(held)
     assert s["longest"] == 600 and abs(s["at_limit"] - 0.6) < 1e-12 and s["trapped"] and s["joint"] == "proximal"
     assert abs(s["normalized"] - 320.0) < 1e-9 and s["tail"] == 0.0
-    visits = _episode(tmp_path / "b.npz", np.where(t % 100 < 50, 1.95, 0.0), np.full(1000, 0.9))
+    assert s["touched"] == 0.0
+    visits = _episode(tmp_path / "b.npz", np.where(t % 100 < 50, 1.95, 0.0), np.full(1000, 0.9),
+                      touch=np.where(t % 4 == 0, np.log1p(2.0), 0.0))
     s = finger_trap.episode_stats(visits)
-    assert s["longest"] == 50 and not s["trapped"] and abs(s["tail"] - 900.0) < 1e-9
+    assert s["longest"] == 50 and not s["trapped"] and abs(s["tail"] - 900.0) < 1e-9 and s["touched"] == 0.25
     # the distal joint at its lower limit (beta-NLL beta = 1 seed 2), then both joints for a while
     distal = _episode(tmp_path / "d.npz", np.where((t >= 500) & (t < 600), -1.95, 0.9), np.zeros(1000),
                       distal=np.where(t >= 100, -2.08, 0.0))
@@ -77,7 +82,7 @@ def test_cli_reads_the_stores_final_finger_records(tmp_path, capsys):
     ev.mkdir(parents=True)
     t = np.arange(1000)
     _episode(ev / "episode_0.npz", np.where(t >= 400, 1.97, 0.5), np.where(t < 400, 0.8, 0.0))
-    _episode(ev / "episode_1.npz", np.zeros(1000), np.full(1000, 0.9))
+    _episode(ev / "episode_1.npz", np.zeros(1000), np.full(1000, 0.9), touch=np.where(t < 500, 1.0, 0.0))
     rec = dict(experiment="x", task="finger-spin", final=True, eval_dir=str(ev), setting="det", seed=0,
                episode_rewards=[320.0, 900.0])
     d = tmp_path / "records" / "x" / "job"
@@ -86,5 +91,5 @@ def test_cli_reads_the_stores_final_finger_records(tmp_path, capsys):
     (d / "u0.json").write_text(json.dumps(dict(rec, final=False)))
     assert finger_trap.main([str(tmp_path)]) == 0
     rows = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| x |")]
-    assert rows == ["| x | det | 0 | 0 | 320.0 | 0.60 | 600 | proximal | 0 | 1.00 | yes |",
-                    "| x | det | 0 | 1 | 900.0 | 0.00 | 0 | - | 900 | 0.00 | no |"]
+    assert rows == ["| x | det | 0 | 0 | 320.0 | 0.60 | 600 | proximal | 0 | 1.00 | 0.00 | yes |",
+                    "| x | det | 0 | 1 | 900.0 | 0.00 | 0 | - | 900 | 0.00 | 0.50 | no |"]
