@@ -14,13 +14,14 @@ finger_trap = load_tool("finger_trap")
 
 
 def _episode(path: Path, proximal: np.ndarray, rewards: np.ndarray, distal: np.ndarray | None = None,
-             touch: np.ndarray | None = None) -> Path:
+             touch: np.ndarray | None = None, sensor: int = 8) -> Path:
     obs = np.zeros((len(rewards) + 1, 9))
+    obs[:-1, 6] = 3.0  # the hinge velocity, beside the touch sensors: never counted as a touch
     obs[:-1, 0] = proximal
     if distal is not None:
         obs[:-1, 1] = distal
     if touch is not None:
-        obs[:-1, 8] = touch  # the second touch sensor; the first stays 0
+        obs[:-1, sensor] = touch  # one of the two touch sensors (observations 7, 8); the other stays 0
     np.savez(path, observations=obs, rewards=rewards)
     return path
 
@@ -31,11 +32,11 @@ def test_trap_statistics(tmp_path):
     s = finger_trap.episode_stats(held)
     assert s["longest"] == 600 and abs(s["at_limit"] - 0.6) < 1e-12 and s["trapped"] and s["joint"] == "proximal"
     assert abs(s["normalized"] - 320.0) < 1e-9 and s["tail"] == 0.0
-    assert s["touched"] == 0.0
+    assert s["touching"] == 0.0
     visits = _episode(tmp_path / "b.npz", np.where(t % 100 < 50, 1.95, 0.0), np.full(1000, 0.9),
-                      touch=np.where(t % 4 == 0, np.log1p(2.0), 0.0))
+                      touch=np.where(t % 4 == 0, np.log1p(2.0), 0.0), sensor=7)
     s = finger_trap.episode_stats(visits)
-    assert s["longest"] == 50 and not s["trapped"] and abs(s["tail"] - 900.0) < 1e-9 and s["touched"] == 0.25
+    assert s["longest"] == 50 and not s["trapped"] and abs(s["tail"] - 900.0) < 1e-9 and s["touching"] == 0.25
     # the distal joint at its lower limit (beta-NLL beta = 1 seed 2), then both joints for a while
     distal = _episode(tmp_path / "d.npz", np.where((t >= 500) & (t < 600), -1.95, 0.9), np.zeros(1000),
                       distal=np.where(t >= 100, -2.08, 0.0))

@@ -7,8 +7,9 @@ evaluation's stored episodes and prints, per episode: the normalized reward, the
 with a finger joint (proximal or distal) beyond LIMIT rad at either end of its range (+-1.92 rad), the
 longest run of consecutive such steps and the joint(s) held at the limit over it, and the normalized
 reward and the fraction of steps at a limit over the last TAIL steps, and the fraction of steps with
-either touch sensor on (the finger touching the spinner; 0 in a trap, and in an episode that hovers
-just off the limit, which the rule below misses: stoch-multistep H = 5). An episode counts as trapped when
+either touch sensor on (the finger touching the spinner; 0 in an episode trapped from its start, and
+in one that hovers just off the limit from its start, which the rule below misses: stoch-multistep
+H = 5). An episode counts as trapped when
 the tail earns nothing and the finger is at a limit for a run of at least TRAPPED steps or for at least
 TAIL_AT of the tail (a finger that leaves the limit for a step now and then breaks every run): the
 finger held against its limits, motionless, while the plans predict reward that never comes
@@ -25,12 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
+from warpmb.tasks import get_task
+
 LIMIT = 1.9
 """|Joint angle| [rad] counted as at a limit (both finger joints' range is +-110 degrees, 1.92 rad)."""
 JOINTS = ("proximal", "distal")
 """Observations 0 and 1 (dm_control's ``position``: the two joint angles, then the tip position)."""
-TOUCH = slice(7, 9)
-"""Observations 7 and 8: dm_control's two ``touch`` sensors (log1p of the contact force; > 0 on contact)."""
+TOUCH = get_task("finger-spin").obs_slice("touch")
+"""The task's two ``touch`` observations (dm_control's log1p of the contact force; > 0 on contact)."""
 TAIL = 250
 TRAPPED = 300
 TAIL_AT = 0.9
@@ -54,10 +57,10 @@ def episode_stats(path: Path) -> dict:
         joint = "both" if (share > 0.5).all() or share[0] == share[1] else JOINTS[int(np.argmax(share))]
     r = z["rewards"]
     tail, tail_at = float(1000 * r[-TAIL:].mean()), float(at[-TAIL:].mean())
-    touched = float((z["observations"][:-1, TOUCH] > 0).any(axis=1).mean())
+    touching = float((z["observations"][:-1, TOUCH] > 0).any(axis=1).mean())
     trapped = tail < 1.0 and (longest >= TRAPPED or tail_at >= TAIL_AT)
     return dict(normalized=float(1000 * r.mean()), at_limit=float(at.mean()), longest=longest, joint=joint,
-                tail=tail, tail_at_limit=tail_at, touched=touched, trapped=bool(trapped))
+                tail=tail, tail_at_limit=tail_at, touching=touching, trapped=bool(trapped))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
             s = episode_stats(q)
             print(f"| {r['experiment']} | {r['setting']} | {r['seed']} | {q.stem.split('_')[1]} | {s['normalized']:.1f} "
                   f"| {s['at_limit']:.2f} | {s['longest']} | {s['joint']} | {s['tail']:.0f} "
-                  f"| {s['tail_at_limit']:.2f} | {s['touched']:.2f} | {'yes' if s['trapped'] else 'no'} |")
+                  f"| {s['tail_at_limit']:.2f} | {s['touching']:.2f} | {'yes' if s['trapped'] else 'no'} |")
     return 0
 
 
