@@ -9,9 +9,8 @@ longest run of consecutive such steps and the joint(s) held at the limit over it
 reward and the fraction of steps at a limit over the last TAIL steps, and the fraction of steps with
 either touch sensor on (the finger touching the spinner; 0 in an episode trapped from its start, and
 in one that hovers just off the limit from its start, which the rule below misses: stoch-multistep
-H = 5). An episode counts as trapped when
-the tail earns nothing and the finger is at a limit for a run of at least TRAPPED steps or for at least
-TAIL_AT of the tail (a finger that leaves the limit for a step now and then breaks every run): the
+H = 5). An episode counts as trapped when the tail earns nothing and the finger is at a limit for a
+run of at least TRAPPED steps or for at least TAIL_AT of the tail (a finger that leaves the limit for a step now and then breaks every run): the
 finger held against its limits, motionless, while the plans predict reward that never comes
 (docs/finger-spin_cpu_2026-12-18.md: the det ensembles with the proximal joint at its upper limit;
 the input-noise / --gaussian-mean runs: the stochastic ones at its lower limit; beta-NLL beta = 1
@@ -44,7 +43,8 @@ def episode_stats(path: Path) -> dict:
     joint at a limit over more of the longest run (the first longest), 'both' where both are there over
     most of it or equally long, '-' without a run."""
     z = np.load(path)
-    per_joint = np.abs(z["observations"][:-1, :len(JOINTS)]) > LIMIT  # (T, 2)
+    obs = z["observations"][:-1]  # (T, 9): the states the T actions were taken in
+    per_joint = np.abs(obs[:, :len(JOINTS)]) > LIMIT  # (T, 2)
     at = per_joint.any(axis=1)
     longest = run = end = 0
     for i, v in enumerate(at):
@@ -57,7 +57,7 @@ def episode_stats(path: Path) -> dict:
         joint = "both" if (share > 0.5).all() or share[0] == share[1] else JOINTS[int(np.argmax(share))]
     r = z["rewards"]
     tail, tail_at = float(1000 * r[-TAIL:].mean()), float(at[-TAIL:].mean())
-    touching = float((z["observations"][:-1, TOUCH] > 0).any(axis=1).mean())
+    touching = float((obs[:, TOUCH] > 0).any(axis=1).mean())
     trapped = tail < 1.0 and (longest >= TRAPPED or tail_at >= TAIL_AT)
     return dict(normalized=float(1000 * r.mean()), at_limit=float(at.mean()), longest=longest, joint=joint,
                 tail=tail, tail_at_limit=tail_at, touching=touching, trapped=bool(trapped))
