@@ -162,11 +162,20 @@ def _print_plan(exp, scale, jobs, device, out) -> None:
     est = estimate(jobs)
     print(f"warpmb.ablate: {exp.name} at {scale.name} scale: {est['jobs']} jobs ({est['done']} done, "
           f"{est['jobs'] - est['done']} to run) on {device}; store {out}", file=sys.stderr)
-    print(f"  estimated compute (all jobs): {est['datasets']} datasets to collect "
-          f"({est['collect_env_steps']:,} env steps), {est['models']} models ({est['updates']:,} updates"
-          f"{f'; {n} already trained' if (n := est['models_trained']) else ''}), "
-          f"{est['eval_episodes']:,} evaluation episodes ({est['eval_env_steps']:,} env steps, "
-          f"{est['planning_steps']:,} planning steps)", file=sys.stderr)
+    print(f"  estimated compute (all jobs): {_compute_summary(est)}", file=sys.stderr)
+    if 0 < est["done"] < est["jobs"]:
+        left = estimate([j for j in jobs if not j.done()])
+        print(f"  left to run ({left['jobs']} jobs): {_compute_summary(left)}", file=sys.stderr)
+
+
+def _compute_summary(est: dict[str, int]) -> str:
+    """One line of ``jobs.estimate``'s counts: datasets, models and updates, evaluation episodes."""
+    trained = est["models_trained"]
+    return (f"{est['datasets']} datasets to collect ({est['collect_env_steps']:,} env steps; one already "
+            f"in the store is reused), {est['models']} models ({est['updates']:,} updates"
+            f"{f'; {trained} already trained' if trained else ''}), "
+            f"{est['eval_episodes']:,} evaluation episodes ({est['eval_env_steps']:,} env steps, "
+            f"{est['planning_steps']:,} planning steps)")
 
 
 def main(argv: list[str] | None = None) -> int:
