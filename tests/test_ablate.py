@@ -286,13 +286,14 @@ def test_snapshot_every_runs_the_final_snapshot_only(tmp_path, data_root, capsys
                     ("smoke-cartpole-swingup-det-seed0", "u00000015"), ("smoke-cartpole-swingup-det-seed0", "u00000030")}
     assert ablate.main(["det-vs-stoch", *CARTPOLE, *COMMON, "--settings", "det", "--snapshot-every", "15",
                         "--data-root", str(data_root), "--dry-run", "--out", str(out)]) == 0  # the scale's own interval is the scale's own job
-    assert "1 jobs (1 done, 0 to run)" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "1 jobs (1 done, 0 to run)" in err and "left to run" not in err
     assert ablate.main(["det-vs-stoch", *CARTPOLE, *COMMON[2:], "--seeds", "2", "--settings", "det",
                         "--snapshot-every", "30", "--data-root", str(data_root), "--dry-run", "--out", str(out)]) == 0
     err = capsys.readouterr().err  # seed 0 done, seed 1 to run: what is left is counted apart from the whole
     assert "2 jobs (1 done, 1 to run)" in err and "(all jobs): 0 datasets to collect" in err
     assert "2 models (60 updates; 1 already trained)" in err
-    assert "left to run (1 jobs): 0 datasets to collect" in err and "1 models (30 updates)" in err
+    assert "left to run (1 jobs): 0 datasets to collect" in err and "1 models (30 updates), " in err
 
 
 def test_settings_selects_part_of_the_grid(tmp_path, capsys):

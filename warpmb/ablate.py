@@ -169,10 +169,12 @@ def _print_plan(exp, scale, jobs, device, out) -> None:
 
 
 def _compute_summary(est: dict[str, int]) -> str:
-    """One line of ``jobs.estimate``'s counts: datasets, models and updates, evaluation episodes."""
-    trained = est["models_trained"]
-    return (f"{est['datasets']} datasets to collect ({est['collect_env_steps']:,} env steps; one already "
-            f"in the store is reused), {est['models']} models ({est['updates']:,} updates"
+    """One line of ``jobs.estimate``'s counts: datasets, models and updates, evaluation episodes (per job: a
+    job left half done counts all of its checkpoints)."""
+    trained, n_data = est["models_trained"], est["datasets"]
+    reused = "; those already in the store are reused" if n_data else ""
+    return (f"{n_data} datasets to collect ({est['collect_env_steps']:,} env steps{reused}), "
+            f"{est['models']} models ({est['updates']:,} updates"
             f"{f'; {trained} already trained' if trained else ''}), "
             f"{est['eval_episodes']:,} evaluation episodes ({est['eval_env_steps']:,} env steps, "
             f"{est['planning_steps']:,} planning steps)")
