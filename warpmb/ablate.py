@@ -157,14 +157,15 @@ def _check(p: argparse.ArgumentParser, args: argparse.Namespace):
     return exp, scale, tasks, device
 
 
-def _print_plan(exp, scale, jobs, device, out) -> None:
+def _print_plan(exp, scale, jobs, todo, device, out) -> None:
+    """The plan's jobs and their compute; ``todo``: those of ``jobs`` not done (each read from the store once)."""
     from .jobs import estimate
     est = estimate(jobs)
     print(f"warpmb.ablate: {exp.name} at {scale.name} scale: {est['jobs']} jobs ({est['done']} done, "
           f"{est['jobs'] - est['done']} to run) on {device}; store {out}", file=sys.stderr)
     print(f"  estimated compute (all jobs): {_compute_summary(est)}", file=sys.stderr)
-    if 0 < est["done"] < est["jobs"]:
-        left = estimate([j for j in jobs if not j.done()])
+    if 0 < len(todo) < len(jobs):
+        left = estimate(todo)
         print(f"  left to run ({left['jobs']} jobs): {_compute_summary(left)}", file=sys.stderr)
 
 
@@ -197,12 +198,14 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--settings {unknown[0]!r} is not a setting of {exp.name} for these tasks; "
                     f"allowed: {', '.join(labels)}")
         jobs = [j for j in jobs if j.setting.label in args.settings]
-    _print_plan(exp, scale, jobs, device, args.out)
-    if args.dry_run:
-        for j in jobs:
-            print(f"  {'done' if j.done() else 'todo'}  {j.job_id}  (setting {j.setting.label!r})", file=sys.stderr)
-        return 0
     todo = [j for j in jobs if not j.done()]
+    _print_plan(exp, scale, jobs, todo, device, args.out)
+    if args.dry_run:
+        todo_ids = {j.job_id for j in todo}
+        for j in jobs:
+            print(f"  {'todo' if j.job_id in todo_ids else 'done'}  {j.job_id}  (setting {j.setting.label!r})",
+                  file=sys.stderr)
+        return 0
     t0 = time.perf_counter()
     if args.train_only:
         trainings = _distinct_models(todo)
