@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from .helpers import load_tool
 
@@ -94,3 +95,30 @@ def test_cli_reads_the_stores_final_finger_records(tmp_path, capsys):
     rows = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| x |")]
     assert rows == ["| x | det | 0 | 0 | 320.0 | 0.60 | 600 | proximal | 0 | 1.00 | 0.00 | yes |",
                     "| x | det | 0 | 1 | 900.0 | 0.00 | 0 | - | 900 | 0.00 | 0.50 | no |"]
+
+
+def test_cli_reads_evaluation_folders(tmp_path, capsys):
+    ev = tmp_path / "eval"
+    ev.mkdir()
+    t = np.arange(1000)
+    _episode(ev / "episode_0.npz", np.where(t >= 400, 1.97, 0.5), np.where(t < 400, 0.8, 0.0))
+    (ev / "summary.json").write_text(json.dumps(dict(task="finger-spin", seed=3, episodes=[{}])))
+    assert finger_trap.main(["--eval-dir", str(ev)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("| evaluation | seed | episode |") and out[1].count("---") == 11
+    assert out[2:] == [f"| {ev} | 3 | 0 | 320.0 | 0.60 | 600 | proximal | 0 | 1.00 | 0.00 | yes |"]
+    # a folder without summary.json, another task, episodes not stored, a store beside folders: refused
+    (tmp_path / "empty").mkdir()
+    other = tmp_path / "walker"
+    other.mkdir()
+    (other / "summary.json").write_text(json.dumps(dict(task="walker-walk", episodes=[{}])))
+    missing = tmp_path / "missing"
+    missing.mkdir()
+    (missing / "summary.json").write_text(json.dumps(dict(task="finger-spin", episodes=[{}, {}])))
+    for argv, msg in ((["--eval-dir", str(tmp_path / "empty")], "no summary.json"),
+                      (["--eval-dir", str(other)], "'walker-walk', not 'finger-spin'"),
+                      (["--eval-dir", str(missing)], "2 episodes in summary.json"),
+                      ([str(tmp_path), "--eval-dir", str(ev)], "not both"), ([], "give a store")):
+        with pytest.raises(SystemExit):
+            finger_trap.main(argv)
+        assert msg in capsys.readouterr().err
