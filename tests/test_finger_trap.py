@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from warpmb.results import Store
+
 from .helpers import load_tool
 
 finger_trap = load_tool("finger_trap")
@@ -87,14 +89,22 @@ def test_cli_reads_the_stores_final_finger_records(tmp_path, capsys):
     _episode(ev / "episode_1.npz", np.zeros(1000), np.full(1000, 0.9), touch=np.where(t < 500, 1.0, 0.0))
     rec = dict(experiment="x", task="finger-spin", final=True, eval_dir=str(ev), setting="det", seed=0,
                episode_rewards=[320.0, 900.0])
-    d = tmp_path / "records" / "x" / "job"
-    d.mkdir(parents=True)
-    (d / "u1.json").write_text(json.dumps(rec))
-    (d / "u0.json").write_text(json.dumps(dict(rec, final=False)))
-    assert finger_trap.main([str(tmp_path)]) == 0
-    rows = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("| x |")]
-    assert rows == ["| x | det | 0 | 0 | 320.0 | 0.60 | 600 | proximal | 0 | 1.00 | 0.00 | yes |",
-                    "| x | det | 0 | 1 | 900.0 | 0.00 | 0 | - | 900 | 0.00 | 0.50 | no |"]
+    store = Store(tmp_path)
+    store.write(dict(rec, job_id="job", checkpoint="u1", job_hash="h"))
+    store.write(dict(rec, job_id="job", checkpoint="u0", job_hash="h", final=False))
+    store.write(dict(rec, experiment="y", task="walker-walk", job_id="w", checkpoint="u1", job_hash="h"))
+    expected = ["| x | det | 0 | 0 | 320.0 | 0.60 | 600 | proximal | 0 | 1.00 | 0.00 | yes |",
+                "| x | det | 0 | 1 | 900.0 | 0.00 | 0 | - | 900 | 0.00 | 0.50 | no |"]
+    for argv in ([str(tmp_path)], [str(tmp_path), "x"]):
+        assert finger_trap.main(argv) == 0
+        out = capsys.readouterr().out.splitlines()
+        assert out[2:] == expected
+    with pytest.raises(SystemExit):  # an experiment the store does not have, named with those it has
+        finger_trap.main([str(tmp_path), "z"])
+    assert "experiment(s) z not in" in (err := capsys.readouterr().err) and "it has: x, y" in err
+    with pytest.raises(SystemExit):  # only walker records
+        finger_trap.main([str(tmp_path), "y"])
+    assert "no final finger-spin records" in capsys.readouterr().err
 
 
 def test_cli_reads_evaluation_folders(tmp_path, capsys):

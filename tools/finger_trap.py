@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from warpmb.results import Store
 from warpmb.tasks import get_task
 
 LIMIT = 1.9
@@ -119,9 +120,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if a.store is None:
         p.error("give a store (STORE [EXPERIMENT ...]) or --eval-dir DIR [DIR ...]")
-    recs = [json.loads(f.read_text()) for f in sorted((a.store / "records").glob("*/*/*.json"))]
-    recs = [r for r in recs if r["task"] == "finger-spin" and r["final"] and r.get("eval_dir")
-            and (not a.experiments or r["experiment"] in a.experiments)]
+    store = Store(a.store)
+    known = store.experiments()
+    unknown = [e for e in a.experiments if e not in known]
+    if unknown:
+        p.error(f"experiment(s) {', '.join(unknown)} not in {a.store}; it has: {', '.join(known) or 'none'}")
+    recs = [r for e in (a.experiments or known) for r in store.records(e)
+            if r.get("task") == "finger-spin" and r.get("final") and r.get("eval_dir")]
     if not recs:
         p.error(f"no final finger-spin records with evaluations in {a.store}")
     rows = []
