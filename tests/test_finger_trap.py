@@ -126,7 +126,7 @@ def test_cli_reads_evaluation_folders(tmp_path, capsys):
     missing.mkdir()
     (missing / "summary.json").write_text(json.dumps(dict(task="finger-spin", episodes=[{}, {}])))
     for argv, msg in ((["--eval-dir", str(tmp_path / "empty")], "no summary.json"),
-                      (["--eval-dir", str(other)], "'walker-walk', not 'finger-spin'"),
+                      (["--eval-dir", str(other)], "'walker-walk', not one of finger-spin"),
                       (["--eval-dir", str(missing)], "2 episodes in summary.json"),
                       ([str(tmp_path), "--eval-dir", str(ev)], "not both"), ([], "give a store")):
         with pytest.raises(SystemExit):

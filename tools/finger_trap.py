@@ -21,13 +21,11 @@ seed 2: the distal joint at its lower limit).
 
 from __future__ import annotations
 
-import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
-from warpmb.results import Store
+from warpmb.episode_tables import episode_table_cli
 from warpmb.tasks import get_task
 
 LIMIT = 1.9
@@ -66,75 +64,19 @@ def episode_stats(path: Path) -> dict:
                 tail=tail, tail_at_limit=tail_at, touching=touching, trapped=bool(trapped))
 
 
-STATS_HEADER = ("| episode | normalized | at limit | longest run | joint | last 250 | last 250 at limit "
-                "| touching | trapped |")
+HEADER = ("| normalized | at limit | longest run | joint | last 250 | last 250 at limit | touching "
+          "| trapped |")
 
 
-def _rows(cells: str, eval_dir: Path, n_episodes: int) -> list[str]:
-    """Table rows of the first ``n_episodes`` stored episodes of ``eval_dir``, each led by ``cells``."""
-    eps = sorted(eval_dir.glob("episode_*.npz"), key=lambda q: int(q.stem.split("_")[1]))
-    out = []
-    for q in eps[:n_episodes]:
-        s = episode_stats(q)
-        out.append(f"{cells} {q.stem.split('_')[1]} | {s['normalized']:.1f} | {s['at_limit']:.2f} | {s['longest']} "
-                   f"| {s['joint']} | {s['tail']:.0f} | {s['tail_at_limit']:.2f} | {s['touching']:.2f} "
-                   f"| {'yes' if s['trapped'] else 'no'} |")
-    return out
-
-
-def _table(lead: tuple[str, ...], rows: list[str]) -> None:
-    n = len(lead) + STATS_HEADER.count("|") - 1
-    print("| " + " | ".join(lead) + " " + STATS_HEADER)
-    print("|" + "---|" * n)
-    print("\n".join(rows))
-
-
-def _eval_dir_rows(p: argparse.ArgumentParser, dirs: list[Path]) -> list[str]:
-    rows = []
-    for d in dirs:
-        f = d / "summary.json"
-        if not f.is_file():
-            p.error(f"--eval-dir {d}: no summary.json (expected a `python -m warpmb.evaluate --out` folder)")
-        summary = json.loads(f.read_text())
-        if summary.get("task") != "finger-spin":
-            p.error(f"--eval-dir {d}: task {summary.get('task')!r}, not 'finger-spin'")
-        n = len(summary["episodes"])
-        if len(list(d.glob("episode_*.npz"))) < n:
-            p.error(f"--eval-dir {d}: {n} episodes in summary.json, fewer episode_*.npz files "
-                    "(evaluated without storing episodes?)")
-        rows += _rows(f"| {d} | {summary.get('seed', '-')} |", d, n)
-    return rows
+def row(path: Path) -> str:
+    """The statistics' cells of one episode's table row."""
+    s = episode_stats(path)
+    return (f"| {s['normalized']:.1f} | {s['at_limit']:.2f} | {s['longest']} | {s['joint']} | {s['tail']:.0f} "
+            f"| {s['tail_at_limit']:.2f} | {s['touching']:.2f} | {'yes' if s['trapped'] else 'no'} |")
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("store", type=Path, nargs="?", help="an ablation store (python -m warpmb.ablate --out)")
-    p.add_argument("experiments", nargs="*", help="the store's experiments to read (default: all)")
-    p.add_argument("--eval-dir", type=Path, nargs="+", default=[], metavar="DIR",
-                   help="evaluation folders (python -m warpmb.evaluate --out) instead of a store")
-    a = p.parse_args(argv)
-    if a.eval_dir:
-        if a.store is not None:
-            p.error(f"give a store or --eval-dir, not both (got store {a.store} and --eval-dir)")
-        _table(("evaluation", "seed"), _eval_dir_rows(p, a.eval_dir))
-        return 0
-    if a.store is None:
-        p.error("give a store (STORE [EXPERIMENT ...]) or --eval-dir DIR [DIR ...]")
-    store = Store(a.store)
-    known = store.experiments()
-    unknown = [e for e in a.experiments if e not in known]
-    if unknown:
-        p.error(f"experiment(s) {', '.join(unknown)} not in {a.store}; it has: {', '.join(known) or 'none'}")
-    recs = [r for e in (a.experiments or known) for r in store.records(e)
-            if r.get("task") == "finger-spin" and r.get("final") and r.get("eval_dir")]
-    if not recs:
-        p.error(f"no final finger-spin records with evaluations in {a.store}")
-    rows = []
-    for r in recs:
-        rows += _rows(f"| {r['experiment']} | {r['setting']} | {r['seed']} |", Path(r["eval_dir"]),
-                      len(r["episode_rewards"]))
-    _table(("experiment", "setting", "seed"), rows)
-    return 0
+    return episode_table_cli(__doc__.splitlines()[0], ("finger-spin",), HEADER, row, argv)
 
 
 if __name__ == "__main__":
