@@ -104,7 +104,7 @@ def test_cli_reads_the_stores_final_finger_records(tmp_path, capsys):
     assert "experiment(s) z not in" in (err := capsys.readouterr().err) and "it has: x, y" in err
     with pytest.raises(SystemExit):  # only walker records
         finger_trap.main([str(tmp_path), "y"])
-    assert "no final finger-spin records" in capsys.readouterr().err
+    assert "no final finger-spin records with stored evaluation episodes" in capsys.readouterr().err
 
 
 def test_cli_reads_evaluation_folders(tmp_path, capsys):

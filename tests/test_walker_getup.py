@@ -17,7 +17,7 @@ walker_getup = load_tool("walker_getup")
 
 
 def _episode(path: Path, height: np.ndarray, rewards: np.ndarray) -> Path:
-    obs = np.zeros((len(rewards) + 1, 24))
+    obs = np.zeros((len(rewards) + 1, 25))  # the stored walker observation: 24 + horizontal velocity
     obs[:, 13] = 1.5  # an orientation beside the height: never read as the height
     obs[:-1, 14] = height
     obs[-1, 14] = height[-1]
@@ -39,6 +39,10 @@ def test_getup_statistics(tmp_path):
     assert abs(s["tail"] - 900.0) < 1e-9 and abs(s["tail_height"] - 1.25) < 1e-12
     never = walker_getup.episode_stats(_episode(tmp_path / "b.npz", np.full(1000, 0.37), np.full(1000, 0.04)))
     assert never["stood"] is None and np.isnan(never["after"]) and never["up"] == 0.0
+    # a run of exactly HOLD steps above UP stands; HOLD - 1 does not
+    for n, stood in ((walker_getup.HOLD, 50), (walker_getup.HOLD - 1, None)):
+        h = np.where((t >= 50) & (t < 50 + n), 1.2, 0.3)
+        assert walker_getup.episode_stats(_episode(tmp_path / "r.npz", h, np.zeros(1000)))["stood"] == stood
     # up from the first step: stands from step 0
     assert walker_getup.episode_stats(_episode(tmp_path / "c.npz", np.full(200, 1.3), np.ones(200)))["stood"] == 0
 
@@ -58,19 +62,36 @@ def test_cli_reads_stores_and_evaluation_folders(tmp_path, capsys):
     # the last 250 of 400 steps: 50 down, 200 up at 0.8
     expected = ["| x | walker-walk | det | 1 | 0 | 400.0 | 0.30 | 200 | 800 | 0.50 | 640 | 1.06 |",
                 "| x | walker-walk | det | 1 | 1 | 40.0 | 0.37 | - | - | 0.00 | 40 | 0.37 |"]
+    # a record whose evaluation folder is not on this machine is skipped, named on stderr
+    store.write(dict(rec, job_id="gone", eval_dir=str(tmp_path / "elsewhere")))
+    (ev / "episode_0.bak.npz").write_bytes(b"not an episode")  # ignored: not episode_<i>.npz
     assert walker_getup.main([str(tmp_path / "store")]) == 0
-    assert capsys.readouterr().out.splitlines()[2:] == expected
+    cap = capsys.readouterr()
+    out = cap.out.splitlines()
+    assert out[2:] == expected and "skipped x/gone:" in cap.err and "lacks episode(s) 0, 1 of 2" in cap.err
+    n_cells = expected[0].count("|") - 1
+    assert out[0].count("|") - 1 == n_cells and out[1].count("---") == n_cells
     (ev / "summary.json").write_text(json.dumps(dict(task="walker-walk", seed=1, episodes=[{}, {}])))
     assert walker_getup.main(["--eval-dir", str(ev)]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith("| evaluation | seed | episode |")
+    assert out[0].count("|") == out[1].count("---") + 1 == out[2].count("|")
     assert out[2:] == [row.replace("| x | walker-walk | det | 1 |", f"| {ev} | 1 |") for row in expected]
     other = tmp_path / "finger"
     other.mkdir()
     (other / "summary.json").write_text(json.dumps(dict(task="finger-spin", episodes=[{}])))
+    gap = tmp_path / "gap"  # episodes 0 and 2 of 2: episode 1 is missing
+    gap.mkdir()
+    for i in (0, 2):
+        _episode(gap / f"episode_{i}.npz", np.full(400, 0.37), np.full(400, 0.04))
+    (gap / "summary.json").write_text(json.dumps(dict(task="walker-run", episodes=[{}, {}])))
+    nolist = tmp_path / "nolist"
+    nolist.mkdir()
+    (nolist / "summary.json").write_text(json.dumps(dict(task="walker-stand")))
     for argv, msg in ((["--eval-dir", str(other)], "'finger-spin', not one of walker-walk"),
+                      (["--eval-dir", str(gap)], "missing for i = 1"), (["--eval-dir", str(nolist)], "no 'episodes' list"),
                       (["--eval-dir", str(tmp_path)], "no summary.json"),
-                      ([str(tmp_path / "store"), "f"], "no final walker-walk / walker-stand / walker-run records"),
+                      ([str(tmp_path / "store"), "f"], "no final walker-walk / walker-stand / walker-run records with stored"),
                       ([str(tmp_path / "store"), "z"], "it has: f, x"), ([], "give a store")):
         with pytest.raises(SystemExit):
             walker_getup.main(argv)

@@ -1,9 +1,9 @@
-"""Whether the walker got back up after the fall that every walker episode starts with.
+"""Whether the walker got back up after a fall at the start of its episode (most of them start with one).
 
     python tools/walker_getup.py STORE [EXPERIMENT ...]
     python tools/walker_getup.py --eval-dir DIR [DIR ...]
 
-dm_control's walker starts each episode in a random pose and falls within its first 30-60 control
+dm_control's walker starts each episode in a random pose and often falls within its first 30-60 control
 steps, the true-model planner included (torso height 1.30 m at the start, 0.06-0.52 m at its lowest
 on 2026-12-18's seeds 0 and 1); the true model stands up again within ~100 steps. For every
 walker-walk / walker-stand / walker-run episode of a store's final records (or of `python -m
@@ -33,7 +33,7 @@ TAIL = 250
 
 
 def episode_stats(path: Path) -> dict:
-    """Get-up statistics of one stored episode (observations (T+1, 24), rewards (T,))."""
+    """Get-up statistics of one stored episode (observations (T+1, 25), rewards (T,))."""
     z = np.load(path)
     height = z["observations"][:-1, HEIGHT].ravel()  # (T,): the states the T actions were taken in
     r = z["rewards"]

@@ -9,10 +9,27 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
+import sys
 from pathlib import Path
 from typing import Callable, Iterable
 
 from .results import Store
+
+
+def stored_episodes(eval_dir: Path) -> dict[int, Path]:
+    """The ``episode_<i>.npz`` files of an evaluation folder by index (other files ignored)."""
+    out = {}
+    for q in eval_dir.glob("episode_*.npz"):
+        m = re.fullmatch(r"episode_(\d+)", q.stem)
+        if m:
+            out[int(m.group(1))] = q
+    return out
+
+
+def _missing(eval_dir: Path, n: int) -> list[int]:
+    have = stored_episodes(eval_dir)
+    return [i for i in range(n) if i not in have]
 
 
 def episode_table_cli(description: str, tasks: Iterable[str], header: str,
@@ -43,14 +60,16 @@ def episode_table_cli(description: str, tasks: Iterable[str], header: str,
             s = json.loads(f.read_text())
             if s.get("task") not in tasks:
                 p.error(f"--eval-dir {d}: task {s.get('task')!r}, not one of {', '.join(tasks)}")
+            if not isinstance(s.get("episodes"), list):
+                p.error(f"--eval-dir {d}: summary.json has no 'episodes' list (not a warpmb.evaluate summary?)")
             n = len(s["episodes"])
-            if len(list(d.glob("episode_*.npz"))) < n:
-                p.error(f"--eval-dir {d}: {n} episodes in summary.json, fewer episode_*.npz files "
-                        "(evaluated without storing episodes?)")
+            if missing := _missing(d, n):
+                p.error(f"--eval-dir {d}: {n} episodes in summary.json, episode_<i>.npz missing for i = "
+                        f"{', '.join(map(str, missing))} (evaluated without storing episodes?)")
             sources.append((f"| {d} | {s.get('seed', '-')} |", d, n))
     else:
         lead = ("experiment",) + (("task",) if task_cell else ()) + ("setting", "seed")
-        store = Store(a.store)
+        store, skipped = Store(a.store), []
         known = store.experiments()
         unknown = [e for e in a.experiments if e not in known]
         if unknown:
@@ -58,15 +77,22 @@ def episode_table_cli(description: str, tasks: Iterable[str], header: str,
         for e in a.experiments or known:
             for r in store.records(e):
                 if r.get("task") in tasks and r.get("final") and r.get("eval_dir"):
+                    d, n = Path(r["eval_dir"]), len(r["episode_rewards"])
+                    if missing := _missing(d, n):  # e.g. a store made on another machine
+                        skipped.append(f"{r['experiment']}/{r['job_id']}: {d} lacks episode(s) "
+                                       f"{', '.join(map(str, missing))} of {n}")
+                        continue
                     task = f" {r['task']} |" if task_cell else ""
-                    sources.append((f"| {r['experiment']} |{task} {r['setting']} | {r['seed']} |",
-                                    Path(r["eval_dir"]), len(r["episode_rewards"])))
+                    sources.append((f"| {r['experiment']} |{task} {r['setting']} | {r['seed']} |", d, n))
+        for line in skipped:
+            print(f"skipped {line}", file=sys.stderr)
         if not sources:
-            p.error(f"no final {' / '.join(tasks)} records with evaluations in {a.store}")
+            p.error(f"no final {' / '.join(tasks)} records with stored evaluation episodes in {a.store}"
+                    + (f" ({len(skipped)} skipped, above)" if skipped else ""))
     print("| " + " | ".join(lead) + " | episode " + header)
     print("|" + "---|" * (len(lead) + header.count("|")))
     for cells, d, n in sources:
-        eps = sorted(d.glob("episode_*.npz"), key=lambda q: int(q.stem.split("_")[1]))
-        for q in eps[:n]:
-            print(f"{cells} {q.stem.split('_')[1]} {row(q)}")
+        eps = stored_episodes(d)
+        for i in range(n):
+            print(f"{cells} {i} {row(eps[i])}")
     return 0
