@@ -158,7 +158,8 @@ def _check(p: argparse.ArgumentParser, args: argparse.Namespace):
 
 
 def _print_plan(exp, scale, jobs, todo, device, out) -> None:
-    """The plan's jobs and their compute; ``todo``: those of ``jobs`` not done (each read from the store once)."""
+    """The plan's jobs and their compute; ``todo``: those of ``jobs`` not done (main's list, which the dry-run
+    listing and the run share; ``estimate`` counts the done jobs from the store itself)."""
     from .jobs import estimate
     est = estimate(jobs)
     print(f"warpmb.ablate: {exp.name} at {scale.name} scale: {est['jobs']} jobs ({est['done']} done, "

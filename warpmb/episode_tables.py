@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 from pathlib import Path
 from typing import Callable, Iterable
@@ -17,19 +16,14 @@ from typing import Callable, Iterable
 from .results import Store
 
 
-def stored_episodes(eval_dir: Path) -> dict[int, Path]:
-    """The ``episode_<i>.npz`` files of an evaluation folder by index (other files ignored)."""
-    out = {}
-    for q in eval_dir.glob("episode_*.npz"):
-        m = re.fullmatch(r"episode_(\d+)", q.stem)
-        if m:
-            out[int(m.group(1))] = q
-    return out
+def episode_paths(eval_dir: Path, n: int) -> list[Path]:
+    """The paths of episodes 0 .. n-1 of an evaluation folder (``warpmb.evaluate`` names them
+    ``episode_<i>.npz``; other files there are never looked at)."""
+    return [eval_dir / f"episode_{i}.npz" for i in range(n)]
 
 
-def _missing(eval_dir: Path, n: int) -> list[int]:
-    have = stored_episodes(eval_dir)
-    return [i for i in range(n) if i not in have]
+def _missing(paths: list[Path]) -> list[int]:
+    return [i for i, q in enumerate(paths) if not q.is_file()]
 
 
 def episode_table_cli(description: str, tasks: Iterable[str], header: str,
@@ -50,7 +44,7 @@ def episode_table_cli(description: str, tasks: Iterable[str], header: str,
     if not a.eval_dir and a.store is None:
         p.error("give a store (STORE [EXPERIMENT ...]) or --eval-dir DIR [DIR ...]")
     task_cell = len(tasks) > 1
-    sources: list[tuple[str, Path, int]] = []  # (leading cells, evaluation folder, episodes)
+    sources: list[tuple[str, list[Path]]] = []  # (leading cells, the folder's episodes)
     if a.eval_dir:
         lead = ("evaluation", "seed")
         for d in a.eval_dir:
@@ -62,11 +56,11 @@ def episode_table_cli(description: str, tasks: Iterable[str], header: str,
                 p.error(f"--eval-dir {d}: task {s.get('task')!r}, not one of {', '.join(tasks)}")
             if not isinstance(s.get("episodes"), list):
                 p.error(f"--eval-dir {d}: summary.json has no 'episodes' list (not a warpmb.evaluate summary?)")
-            n = len(s["episodes"])
-            if missing := _missing(d, n):
-                p.error(f"--eval-dir {d}: {n} episodes in summary.json, episode_<i>.npz missing for i = "
+            eps = episode_paths(d, len(s["episodes"]))
+            if missing := _missing(eps):
+                p.error(f"--eval-dir {d}: {len(eps)} episodes in summary.json, episode_<i>.npz missing for i = "
                         f"{', '.join(map(str, missing))} (evaluated without storing episodes?)")
-            sources.append((f"| {d} | {s.get('seed', '-')} |", d, n))
+            sources.append((f"| {d} | {s.get('seed', '-')} |", eps))
     else:
         lead = ("experiment",) + (("task",) if task_cell else ()) + ("setting", "seed")
         store, skipped = Store(a.store), []
@@ -77,13 +71,13 @@ def episode_table_cli(description: str, tasks: Iterable[str], header: str,
         for e in a.experiments or known:
             for r in store.records(e):
                 if r.get("task") in tasks and r.get("final") and r.get("eval_dir"):
-                    d, n = Path(r["eval_dir"]), len(r["episode_rewards"])
-                    if missing := _missing(d, n):  # e.g. a store made on another machine
-                        skipped.append(f"{r['experiment']}/{r['job_id']}: {d} lacks episode(s) "
-                                       f"{', '.join(map(str, missing))} of {n}")
+                    eps = episode_paths(Path(r["eval_dir"]), len(r["episode_rewards"]))
+                    if missing := _missing(eps):  # e.g. a store made on another machine
+                        skipped.append(f"{r['experiment']}/{r['job_id']}: {r['eval_dir']} lacks episode(s) "
+                                       f"{', '.join(map(str, missing))} of {len(eps)}")
                         continue
                     task = f" {r['task']} |" if task_cell else ""
-                    sources.append((f"| {r['experiment']} |{task} {r['setting']} | {r['seed']} |", d, n))
+                    sources.append((f"| {r['experiment']} |{task} {r['setting']} | {r['seed']} |", eps))
         for line in skipped:
             print(f"skipped {line}", file=sys.stderr)
         if not sources:
@@ -91,8 +85,7 @@ def episode_table_cli(description: str, tasks: Iterable[str], header: str,
                     + (f" ({len(skipped)} skipped, above)" if skipped else ""))
     print("| " + " | ".join(lead) + " | episode " + header)
     print("|" + "---|" * (len(lead) + header.count("|")))
-    for cells, d, n in sources:
-        eps = stored_episodes(d)
-        for i in range(n):
-            print(f"{cells} {i} {row(eps[i])}")
+    for cells, eps in sources:
+        for i, q in enumerate(eps):
+            print(f"{cells} {i} {row(q)}")
     return 0
