@@ -133,3 +133,34 @@ def test_the_plan_disagreement_tool_reads_a_checkpoint_and_an_episode(checkpoint
     with pytest.raises(SystemExit) as e:
         tool.main([str(ckpt), str(episode), "--steps", f"0,{len(obs)}"])
     assert e.value.code == 2 and f"--steps [{len(obs)}] outside the episode's 0..{len(obs) - 1}" in capsys.readouterr().err
+
+
+def test_plan_disagreement_true_replays_an_evaluation_and_scores_sequences_with_c_mujoco(checkpoint, tmp_path,
+                                                                                         capsys):
+    """tools/plan_disagreement.py --true: the replay in dm_control reproduces the stored observations, C
+    MuJoCo's rollout of the episode's own actions from the replayed start gives the rewards the episode
+    recorded, a wrong seed is refused, and the CLI adds one line of true returns per step."""
+    import torch
+
+    from warpmb.tasks import get_task
+    root, data, ckpt = checkpoint
+    tool = load_tool("plan_disagreement")
+    out = tmp_path / "eval"
+    assert evaluate.main(["--task", "cartpole-swingup", "--model", str(ckpt), "--episodes", "1", "--envs", "1",
+                          "--max-steps", "6", "--seed", "3", "--device", "cpu", "--out", str(out),
+                          "--particles", "8", "--no-progress"]) == 0
+    task, episode = get_task("cartpole-swingup"), dict(np.load(out / "episode_0.npz"))
+    states = tool.replay_states(task, episode, 3, [0, 2, 6])
+    assert sorted(states) == [0, 2, 6]
+    np.testing.assert_allclose(states[6][2], episode["observations"][6], rtol=0, atol=1e-6)
+    actions = torch.tensor(episode["actions"][2:6][None, None], dtype=torch.float32)  # (1, 1, 4, act_dim)
+    true = tool.true_returns(task, task.control_dt, states[2], actions)
+    # the stored actions are float64; float32 here moves the rewards by ~1e-7
+    np.testing.assert_allclose(true, [episode["rewards"][2:6].sum()], rtol=0, atol=1e-4)
+    with pytest.raises(ValueError, match="does not reset episode 0"):
+        tool.replay_states(task, episode, 4, [2])
+    capsys.readouterr()  # evaluate's summary
+    assert tool.main([str(ckpt), str(out / "episode_0.npz"), "--steps", "1,4", "--warm", "1", "--true"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [ln.split(":")[0] for ln in lines] == ["step 1", "  true", "step 4", "  true"]
+    assert "corr(true, std)" in lines[1] and "lambda 0: " in lines[1] and " 3: " in lines[1]

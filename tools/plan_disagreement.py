@@ -1,7 +1,7 @@
 """What a disagreement penalty sees: an ensemble's predicted returns at states of a stored episode.
 
     python tools/plan_disagreement.py CHECKPOINT EPISODE.npz [--steps 5,100,400] [--warm 3] [--seed 0]
-                                      [--gaussian-mean]
+                                      [--gaussian-mean] [--true [--eval-seed N]]
 
 At each listed control step of the episode (an evaluation's ``episode_<i>.npz``; its stored
 observation is the start state), plans ``--warm`` times with the checkpoint (the paper's CEM for the
@@ -11,11 +11,19 @@ predicted return; over the samples, the members' mean return and the std across 
 ``--disagreement-penalty LAMBDA`` subtracts, times LAMBDA), with their ranges; their correlation; and
 each member's mean return. A penalty can only steer a plan away from a region the model is wrong about
 when the sequences predicted best there are the ones the members disagree on (correlation > 0).
+
+With ``--true`` the episode is replayed in its dm_control environment (the evaluation's seed from the
+``summary.json`` beside the episode, or ``--eval-seed``; the replayed observations must match the
+stored ones) and the same sampled sequences are rolled out from the true state with C MuJoCo: a second
+line per step gives the correlations of the true return with the members' mean and std, and the true
+return of the sequence a planner would rank first with a penalty of lambda in 0, 0.3, 1, 3 (whether
+the sequences the members disagree on are in fact the better or the worse ones there).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +38,8 @@ def disagreement_at(dynamics, task, cfg, obs: np.ndarray, *, warm: int = 3, seed
     Returns:
       plan_return: float, the predicted return of the plan after ``warm`` planning steps;
       member_returns: (E, P) numpy, per member and sampled sequence; returns: (P,) the planner's
-        ranking returns of the same sequences (the members' mean).
+        ranking returns of the same sequences (the members' mean); actions: (1, P, T, act_dim) torch,
+        the sampled sequences.
     """
     import torch
 
@@ -44,10 +53,66 @@ def disagreement_at(dynamics, task, cfg, obs: np.ndarray, *, warm: int = 3, seed
     for _ in range(warm):
         result = planner.plan(dynamics, start)
     cps = planner.sample(planner.mean, torch.full_like(planner.mean, cfg.sigma))
-    rollout = dynamics.rollout(start, planner.to_actions(cps))
+    actions = planner.to_actions(cps)
+    rollout = dynamics.rollout(start, actions)
     return dict(plan_return=float(result.expected_return[0]),
                 member_returns=member_returns_of(rollout)[:, 0].numpy().astype(np.float64),
-                returns=rollout.rewards[0].sum(-1).numpy().astype(np.float64))
+                returns=rollout.rewards[0].sum(-1).numpy().astype(np.float64), actions=actions)
+
+
+PENALTIES = (0.0, 0.3, 1.0, 3.0)
+"""The lambdas whose first-ranked sequence ``--true`` scores (the walker sweep's)."""
+
+
+def replay_states(task, episode, seed: int, steps: list[int], atol: float = 1e-6) -> dict:
+    """Replays a stored evaluation episode in its dm_control environment up to each of ``steps``.
+
+    Args:
+      task: the episode's Task; episode: its loaded ``episode_<i>.npz`` (index, qpos0, actions (T, A),
+        observations (T + 1, obs_dim)); seed: the evaluation's seed; steps: control steps <= T.
+    Returns:
+      {step: (physics (nstate,), warmstart (nv,), obs (obs_dim,))}, the true states there.
+    Raises:
+      ValueError if the replay leaves the stored observations by more than ``atol``.
+    """
+    from warpmb.backends.true_model import get_start_state
+    from warpmb.episodes import step_physics
+    from warpmb.evaluate import episode_seed
+
+    env = task.make_env(episode_seed(seed, int(episode["index"])))
+    env.reset()
+    if not np.allclose(env.physics.data.qpos, episode["qpos0"], rtol=0, atol=atol):
+        raise ValueError(f"seed {seed} does not reset episode {int(episode['index'])} to its stored qpos0; "
+                         "pass the evaluation's --eval-seed")
+    n_sub = task.substeps(task.control_dt, "control_dt")
+    dm_sub = round(env.control_timestep() / task.physics_dt)
+    out, physics_step = {}, 0
+    for t in range(max(steps) + 1):
+        obs = task.observe_physics(env)
+        err = float(np.abs(obs - episode["observations"][t]).max())
+        if err > atol:
+            raise ValueError(f"the replay left the stored observations at step {t} by {err:.3g} (> {atol})")
+        if t in steps:
+            out[t] = (*get_start_state(env.physics.model.ptr, env.physics.data.ptr), obs)
+        if t < max(steps):
+            physics_step, _ = step_physics(env, episode["actions"][t], n_sub, dm_sub, physics_step, task)
+    return out
+
+
+def true_returns(task, plan_dt: float, state: tuple, actions) -> np.ndarray:
+    """(P,) C MuJoCo returns of ``actions`` (1, P, T, act_dim) from ``state`` (one of ``replay_states``)."""
+    import torch
+
+    from warpmb.backends import make_true_dynamics
+    from warpmb.backends.protocol import StartStates
+    physics, warm, obs = state
+    start = StartStates(torch.tensor(obs[None], dtype=torch.float32), physics[None], warm[None])
+    rollout = make_true_dynamics("mujoco-c", task, plan_dt, "cpu").rollout(start, actions)
+    return rollout.rewards[0].sum(-1).numpy().astype(np.float64)
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else float("nan")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,13 +123,18 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warm", type=int, default=3, help="planning steps at each state before sampling (default 3)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--gaussian-mean", action="store_true", help="a stochastic checkpoint's mean model")
+    p.add_argument("--true", action="store_true",
+                   help="also score the samples with C MuJoCo from the replayed true state")
+    p.add_argument("--eval-seed", type=int, default=None,
+                   help="the evaluation's seed for --true (default: summary.json beside the episode)")
     args = p.parse_args(argv)
     from warpmb.backends import make_learned_dynamics
     from warpmb.config import paper_planner
     from warpmb.tasks import get_task
     from warpmb.train import load_checkpoint
 
-    obs = np.load(args.episode)["observations"]
+    episode = dict(np.load(args.episode))
+    obs = episode["observations"]
     try:
         steps = [int(s) for s in args.steps.split(",")]
     except ValueError:
@@ -81,16 +151,33 @@ def main(argv: list[str] | None = None) -> int:
         model = model.mean_model()
     task = get_task(info["task"])
     cfg = paper_planner(task.domain).replace(plan_dt=float(info["dt"]))
+    states = None
+    if args.true:
+        seed = args.eval_seed
+        if seed is None:
+            summary = args.episode.parent / "summary.json"
+            if not summary.exists():
+                p.error(f"--true needs --eval-seed: no {summary} beside the episode")
+            seed = int(json.loads(summary.read_text())["seed"])
+        try:
+            states = replay_states(task, episode, seed, steps)
+        except (KeyError, ValueError) as e:
+            p.error(f"--true cannot replay {args.episode}: {e}")
     dynamics = make_learned_dynamics(model, task, "torch", seed=args.seed)
     for t in steps:
         d = disagreement_at(dynamics, task, cfg, obs[t], warm=args.warm, seed=args.seed + t)
         m = d["member_returns"]
         mean, std = m.mean(0), m.std(0)
-        corr = float(np.corrcoef(mean, std)[0, 1]) if mean.std() > 0 and std.std() > 0 else float("nan")
         print(f"step {t}: obs[0] {obs[t, 0]:+.2f}; plan return {d['plan_return']:.2f}; samples: mean return "
               f"{mean.mean():.2f} [{mean.min():.2f}, {mean.max():.2f}], member std {std.mean():.3f} "
-              f"[{std.min():.3f}, {std.max():.3f}], corr(mean, std) {corr:+.2f}; per member "
+              f"[{std.min():.3f}, {std.max():.3f}], corr(mean, std) {_corr(mean, std):+.2f}; per member "
               + " ".join(f"{v:.2f}" for v in m.mean(1)))
+        if states is not None:
+            true = true_returns(task, cfg.plan_dt, states[t], d["actions"])
+            firsts = " ".join(f"{lam:g}: {true[np.argmax(mean - lam * std)]:.2f}" for lam in PENALTIES)
+            print(f"  true: return {true.mean():.2f} [{true.min():.2f}, {true.max():.2f}], corr(true, mean) "
+                  f"{_corr(true, mean):+.2f}, corr(true, std) {_corr(true, std):+.2f}; true return of the "
+                  f"sequence ranked first with lambda {firsts}")
     return 0
 
 
