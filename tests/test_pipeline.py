@@ -154,9 +154,10 @@ def test_plan_disagreement_true_replays_an_evaluation_and_scores_sequences_with_
     assert sorted(states) == [0, 2, 6]
     np.testing.assert_allclose(states[6][2], episode["observations"][6], rtol=0, atol=1e-6)
     actions = torch.tensor(episode["actions"][2:6][None, None], dtype=torch.float32)  # (1, 1, 4, act_dim)
-    true = tool.true_returns(task, task.control_dt, states[2], actions)
+    true, true_obs = tool.true_rollout(task, task.control_dt, states[2], actions)
     # the stored actions are float64; float32 here moves the rewards by ~1e-7
     np.testing.assert_allclose(true, [episode["rewards"][2:6].sum()], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(true_obs[0], episode["observations"][3:7], rtol=0, atol=1e-4)
     with pytest.raises(ValueError, match="does not reset episode 0"):
         tool.replay_states(task, episode, 4, [2])
     capsys.readouterr()  # evaluate's summary
@@ -164,3 +165,13 @@ def test_plan_disagreement_true_replays_an_evaluation_and_scores_sequences_with_
     lines = capsys.readouterr().out.strip().splitlines()
     assert [ln.split(":")[0] for ln in lines] == ["step 1", "  true", "step 4", "  true"]
     assert "corr(true, std)" in lines[1] and "lambda 0: " in lines[1] and " 3: " in lines[1]
+    assert tool.main([str(ckpt), str(out / "episode_0.npz"), "--steps", "2", "--warm", "1", "--true",
+                      "--field", "velocity"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 3 and lines[2].startswith("  velocity (mean over its dims) now ")
+    assert "predicted" in lines[2] and "true" in lines[2]
+    for bad, msg in ((["--true", "--field", "height"], "'height': cartpole-swingup has no observation field"),
+                     (["--field", "velocity"], "--field needs --true")):
+        with pytest.raises(SystemExit) as e:
+            tool.main([str(ckpt), str(out / "episode_0.npz"), "--steps", "2", *bad])
+        assert e.value.code == 2 and msg in capsys.readouterr().err

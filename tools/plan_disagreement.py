@@ -1,7 +1,7 @@
 """What a disagreement penalty sees: an ensemble's predicted returns at states of a stored episode.
 
     python tools/plan_disagreement.py CHECKPOINT EPISODE.npz [--steps 5,100,400] [--warm 3] [--seed 0]
-                                      [--gaussian-mean] [--true [--eval-seed N]]
+                                      [--gaussian-mean] [--true [--eval-seed N] [--field NAME]]
 
 At each listed control step of the episode (an evaluation's ``episode_<i>.npz``; its stored
 observation is the start state), plans ``--warm`` times with the checkpoint (the paper's CEM for the
@@ -17,7 +17,8 @@ With ``--true`` the episode is replayed in its dm_control environment (the evalu
 stored ones) and the same sampled sequences are rolled out from the true state with C MuJoCo: a second
 line per step gives the correlations of the true return with the members' mean and std, and the true
 return of the sequence a planner would rank first with a penalty of lambda in 0, 0.3, 1, 3 (whether
-the sequences the members disagree on are in fact the better or the worse ones there).
+the sequences the members disagree on are in fact the better or the worse ones there); ``--field NAME``
+adds a third line: the observation field NAME predicted and true along the sequence ranked first.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ from pathlib import Path
 import numpy as np
 
 
-def disagreement_at(dynamics, task, cfg, obs: np.ndarray, *, warm: int = 3, seed: int = 0) -> dict:
+def disagreement_at(dynamics, task, cfg, obs: np.ndarray, *, warm: int = 3, seed: int = 0,
+                    need_obs: bool = False) -> dict:
     """Planner samples' member returns at one observation.
 
     Args:
@@ -39,7 +41,8 @@ def disagreement_at(dynamics, task, cfg, obs: np.ndarray, *, warm: int = 3, seed
       plan_return: float, the predicted return of the plan after ``warm`` planning steps;
       member_returns: (E, P) numpy, per member and sampled sequence; returns: (P,) the planner's
         ranking returns of the same sequences (the members' mean); actions: (1, P, T, act_dim) torch,
-        the sampled sequences.
+        the sampled sequences; with ``need_obs``, obs: (P, T, obs_dim) numpy, the members' mean
+        predicted observations.
     """
     import torch
 
@@ -54,10 +57,13 @@ def disagreement_at(dynamics, task, cfg, obs: np.ndarray, *, warm: int = 3, seed
         result = planner.plan(dynamics, start)
     cps = planner.sample(planner.mean, torch.full_like(planner.mean, cfg.sigma))
     actions = planner.to_actions(cps)
-    rollout = dynamics.rollout(start, actions)
-    return dict(plan_return=float(result.expected_return[0]),
-                member_returns=member_returns_of(rollout)[:, 0].numpy().astype(np.float64),
-                returns=rollout.rewards[0].sum(-1).numpy().astype(np.float64), actions=actions)
+    rollout = dynamics.rollout(start, actions, need_obs=need_obs)
+    out = dict(plan_return=float(result.expected_return[0]),
+               member_returns=member_returns_of(rollout)[:, 0].numpy().astype(np.float64),
+               returns=rollout.rewards[0].sum(-1).numpy().astype(np.float64), actions=actions)
+    if need_obs:
+        out["obs"] = rollout.obs[0].numpy().astype(np.float64)
+    return out
 
 
 PENALTIES = (0.0, 0.3, 1.0, 3.0)
@@ -99,16 +105,20 @@ def replay_states(task, episode, seed: int, steps: list[int], atol: float = 1e-6
     return out
 
 
-def true_returns(task, plan_dt: float, state: tuple, actions) -> np.ndarray:
-    """(P,) C MuJoCo returns of ``actions`` (1, P, T, act_dim) from ``state`` (one of ``replay_states``)."""
+def true_rollout(task, plan_dt: float, state: tuple, actions) -> tuple[np.ndarray, np.ndarray]:
+    """C MuJoCo's rollout of ``actions`` (1, P, T, act_dim) from ``state`` (one of ``replay_states``).
+
+    Returns:
+      (returns (P,), observations (P, T, obs_dim)), float64.
+    """
     import torch
 
     from warpmb.backends import make_true_dynamics
     from warpmb.backends.protocol import StartStates
     physics, warm, obs = state
     start = StartStates(torch.tensor(obs[None], dtype=torch.float32), physics[None], warm[None])
-    rollout = make_true_dynamics("mujoco-c", task, plan_dt, "cpu").rollout(start, actions)
-    return rollout.rewards[0].sum(-1).numpy().astype(np.float64)
+    rollout = make_true_dynamics("mujoco-c", task, plan_dt, "cpu").rollout(start, actions, need_obs=True)
+    return rollout.rewards[0].sum(-1).numpy().astype(np.float64), rollout.obs[0].numpy().astype(np.float64)
 
 
 def _corr(a: np.ndarray, b: np.ndarray) -> float:
@@ -127,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
                    help="also score the samples with C MuJoCo from the replayed true state")
     p.add_argument("--eval-seed", type=int, default=None,
                    help="the evaluation's seed for --true (default: summary.json beside the episode)")
+    p.add_argument("--field", default=None,
+                   help="with --true: an observation field (e.g. walker's height) whose predicted and true "
+                        "values along the lambda = 0 first-ranked sequence are printed")
     args = p.parse_args(argv)
     from warpmb.backends import make_learned_dynamics
     from warpmb.config import paper_planner
@@ -151,6 +164,13 @@ def main(argv: list[str] | None = None) -> int:
         model = model.mean_model()
     task = get_task(info["task"])
     cfg = paper_planner(task.domain).replace(plan_dt=float(info["dt"]))
+    if args.field is not None:
+        if not args.true:
+            p.error("--field needs --true")
+        try:
+            field = task.obs_slice(args.field)
+        except KeyError as e:
+            p.error(f"--field {args.field!r}: {e.args[0]}")
     states = None
     if args.true:
         seed = args.eval_seed
@@ -165,7 +185,8 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--true cannot replay {args.episode}: {e}")
     dynamics = make_learned_dynamics(model, task, "torch", seed=args.seed)
     for t in steps:
-        d = disagreement_at(dynamics, task, cfg, obs[t], warm=args.warm, seed=args.seed + t)
+        d = disagreement_at(dynamics, task, cfg, obs[t], warm=args.warm, seed=args.seed + t,
+                            need_obs=args.field is not None)
         m = d["member_returns"]
         mean, std = m.mean(0), m.std(0)
         print(f"step {t}: obs[0] {obs[t, 0]:+.2f}; plan return {d['plan_return']:.2f}; samples: mean return "
@@ -173,11 +194,19 @@ def main(argv: list[str] | None = None) -> int:
               f"[{std.min():.3f}, {std.max():.3f}], corr(mean, std) {_corr(mean, std):+.2f}; per member "
               + " ".join(f"{v:.2f}" for v in m.mean(1)))
         if states is not None:
-            true = true_returns(task, cfg.plan_dt, states[t], d["actions"])
+            true, true_obs = true_rollout(task, cfg.plan_dt, states[t], d["actions"])
             firsts = " ".join(f"{lam:g}: {true[np.argmax(mean - lam * std)]:.2f}" for lam in PENALTIES)
             print(f"  true: return {true.mean():.2f} [{true.min():.2f}, {true.max():.2f}], corr(true, mean) "
                   f"{_corr(true, mean):+.2f}, corr(true, std) {_corr(true, std):+.2f}; true return of the "
                   f"sequence ranked first with lambda {firsts}")
+            if args.field is not None:
+                i, n = int(np.argmax(mean)), true_obs.shape[1]
+                at = sorted({max(n // 5, 1), max(n // 2, 1), n})
+                val = lambda o: " / ".join(f"{o[i, k - 1, field].mean():.2f}" for k in at)  # noqa: E731
+                print(f"  {args.field} (mean over its dims) now {obs[t, field].mean():.2f}; after steps "
+                      f"{' / '.join(map(str, at))} of the lambda 0 first-ranked sequence: predicted "
+                      f"{val(d['obs'])}, true {val(true_obs)}; highest at the end over the samples: predicted "
+                      f"{d['obs'][:, -1, field].mean(-1).max():.2f}, true {true_obs[:, -1, field].mean(-1).max():.2f}")
     return 0
 
 
