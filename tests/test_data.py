@@ -129,6 +129,7 @@ def test_episodes_concat_and_select():
     (["--levels", "0,7"], "each of [0, 1, 2, 3, 4] at most once"),
     (["--episodes", "7"], "--episodes 7 must be a positive multiple of the 5 levels"),
     (["--task", "pendulum"], "unknown task 'pendulum'"),
+    (["--random-actions", "pink"], "--random-actions 'pink' is not known; allowed: uniform, smooth"),
 ])
 def test_collect_usage_errors(tmp_path, capsys, argv, message):
     base = {"--task": "cartpole-swingup", "--out": str(tmp_path), "--device": "cpu"}
@@ -137,3 +138,35 @@ def test_collect_usage_errors(tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit) as e:
         collect.main([x for kv in base.items() for x in kv])
     assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_smooth_random_level_samples_as_the_planner_does(tmp_path):
+    """--random-actions smooth: level 0 acts with the planner's samples around a zero mean (smooth, in
+    bounds, reproducible), its settings hash differs from the uniform level's, and the uniform level's
+    settings (and so every dataset collected before the option) are unchanged."""
+    import dataclasses
+
+    from warpmb import storage
+    from warpmb.tasks import get_task
+    task = get_task("walker-walk")
+    a = collect.smooth_random_actions(task, 2, 120, seed=5)
+    assert a.shape == (2, 120, 6) and np.abs(a).max() <= 1.0
+    np.testing.assert_array_equal(a, collect.smooth_random_actions(task, 2, 120, seed=5))
+    assert not np.array_equal(a[0], a[1])
+    # the planner's colored noise (beta 2 over control points every 0.05 s, linearly interpolated) moves
+    # an action by ~0.1 per 0.01 s step; i.i.d. uniform actions move by 2/3 on average
+    assert np.abs(np.diff(a, axis=1)).mean() < 0.2
+    out = {}
+    for kind in ("uniform", "smooth"):
+        out[kind] = tmp_path / kind
+        assert collect.main(["--task", "walker-walk", "--out", str(out[kind]), "--episodes", "2", "--levels", "0",
+                             "--max-steps", "60", "--envs", "2", "--device", "cpu", "--random-actions", kind,
+                             "--no-progress"]) == 0
+    metas = {k: json.loads((v / "meta.json").read_text())["levels"]["0"] for k, v in out.items()}
+    assert metas["smooth"]["random_actions"] == "smooth" and "random_actions" not in metas["uniform"]
+    old = dict(task="walker-walk", level=0, rule=dataclasses.asdict(collect.LEVELS[0]), seed=0, max_steps=60,
+               n_episodes=2, base_dt=0.005, backend=None)
+    assert metas["uniform"]["settings_hash"] == storage.settings_hash(old) != metas["smooth"]["settings_hash"]
+    acts = {k: Dataset.load(v).levels[0].actions[:, ::2] for k, v in out.items()}  # (2, 60, 6) per control step
+    np.testing.assert_allclose(acts["smooth"], collect.smooth_random_actions(task, 2, 60, seed=0), atol=1e-6)
+    assert np.abs(np.diff(acts["uniform"], axis=1)).mean() > 0.5 > 0.2 > np.abs(np.diff(acts["smooth"], axis=1)).mean()

@@ -6,7 +6,9 @@ The paper recorded five snapshots of a learning agent (MPO). Here the levels com
 model's MPC agent instead, so that no RL agent has to be trained first; competence rises with the
 planning budget and falls with the noise added to the executed actions:
 
-    level 0: uniform random actions (held for a control step)
+    level 0: uniform random actions (held for a control step); with ``--random-actions smooth``
+             the planner's own samples from a zero mean instead (colored noise over control points,
+             interpolated and clipped, a fresh sample every planning horizon)
     level 1:   8 particles, action noise std 0.8 of the half range
     level 2:  24 particles, noise 0.5
     level 3:  64 particles, noise 0.25
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import shutil
 import sys
 import time
@@ -59,20 +62,51 @@ LEVELS: dict[int, LevelRule] = {
 }
 
 
+RANDOM_ACTIONS = ("uniform", "smooth")
+"""How the random levels act: i.i.d. uniform per control step, or the CEM planner's sampling distribution."""
+
+
+def smooth_random_actions(task: Task, n_envs: int, n_steps: int, seed: int) -> np.ndarray:
+    """Random action sequences distributed as the task's CEM planner samples them around a zero mean.
+
+    Each planning horizon of the episode is one independent sample of ``CEMPlanner.sample`` (colored
+    noise of the planner's beta and sigma over its control points, clipped to the bounds) interpolated
+    to control steps, so every 0.5 s looks like a sequence the planner would try.
+
+    Returns:
+      (n_envs, n_steps, act_dim) float64 actions.
+    """
+    from .planner import CEMPlanner
+
+    base = paper_planner(task.domain)
+    n_win = max(1, math.ceil(n_steps * task.control_dt / base.horizon - 1e-9))  # horizons covering the episode
+    cfg = base.replace(plan_dt=task.control_dt, n_particles=n_win, n_elites=1, include_mean=False)
+    lo, hi = task.action_bounds
+    planner = CEMPlanner(cfg, lo, hi, n_envs, seed=seed)
+    mean = torch.zeros(n_envs, cfg.n_control_points, task.act_dim)
+    acts = planner.to_actions(planner.sample(mean, torch.full_like(mean, cfg.sigma)))  # (B, n_win, T, A)
+    return acts.reshape(n_envs, -1, task.act_dim)[:, :n_steps].double().numpy()
+
+
 def level_reset(seed: int, level: int, index: int) -> np.random.RandomState:
     """Reset distribution of episode ``index`` of ``level``."""
     return np.random.RandomState([seed, level, index])
 
 
 def collect_batch(task: Task, rule: LevelRule, level: int, indices: list[int], seed: int, max_steps: int,
-                  device: torch.device, backend: str, progress: bool) -> tuple[Episodes, np.ndarray]:
+                  device: torch.device, backend: str, progress: bool,
+                  random_actions: str = "uniform") -> tuple[Episodes, np.ndarray]:
     """Episodes ``indices`` of a level, side by side; returns them and their dm_control returns."""
     envs = [task.make_env(level_reset(seed, level, i)) for i in indices]
     for e in envs:
         e.reset()
     lo, hi = task.action_bounds
     rng = np.random.default_rng([seed, level, indices[0]])
-    if rule.random:
+    if rule.random and random_actions == "smooth":
+        seq = smooth_random_actions(task, len(envs), max_steps, seed * 7919 + level * 104729 + indices[0])
+        step = iter(range(max_steps))
+        policy = lambda es: seq[:, next(step)]  # noqa: E731
+    elif rule.random:
         policy = lambda es: rng.uniform(lo, hi, (len(es), task.act_dim))  # noqa: E731
     else:
         cfg = paper_planner(task.domain)
@@ -95,11 +129,15 @@ def collect_batch(task: Task, rule: LevelRule, level: int, indices: list[int], s
 
 
 def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: int, max_steps: int, n_envs: int,
-                  device: torch.device, backend: str, progress: bool = True) -> dict:
+                  device: torch.device, backend: str, progress: bool = True, random_actions: str = "uniform") -> dict:
     """Collects (or resumes) one level and writes ``out/level_<level>.npz``; returns its metadata."""
+    if random_actions not in RANDOM_ACTIONS:
+        raise ValueError(f"random_actions={random_actions!r}; allowed: {', '.join(RANDOM_ACTIONS)}")
     rule = LEVELS[level]
     settings = dict(task=task.name, level=level, rule=dataclasses.asdict(rule), seed=seed, max_steps=max_steps,
                     n_episodes=n_episodes, base_dt=task.base_dt, backend=None if rule.random else backend)
+    if rule.random and random_actions != "uniform":  # uniform levels keep the hashes they always had
+        settings["random_actions"] = random_actions
     h = storage.settings_hash(settings)
     final = out / f"level_{level}.npz"
     if final.exists():
@@ -124,7 +162,7 @@ def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: i
             except ValueError:
                 ep = None  # a corrupt part is collected again
         if ep is None:
-            ep, d = collect_batch(task, rule, level, idx, seed, max_steps, device, backend, progress)
+            ep, d = collect_batch(task, rule, level, idx, seed, max_steps, device, backend, progress, random_actions)
             storage.save_npz(part, settings_hash=h, dmc_returns=d,
                              meta=json.dumps(dict(task=task.name, base_dt=task.base_dt)),
                              **{k: getattr(ep, k) for k in ("obs", "actions", "rewards", "qpos", "qvel")})
@@ -176,6 +214,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: the GPU if present)")
     p.add_argument("--backend", default=None, help=f"true-model backend: {', '.join(TRUE_BACKENDS)}")
+    p.add_argument("--random-actions", default="uniform",
+                   help=f"how the random level acts: {' or '.join(RANDOM_ACTIONS)} (default uniform)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     try:
@@ -187,6 +227,9 @@ def main(argv: list[str] | None = None) -> int:
             v = getattr(args, name)
             if v is not None and v < 1:
                 raise ValueError(f"--{name.replace('_', '-')} {v} must be >= 1")
+        if args.random_actions not in RANDOM_ACTIONS:
+            raise ValueError(f"--random-actions {args.random_actions!r} is not known; allowed: "
+                             f"{', '.join(RANDOM_ACTIONS)}")
         device = resolve_device(args.device)
         backend = args.backend or default_true_backend(device)
         if backend not in TRUE_BACKENDS:
@@ -201,7 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     for lv in levels:
         mine[lv] = collect_level(task, lv, per_level, out=args.out, seed=args.seed, max_steps=max_steps,
                                  n_envs=min(n_envs, per_level), device=device, backend=backend,
-                                 progress=not args.no_progress)
+                                 progress=not args.no_progress, random_actions=args.random_actions)
     # meta.json lists every level in DIR, read back from the level files themselves, so processes that
     # collect different levels into one DIR at the same time leave a complete meta.json behind.
     with storage.file_lock(args.out / ".meta.lock"):  # list the level files and write meta.json as one step
