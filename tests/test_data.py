@@ -130,6 +130,7 @@ def test_episodes_concat_and_select():
     (["--episodes", "7"], "--episodes 7 must be a positive multiple of the 5 levels"),
     (["--task", "pendulum"], "unknown task 'pendulum'"),
     (["--random-actions", "pink"], "--random-actions 'pink' is not known; allowed: uniform, smooth"),
+    (["--random-actions", "smooth", "--levels", "1,2"], "acts on the random level 0, which --levels 1,2 leaves out"),
 ])
 def test_collect_usage_errors(tmp_path, capsys, argv, message):
     base = {"--task": "cartpole-swingup", "--out": str(tmp_path), "--device": "cpu"}
@@ -156,6 +157,9 @@ def test_smooth_random_level_samples_as_the_planner_does(tmp_path):
     # the planner's colored noise (beta 2 over control points every 0.05 s, linearly interpolated) moves
     # an action by ~0.1 per 0.01 s step; i.i.d. uniform actions move by 2/3 on average
     assert np.abs(np.diff(a, axis=1)).mean() < 0.2
+    cup = collect.smooth_random_actions(get_task("ball_in_cup-catch"), 1, 40, seed=5)  # plan_dt 0.04 s, 4 controls
+    np.testing.assert_array_equal(cup[:, 0::4], cup[:, 3::4])  # each planned step's action held over its controls
+    assert not np.array_equal(cup[:, 0::4], cup[:, 4::4][:, :1].repeat(10, 1))
     out = {}
     for kind in ("uniform", "smooth"):
         out[kind] = tmp_path / kind
@@ -167,6 +171,8 @@ def test_smooth_random_level_samples_as_the_planner_does(tmp_path):
     old = dict(task="walker-walk", level=0, rule=dataclasses.asdict(collect.LEVELS[0]), seed=0, max_steps=60,
                n_episodes=2, base_dt=0.005, backend=None)
     assert metas["uniform"]["settings_hash"] == storage.settings_hash(old) != metas["smooth"]["settings_hash"]
+    # walker's small-scale level 0 as collected since 2026-12-13 (the results' datasets) keeps its hash
+    assert storage.settings_hash(dict(old, max_steps=500, n_episodes=20)) == "5920a521d2f45499"
     acts = {k: Dataset.load(v).levels[0].actions[:, ::2] for k, v in out.items()}  # (2, 60, 6) per control step
     np.testing.assert_allclose(acts["smooth"], collect.smooth_random_actions(task, 2, 60, seed=0), atol=1e-6)
     assert np.abs(np.diff(acts["uniform"], axis=1)).mean() > 0.5 > 0.2 > np.abs(np.diff(acts["smooth"], axis=1)).mean()

@@ -154,7 +154,8 @@ def test_plan_disagreement_true_replays_an_evaluation_and_scores_sequences_with_
     assert sorted(states) == [0, 2, 6]
     np.testing.assert_allclose(states[6][2], episode["observations"][6], rtol=0, atol=1e-6)
     actions = torch.tensor(episode["actions"][2:6][None, None], dtype=torch.float32)  # (1, 1, 4, act_dim)
-    true, true_obs = tool.true_rollout(task, task.control_dt, states[2], actions)
+    from warpmb.backends import make_true_dynamics
+    true, true_obs = tool.true_rollout(make_true_dynamics("mujoco-c", task, task.control_dt, "cpu"), states[2], actions)
     # the stored actions are float64; float32 here moves the rewards by ~1e-7
     np.testing.assert_allclose(true, [episode["rewards"][2:6].sum()], rtol=0, atol=1e-4)
     np.testing.assert_allclose(true_obs[0], episode["observations"][3:7], rtol=0, atol=1e-4)
@@ -170,8 +171,20 @@ def test_plan_disagreement_true_replays_an_evaluation_and_scores_sequences_with_
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 3 and lines[2].startswith("  velocity (mean over its dims) now ")
     assert "predicted" in lines[2] and "true" in lines[2]
+    assert tool.first_ranked(np.array([1.0, np.nan, 3.0, 2.0]), np.array([0.0, 0.0, 1.0, 0.0]), 0.0) == 2
+    assert tool.first_ranked(np.array([1.0, np.nan, 3.0, 2.0]), np.array([0.0, 0.0, 1.0, 0.0]), 3.0) == 3
     for bad, msg in ((["--true", "--field", "height"], "'height': cartpole-swingup has no observation field"),
-                     (["--field", "velocity"], "--field needs --true")):
+                     (["--field", "velocity"], "--field needs --true"),
+                     (["--eval-seed", "3"], "--eval-seed needs --true"),
+                     (["--true", "--eval-seed", "4"], "does not reset episode 0 to its stored qpos0")):
         with pytest.raises(SystemExit) as e:
             tool.main([str(ckpt), str(out / "episode_0.npz"), "--steps", "2", *bad])
+        assert e.value.code == 2 and msg in capsys.readouterr().err
+    bare = tmp_path / "bare" / "episode_0.npz"  # no summary.json beside it, observations only
+    bare.parent.mkdir()
+    np.savez(bare, observations=episode["observations"])
+    for extra, msg in (([], "--true needs --eval-seed: no seed in"),
+                       (["--eval-seed", "3"], "lacks ['index', 'qpos0', 'actions']; it needs an evaluation's")):
+        with pytest.raises(SystemExit) as e:
+            tool.main([str(ckpt), str(bare), "--steps", "2", "--true", *extra])
         assert e.value.code == 2 and msg in capsys.readouterr().err

@@ -105,20 +105,27 @@ def replay_states(task, episode, seed: int, steps: list[int], atol: float = 1e-6
     return out
 
 
-def true_rollout(task, plan_dt: float, state: tuple, actions) -> tuple[np.ndarray, np.ndarray]:
-    """C MuJoCo's rollout of ``actions`` (1, P, T, act_dim) from ``state`` (one of ``replay_states``).
+def true_rollout(true_model, state: tuple, actions) -> tuple[np.ndarray, np.ndarray]:
+    """The true model's rollout of ``actions`` (1, P, T, act_dim) from ``state`` (one of ``replay_states``).
 
+    Args:
+      true_model: a true-model Dynamics (``make_true_dynamics("mujoco-c", task, plan_dt, "cpu")``).
     Returns:
       (returns (P,), observations (P, T, obs_dim)), float64.
     """
     import torch
 
-    from warpmb.backends import make_true_dynamics
     from warpmb.backends.protocol import StartStates
     physics, warm, obs = state
     start = StartStates(torch.tensor(obs[None], dtype=torch.float32), physics[None], warm[None])
-    rollout = make_true_dynamics("mujoco-c", task, plan_dt, "cpu").rollout(start, actions, need_obs=True)
+    rollout = true_model.rollout(start, actions, need_obs=True)
     return rollout.rewards[0].sum(-1).numpy().astype(np.float64), rollout.obs[0].numpy().astype(np.float64)
+
+
+def first_ranked(mean: np.ndarray, std: np.ndarray, lam: float) -> int:
+    """Index of the sequence the planner ranks first with penalty ``lam`` (non-finite scores last)."""
+    score = mean - lam * std
+    return int(np.argmax(np.where(np.isfinite(score), score, -np.inf)))
 
 
 def _corr(a: np.ndarray, b: np.ndarray) -> float:
@@ -141,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="with --true: an observation field (e.g. walker's height) whose predicted and true "
                         "values along the lambda = 0 first-ranked sequence are printed")
     args = p.parse_args(argv)
-    from warpmb.backends import make_learned_dynamics
+    from warpmb.backends import make_learned_dynamics, make_true_dynamics
     from warpmb.config import paper_planner
     from warpmb.tasks import get_task
     from warpmb.train import load_checkpoint
@@ -164,6 +171,10 @@ def main(argv: list[str] | None = None) -> int:
         model = model.mean_model()
     task = get_task(info["task"])
     cfg = paper_planner(task.domain).replace(plan_dt=float(info["dt"]))
+    if args.eval_seed is not None and not args.true:
+        p.error("--eval-seed needs --true")
+    if args.eval_seed is not None and args.eval_seed < 0:
+        p.error(f"--eval-seed {args.eval_seed} must be >= 0")
     if args.field is not None:
         if not args.true:
             p.error("--field needs --true")
@@ -173,16 +184,22 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--field {args.field!r}: {e.args[0]}")
     states = None
     if args.true:
-        seed = args.eval_seed
+        summary_path = args.episode.parent / "summary.json"
+        summary = json.loads(summary_path.read_text()) if summary_path.exists() else {}
+        if summary.get("task", task.name) != task.name:  # a transfer evaluation: its own task's reward
+            p.error(f"--true: {args.episode} was evaluated on {summary['task']}, the checkpoint models "
+                    f"{task.name}; the true returns would use the wrong reward")
+        seed = args.eval_seed if args.eval_seed is not None else summary.get("seed")
         if seed is None:
-            summary = args.episode.parent / "summary.json"
-            if not summary.exists():
-                p.error(f"--true needs --eval-seed: no {summary} beside the episode")
-            seed = int(json.loads(summary.read_text())["seed"])
+            p.error(f"--true needs --eval-seed: no seed in {summary_path}")
+        missing = [k for k in ("index", "qpos0", "actions") if k not in episode]
+        if missing:
+            p.error(f"--true: {args.episode} lacks {missing}; it needs an evaluation's episode_<i>.npz")
         try:
-            states = replay_states(task, episode, seed, steps)
-        except (KeyError, ValueError) as e:
+            states = replay_states(task, episode, int(seed), steps)
+        except ValueError as e:
             p.error(f"--true cannot replay {args.episode}: {e}")
+        true_model = make_true_dynamics("mujoco-c", task, cfg.plan_dt, "cpu")
     dynamics = make_learned_dynamics(model, task, "torch", seed=args.seed)
     for t in steps:
         d = disagreement_at(dynamics, task, cfg, obs[t], warm=args.warm, seed=args.seed + t,
@@ -194,13 +211,13 @@ def main(argv: list[str] | None = None) -> int:
               f"[{std.min():.3f}, {std.max():.3f}], corr(mean, std) {_corr(mean, std):+.2f}; per member "
               + " ".join(f"{v:.2f}" for v in m.mean(1)))
         if states is not None:
-            true, true_obs = true_rollout(task, cfg.plan_dt, states[t], d["actions"])
-            firsts = " ".join(f"{lam:g}: {true[np.argmax(mean - lam * std)]:.2f}" for lam in PENALTIES)
+            true, true_obs = true_rollout(true_model, states[t], d["actions"])
+            firsts = " ".join(f"{lam:g}: {true[first_ranked(mean, std, lam)]:.2f}" for lam in PENALTIES)
             print(f"  true: return {true.mean():.2f} [{true.min():.2f}, {true.max():.2f}], corr(true, mean) "
                   f"{_corr(true, mean):+.2f}, corr(true, std) {_corr(true, std):+.2f}; true return of the "
                   f"sequence ranked first with lambda {firsts}")
             if args.field is not None:
-                i, n = int(np.argmax(mean)), true_obs.shape[1]
+                i, n = first_ranked(mean, std, 0.0), true_obs.shape[1]
                 at = sorted({max(n // 5, 1), max(n // 2, 1), n})
                 val = lambda o: " / ".join(f"{o[i, k - 1, field].mean():.2f}" for k in at)  # noqa: E731
                 print(f"  {args.field} (mean over its dims) now {obs[t, field].mean():.2f}; after steps "

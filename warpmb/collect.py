@@ -71,7 +71,9 @@ def smooth_random_actions(task: Task, n_envs: int, n_steps: int, seed: int) -> n
 
     Each planning horizon of the episode is one independent sample of ``CEMPlanner.sample`` (colored
     noise of the planner's beta and sigma over its control points, clipped to the bounds) interpolated
-    to control steps, so every 0.5 s looks like a sequence the planner would try.
+    to the planner's steps, each step's action held over its control steps as the MPC agent executes
+    it: every horizon looks like a sequence the planner would try from a cold start. (The action jumps
+    from one horizon's sample to the next.)
 
     Returns:
       (n_envs, n_steps, act_dim) float64 actions.
@@ -79,12 +81,17 @@ def smooth_random_actions(task: Task, n_envs: int, n_steps: int, seed: int) -> n
     from .planner import CEMPlanner
 
     base = paper_planner(task.domain)
+    n_plan, n_ctrl = task.substeps(base.plan_dt, "plan_dt"), task.substeps(task.control_dt, "control_dt")
+    if n_plan % n_ctrl:
+        raise ValueError(f"{task.name}'s plan_dt={base.plan_dt} s is not a multiple of its control_dt={task.control_dt} s")
+    hold = n_plan // n_ctrl
     n_win = max(1, math.ceil(n_steps * task.control_dt / base.horizon - 1e-9))  # horizons covering the episode
-    cfg = base.replace(plan_dt=task.control_dt, n_particles=n_win, n_elites=1, include_mean=False)
+    cfg = base.replace(n_particles=n_win, n_elites=1, include_mean=False)
     lo, hi = task.action_bounds
     planner = CEMPlanner(cfg, lo, hi, n_envs, seed=seed)
     mean = torch.zeros(n_envs, cfg.n_control_points, task.act_dim)
     acts = planner.to_actions(planner.sample(mean, torch.full_like(mean, cfg.sigma)))  # (B, n_win, T, A)
+    acts = acts.repeat_interleave(hold, dim=2)  # (B, n_win, T * hold, A) per control step
     return acts.reshape(n_envs, -1, task.act_dim)[:, :n_steps].double().numpy()
 
 
@@ -215,7 +222,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: the GPU if present)")
     p.add_argument("--backend", default=None, help=f"true-model backend: {', '.join(TRUE_BACKENDS)}")
     p.add_argument("--random-actions", default="uniform",
-                   help=f"how the random level acts: {' or '.join(RANDOM_ACTIONS)} (default uniform)")
+                   help=f"how the random level 0 acts: {' or '.join(RANDOM_ACTIONS)} (default uniform; a level "
+                        "collected with the other is collected again)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     try:
@@ -230,6 +238,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.random_actions not in RANDOM_ACTIONS:
             raise ValueError(f"--random-actions {args.random_actions!r} is not known; allowed: "
                              f"{', '.join(RANDOM_ACTIONS)}")
+        if args.random_actions != "uniform" and not any(LEVELS[lv].random for lv in levels):
+            raise ValueError(f"--random-actions {args.random_actions} acts on the random level 0, which "
+                             f"--levels {args.levels} leaves out")
         device = resolve_device(args.device)
         backend = args.backend or default_true_backend(device)
         if backend not in TRUE_BACKENDS:
