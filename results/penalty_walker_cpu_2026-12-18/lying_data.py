@@ -53,6 +53,7 @@ for path in (DET, STOCH):
 
 eps = ds.split("train")
 obs, act = np.asarray(eps.obs), np.asarray(eps.actions)
+print(f"dataset train split: highest torso {obs[..., H].max():.2f} m over {obs.shape[0]} episodes")
 for lv in sorted(ds.levels):
     e = ds.split("train", [lv])
     o2, a2 = np.asarray(e.obs), np.asarray(e.actions)
