@@ -92,15 +92,15 @@ def replay_states(task, episode, seed: int, steps: list[int], atol: float = 1e-6
                          "pass the evaluation's --eval-seed")
     n_sub = task.substeps(task.control_dt, "control_dt")
     dm_sub = round(env.control_timestep() / task.physics_dt)
-    out, physics_step = {}, 0
-    for t in range(max(steps) + 1):
+    out, physics_step, last = {}, 0, max(steps)
+    for t in range(last + 1):
         obs = task.observe_physics(env)
         err = float(np.abs(obs - episode["observations"][t]).max())
         if err > atol:
             raise ValueError(f"the replay left the stored observations at step {t} by {err:.3g} (> {atol})")
         if t in steps:
             out[t] = (*get_start_state(env.physics.model.ptr, env.physics.data.ptr), obs)
-        if t < max(steps):
+        if t < last:
             physics_step, _ = step_physics(env, episode["actions"][t], n_sub, dm_sub, physics_step, task)
     return out
 

@@ -109,8 +109,9 @@ def collect_batch(task: Task, rule: LevelRule, level: int, indices: list[int], s
         e.reset()
     lo, hi = task.action_bounds
     rng = np.random.default_rng([seed, level, indices[0]])
+    torch_seed = seed * 7919 + level * 104729 + indices[0]  # the batch's torch sampler (planner noise)
     if rule.random and random_actions == "smooth":
-        seq = smooth_random_actions(task, len(envs), max_steps, seed * 7919 + level * 104729 + indices[0])
+        seq = smooth_random_actions(task, len(envs), max_steps, torch_seed)
         step = iter(range(max_steps))
         policy = lambda es: seq[:, next(step)]  # noqa: E731
     elif rule.random:
@@ -120,7 +121,7 @@ def collect_batch(task: Task, rule: LevelRule, level: int, indices: list[int], s
         if rule.particles is not None:
             cfg = cfg.replace(n_particles=rule.particles, n_elites=max(2, rule.particles // 10))
         dyn = make_true_dynamics(backend, task, cfg.plan_dt, device)
-        agent = MPCAgent(task, cfg, dyn, len(envs), device, seed=seed * 7919 + level * 104729 + indices[0])
+        agent = MPCAgent(task, cfg, dyn, len(envs), device, seed=torch_seed)
         half = (hi - lo) / 2
 
         def policy(es):
