@@ -176,3 +176,39 @@ def test_smooth_random_level_samples_as_the_planner_does(tmp_path):
     acts = {k: Dataset.load(v).levels[0].actions[:, ::2] for k, v in out.items()}  # (2, 60, 6) per control step
     np.testing.assert_allclose(acts["smooth"], collect.smooth_random_actions(task, 2, 60, seed=0), atol=1e-6)
     assert np.abs(np.diff(acts["uniform"], axis=1)).mean() > 0.5 > 0.2 > np.abs(np.diff(acts["smooth"], axis=1)).mean()
+
+
+def test_colored_action_noise_levels(tmp_path, capsys):
+    """--action-noise colored: the noisy MPC levels add colored noise of the planner's beta (unit variance,
+    correlated within a planning horizon, independent across horizons, environments and action dims);
+    the white-noise levels and the noise-free level 4 keep the settings hashes they always had."""
+    from warpmb.tasks import get_task
+    task = get_task("walker-walk")  # horizon 0.5 s / control 0.01 s: windows of 50 steps
+    z = collect.colored_action_noise(task, 256, 120, seed=3)
+    assert z.shape == (256, 120, 6)
+    np.testing.assert_array_equal(z, collect.colored_action_noise(task, 256, 120, seed=3))
+    assert abs(z.mean()) < 0.05 and abs(z.std() - 1.0) < 0.05
+    lag1 = lambda x: float((x[:, :-1] * x[:, 1:]).mean() / (x * x).mean())  # noqa: E731
+    assert lag1(z[:, :50]) > 0.8  # beta 2: neighbouring steps move together (white noise: ~0)
+    assert abs(float((z[:, 49] * z[:, 50]).mean())) < 0.15  # the next horizon is a fresh sample
+    assert abs(float((z[..., 0] * z[..., 1]).mean())) < 0.1
+    out = {}
+    for kind in ("gaussian", "colored"):
+        out[kind] = tmp_path / kind
+        assert collect.main(["--task", "cartpole-swingup", "--out", str(out[kind]), "--episodes", "2",
+                             "--levels", "1,4", "--max-steps", "6", "--envs", "1", "--device", "cpu",
+                             "--action-noise", kind, "--no-progress"]) == 0
+    metas = {k: json.loads((v / "meta.json").read_text())["levels"] for k, v in out.items()}
+    assert metas["colored"]["1"]["action_noise"] == "colored" and "action_noise" not in metas["gaussian"]["1"]
+    assert metas["colored"]["1"]["settings_hash"] != metas["gaussian"]["1"]["settings_hash"]
+    assert metas["colored"]["4"]["settings_hash"] == metas["gaussian"]["4"]["settings_hash"]
+    acts = {k: Dataset.load(v).levels[1].actions for k, v in out.items()}
+    assert not np.allclose(acts["colored"], acts["gaussian"])
+    with pytest.raises(SystemExit):
+        collect.main(["--task", "cartpole-swingup", "--out", str(tmp_path / "x"), "--levels", "0,4", "--episodes", "2",
+                      "--device", "cpu", "--action-noise", "colored"])
+    assert "acts on the noisy levels 1-3, which --levels 0,4 leaves out" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        collect.main(["--task", "cartpole-swingup", "--out", str(tmp_path / "x"), "--device", "cpu",
+                      "--action-noise", "pink"])
+    assert "--action-noise 'pink' is not known; allowed: gaussian, colored" in capsys.readouterr().err

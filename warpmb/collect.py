@@ -14,6 +14,10 @@ planning budget and falls with the noise added to the executed actions:
     level 3:  64 particles, noise 0.25
     level 4: the paper's MPC settings, no noise
 
+With ``--action-noise colored`` the noisy levels 1-3 perturb the planner's actions with colored noise
+of the same std instead of white noise: the planner's beta over each planning horizon's control steps
+(a fresh sample every horizon), so a perturbation pushes one way for a good part of a horizon.
+
 Episodes are recorded at the task's ``base_dt`` (0.005 s for walker and humanoid, 0.01 s otherwise)
 so models can be trained at multiples of it. Each level is written atomically when done; finished
 batches of a level are kept under ``DIR/.parts`` so a killed run resumes where it stopped.
@@ -65,6 +69,29 @@ LEVELS: dict[int, LevelRule] = {
 RANDOM_ACTIONS = ("uniform", "smooth")
 """How the random levels act: i.i.d. uniform per control step, or the CEM planner's sampling distribution."""
 
+ACTION_NOISE = ("gaussian", "colored")
+"""How the noisy MPC levels perturb the planner's actions: white or colored Gaussian noise per control step."""
+
+
+def colored_action_noise(task: Task, n_envs: int, n_steps: int, seed: int) -> np.ndarray:
+    """Unit-variance colored Gaussian noise per control step, for the noisy MPC levels.
+
+    Each planning horizon of the episode (``horizon / control_dt`` control steps, walker 20) is one
+    independent sequence of ``colored_noise`` with the task's planner beta, drawn separately for every
+    environment and action dimension.
+
+    Returns:
+      (n_envs, n_steps, act_dim) float64 noise, every entry N(0, 1).
+    """
+    from .colored_noise import colored_noise
+
+    base = paper_planner(task.domain)
+    win = max(1, round(base.horizon / task.control_dt))
+    n_win = math.ceil(n_steps / win)
+    g = torch.Generator().manual_seed(seed)
+    z = colored_noise((n_envs, task.act_dim, n_win, win), base.beta, generator=g, dtype=torch.float64)
+    return z.permute(0, 2, 3, 1).reshape(n_envs, n_win * win, task.act_dim)[:, :n_steps].numpy()
+
 
 def smooth_random_actions(task: Task, n_envs: int, n_steps: int, seed: int) -> np.ndarray:
     """Random action sequences distributed as the task's CEM planner samples them around a zero mean.
@@ -102,7 +129,7 @@ def level_reset(seed: int, level: int, index: int) -> np.random.RandomState:
 
 def collect_batch(task: Task, rule: LevelRule, level: int, indices: list[int], seed: int, max_steps: int,
                   device: torch.device, backend: str, progress: bool,
-                  random_actions: str = "uniform") -> tuple[Episodes, np.ndarray]:
+                  random_actions: str = "uniform", action_noise: str = "gaussian") -> tuple[Episodes, np.ndarray]:
     """Episodes ``indices`` of a level, side by side; returns them and their dm_control returns."""
     envs = [task.make_env(level_reset(seed, level, i)) for i in indices]
     for e in envs:
@@ -123,10 +150,16 @@ def collect_batch(task: Task, rule: LevelRule, level: int, indices: list[int], s
         dyn = make_true_dynamics(backend, task, cfg.plan_dt, device)
         agent = MPCAgent(task, cfg, dyn, len(envs), device, seed=torch_seed)
         half = (hi - lo) / 2
+        if action_noise == "colored" and rule.noise > 0:
+            noise = colored_action_noise(task, len(envs), max_steps, torch_seed + 1)
+            step = iter(range(max_steps))
+            draw = lambda shape: noise[:, next(step)]  # noqa: E731
+        else:
+            draw = rng.standard_normal
 
         def policy(es):
             a = agent.act(es, task.control_dt)
-            return np.clip(a + rule.noise * half * rng.standard_normal(a.shape), lo, hi)
+            return np.clip(a + rule.noise * half * draw(a.shape), lo, hi)
 
     rec = task.substeps(task.base_dt, "base_dt")
     tr = run_episodes(task, envs, policy, max_steps, record_substeps=rec, progress=progress,
@@ -137,15 +170,20 @@ def collect_batch(task: Task, rule: LevelRule, level: int, indices: list[int], s
 
 
 def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: int, max_steps: int, n_envs: int,
-                  device: torch.device, backend: str, progress: bool = True, random_actions: str = "uniform") -> dict:
+                  device: torch.device, backend: str, progress: bool = True, random_actions: str = "uniform",
+                  action_noise: str = "gaussian") -> dict:
     """Collects (or resumes) one level and writes ``out/level_<level>.npz``; returns its metadata."""
     if random_actions not in RANDOM_ACTIONS:
         raise ValueError(f"random_actions={random_actions!r}; allowed: {', '.join(RANDOM_ACTIONS)}")
+    if action_noise not in ACTION_NOISE:
+        raise ValueError(f"action_noise={action_noise!r}; allowed: {', '.join(ACTION_NOISE)}")
     rule = LEVELS[level]
     settings = dict(task=task.name, level=level, rule=dataclasses.asdict(rule), seed=seed, max_steps=max_steps,
                     n_episodes=n_episodes, base_dt=task.base_dt, backend=None if rule.random else backend)
     if rule.random and random_actions != "uniform":  # uniform levels keep the hashes they always had
         settings["random_actions"] = random_actions
+    if rule.noise > 0 and action_noise != "gaussian":  # (likewise the white-noise levels)
+        settings["action_noise"] = action_noise
     h = storage.settings_hash(settings)
     final = out / f"level_{level}.npz"
     if final.exists():
@@ -170,7 +208,8 @@ def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: i
             except ValueError:
                 ep = None  # a corrupt part is collected again
         if ep is None:
-            ep, d = collect_batch(task, rule, level, idx, seed, max_steps, device, backend, progress, random_actions)
+            ep, d = collect_batch(task, rule, level, idx, seed, max_steps, device, backend, progress, random_actions,
+                               action_noise)
             storage.save_npz(part, settings_hash=h, dmc_returns=d,
                              meta=json.dumps(dict(task=task.name, base_dt=task.base_dt)),
                              **{k: getattr(ep, k) for k in ("obs", "actions", "rewards", "qpos", "qvel")})
@@ -225,6 +264,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--random-actions", default="uniform",
                    help=f"how the random level 0 acts: {' or '.join(RANDOM_ACTIONS)} (default uniform; a level "
                         "collected with the other is collected again)")
+    p.add_argument("--action-noise", default="gaussian",
+                   help=f"how the noisy MPC levels 1-3 perturb the planner's actions: {' or '.join(ACTION_NOISE)} "
+                        "(default gaussian, white per control step)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     try:
@@ -242,6 +284,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.random_actions != "uniform" and not any(LEVELS[lv].random for lv in levels):
             raise ValueError(f"--random-actions {args.random_actions} acts on the random level 0, which "
                              f"--levels {args.levels} leaves out")
+        if args.action_noise not in ACTION_NOISE:
+            raise ValueError(f"--action-noise {args.action_noise!r} is not known; allowed: {', '.join(ACTION_NOISE)}")
+        if args.action_noise != "gaussian" and not any(LEVELS[lv].noise > 0 for lv in levels):
+            raise ValueError(f"--action-noise {args.action_noise} acts on the noisy levels 1-3, which "
+                             f"--levels {args.levels} leaves out")
         device = resolve_device(args.device)
         backend = args.backend or default_true_backend(device)
         if backend not in TRUE_BACKENDS:
@@ -256,7 +303,8 @@ def main(argv: list[str] | None = None) -> int:
     for lv in levels:
         mine[lv] = collect_level(task, lv, per_level, out=args.out, seed=args.seed, max_steps=max_steps,
                                  n_envs=min(n_envs, per_level), device=device, backend=backend,
-                                 progress=not args.no_progress, random_actions=args.random_actions)
+                                 progress=not args.no_progress, random_actions=args.random_actions,
+                                 action_noise=args.action_noise)
     # meta.json lists every level in DIR, read back from the level files themselves, so processes that
     # collect different levels into one DIR at the same time leave a complete meta.json behind.
     with storage.file_lock(args.out / ".meta.lock"):  # list the level files and write meta.json as one step
