@@ -76,7 +76,7 @@ ACTION_NOISE = ("gaussian", "colored")
 def colored_action_noise(task: Task, n_envs: int, n_steps: int, seed: int) -> np.ndarray:
     """Unit-variance colored Gaussian noise per control step, for the noisy MPC levels.
 
-    Each planning horizon of the episode (``horizon / control_dt`` control steps, walker 20) is one
+    Each planning horizon of the episode (``horizon / control_dt`` control steps, walker 50) is one
     independent sequence of ``colored_noise`` with the task's planner beta, drawn separately for every
     environment and action dimension.
 
