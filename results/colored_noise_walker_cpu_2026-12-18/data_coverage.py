@@ -15,23 +15,17 @@ from warpmb.data import Dataset
 from warpmb.tasks import get_task
 
 
-def height_index() -> int:
-    off = 0
-    for name, size in get_task("walker-walk").obs_fields:
-        if name == "height":
-            return off
-        off += size
-    raise KeyError("height")
+HEIGHT = get_task("walker-walk").obs_slice("height")
+"""The walker's torso height observation."""
 
 
 def main(dirs: list[str]) -> None:
-    hi = height_index()
     print("| dataset | level | states < 0.5 m | states < 0.8 m | episodes below 0.5 m | low states (< 0.8 m) followed by > 1.0 m |")
     print("|---|---|---|---|---|---|")
     for d in dirs:
         ds = Dataset.load(f"{d}/walker-walk")
         for lv in sorted(ds.levels):
-            h = ds.levels[lv].obs[..., hi]  # (episodes, steps + 1)
+            h = ds.levels[lv].obs[..., HEIGHT][..., 0]  # (episodes, steps + 1)
             later_max = np.maximum.accumulate(h[:, ::-1], axis=1)[:, ::-1]  # max over this step and after
             low = h < 0.8
             up = (low & (later_max > 1.0)).sum() / max(1, low.sum())
