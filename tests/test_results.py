@@ -4,6 +4,7 @@ snapshots, job settings and hashes, and a job whose training diverges."""
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import pytest
 import torch
@@ -137,6 +138,35 @@ def test_plan_and_estimate(tmp_path):
     assert est["eval_env_steps"] == steps
     dl = plan_jobs(get_experiment("dataset-level"), ("cartpole-swingup",), 1, SCALES["smoke"], tmp_path, "cpu")
     assert sorted(j.setting.label for j in dl) == ["det level 0", "det level 1", "stoch level 0", "stoch level 1"]
+
+
+def _fake_data_root(root, with_hashes=True):
+    """A --data-root holding a meta.json of cartpole-swingup's smoke levels (no episodes needed to plan)."""
+    sc, task = SCALES["smoke"], get_task("cartpole-swingup")
+    levels = {str(lv): dict(n_episodes=sc.episodes_per_level, **({"settings_hash": f"h{lv}"} if with_hashes else {}))
+              for lv in sc.levels}
+    (root / task.name).mkdir(parents=True)
+    (root / task.name / "meta.json").write_text(json.dumps(dict(task=task.name, base_dt=task.base_dt,
+                                                                 level_ids=list(sc.levels), levels=levels)))
+    return root
+
+
+def test_a_moved_dataset_keeps_its_jobs_and_models(tmp_path):
+    """The job hash and the model's folder follow the dataset's level hashes, not where it lies; a
+    dataset without level hashes is known by its path."""
+    exp, sc = get_experiment("det-vs-stoch"), SCALES["smoke"]
+
+    def plan(root):
+        return {j.setting.label: j for j in plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu",
+                                                      data_root=root)}
+    a, b = plan(_fake_data_root(tmp_path / "a")), plan(_fake_data_root(tmp_path / "b"))
+    assert a["det"].data_path != b["det"].data_path
+    assert a["det"].job_hash == b["det"].job_hash and a["det"].model_path() == b["det"].model_path()
+    assert "source" not in a["det"].data_id
+    c, d = plan(_fake_data_root(tmp_path / "c", False)), plan(_fake_data_root(tmp_path / "d", False))
+    assert c["det"].job_hash != d["det"].job_hash and c["det"].data_id["source"] == str((tmp_path / "c" /
+                                                                                       "cartpole-swingup").resolve())
+    assert a["true"].job_hash == c["true"].job_hash  # the true model reads no dataset
 
 
 def test_a_diverging_job_records_what_it_has_and_is_done(tmp_path, monkeypatch):

@@ -86,7 +86,10 @@ def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[in
     if any(c != scale.episodes_per_level for c in counts.values()):
         print(f"warpmb.ablate: note: {path} has {counts} episodes per level, the {scale.name} scale collects "
               f"{scale.episodes_per_level}; using them as they are", file=sys.stderr)
-    ident = dict(source=str(path.resolve()), levels={lv: m.get("settings_hash") for lv, m in per_level.items()})
+    levels_id = {lv: m.get("settings_hash") for lv, m in per_level.items()}
+    # The levels' collection hashes identify the data wherever it lies, so moving the folder keeps the
+    # store's jobs and models; only a dataset without them is known by its path.
+    ident = dict(levels=levels_id) if all(levels_id.values()) else dict(source=str(path.resolve()), levels=levels_id)
     return path, ident
 
 
