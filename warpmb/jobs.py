@@ -86,9 +86,12 @@ def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[in
     if any(c != scale.episodes_per_level for c in counts.values()):
         print(f"warpmb.ablate: note: {path} has {counts} episodes per level, the {scale.name} scale collects "
               f"{scale.episodes_per_level}; using them as they are", file=sys.stderr)
-    levels_id = {lv: m.get("settings_hash") for lv, m in per_level.items()}
-    # The levels' collection hashes identify the data wherever it lies, so moving the folder keeps the
-    # store's jobs and models; only a dataset without them is known by its path.
+    # Each level is known by its collection hash and a digest of its episodes' returns (the hash alone
+    # misses what it leaves out, e.g. the batch size, which seeds the random streams), wherever it
+    # lies, so moving the folder keeps the store's jobs and models; a level without them is known by
+    # the folder's path.
+    levels_id = {lv: m.get("settings_hash") and m.get("returns") and
+                 [m["settings_hash"], storage.settings_hash(dict(returns=m["returns"]))] for lv, m in per_level.items()}
     ident = dict(levels=levels_id) if all(levels_id.values()) else dict(source=str(path.resolve()), levels=levels_id)
     return path, ident
 
