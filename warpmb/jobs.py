@@ -88,11 +88,12 @@ def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[in
               f"{scale.episodes_per_level}; using them as they are", file=sys.stderr)
     # Each level is known by its collection hash and a digest of its episodes' returns (the hash alone
     # misses what it leaves out, e.g. the batch size, which seeds the random streams), wherever it
-    # lies, so moving the folder keeps the store's jobs and models; a level without them is known by
-    # the folder's path.
-    levels_id = {lv: m.get("settings_hash") and m.get("returns") and
-                 [m["settings_hash"], storage.settings_hash(dict(returns=m["returns"]))] for lv, m in per_level.items()}
-    ident = dict(levels=levels_id) if all(levels_id.values()) else dict(source=str(path.resolve()), levels=levels_id)
+    # lies, so moving the folder keeps the store's jobs and models; where a level lacks either, the
+    # folder's path is added (and the hashes it has are kept).
+    levels_id = {lv: [m.get("settings_hash"), m.get("returns") and storage.settings_hash(dict(returns=m["returns"]))]
+                 for lv, m in per_level.items()}
+    known = all(h and r for h, r in levels_id.values())
+    ident = dict(levels=levels_id) if known else dict(source=str(path.resolve()), levels=levels_id)
     return path, ident
 
 
