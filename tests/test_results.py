@@ -140,14 +140,16 @@ def test_plan_and_estimate(tmp_path):
     assert sorted(j.setting.label for j in dl) == ["det level 0", "det level 1", "stoch level 0", "stoch level 1"]
 
 
-def _fake_data_root(root, with_hashes=True, returns=()):
-    """A --data-root holding a meta.json of cartpole-swingup's smoke levels (no episodes needed to plan)."""
+def _fake_data_root(root, with_hashes=True, returns=(), extra_levels=()):
+    """A --data-root holding a meta.json of cartpole-swingup's smoke levels and ``extra_levels`` (no
+    episodes needed to plan)."""
     sc, task, returns = SCALES["smoke"], get_task("cartpole-swingup"), list(returns)
+    ids = list(sc.levels) + list(extra_levels)
     levels = {str(lv): dict(n_episodes=sc.episodes_per_level, returns=[float(lv)] * sc.episodes_per_level + returns,
-                            **({"settings_hash": f"h{lv}"} if with_hashes else {})) for lv in sc.levels}
+                            **({"settings_hash": f"h{lv}"} if with_hashes else {})) for lv in ids}
     (root / task.name).mkdir(parents=True)
     (root / task.name / "meta.json").write_text(json.dumps(dict(task=task.name, base_dt=task.base_dt,
-                                                                 level_ids=list(sc.levels), levels=levels)))
+                                                                 level_ids=ids, levels=levels)))
     return root
 
 
@@ -165,6 +167,9 @@ def test_a_moved_dataset_keeps_its_jobs_and_models(tmp_path):
     assert "source" not in a["det"].data_id
     e = plan(_fake_data_root(tmp_path / "e", returns=[1.5]))  # same collection settings, other episodes
     assert e["det"].job_hash != a["det"].job_hash and e["det"].model_path() != a["det"].model_path()
+    # a setting without levels trains on every level of the folder, beyond the smoke scale's 0 and 1
+    f = plan(_fake_data_root(tmp_path / "f", extra_levels=[2, 3, 4]))
+    assert f["det"].job_hash != a["det"].job_hash and f["det"].model_path() != a["det"].model_path()
     c, d = plan(_fake_data_root(tmp_path / "c", False)), plan(_fake_data_root(tmp_path / "d", False))
     assert c["det"].job_hash != d["det"].job_hash and c["det"].data_id["source"] == str((tmp_path / "c" /
                                                                                        "cartpole-swingup").resolve())

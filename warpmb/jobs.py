@@ -89,9 +89,11 @@ def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[in
     # Each level is known by its collection hash and a digest of its episodes' returns (the hash alone
     # misses what it leaves out, e.g. the batch size, which seeds the random streams), wherever it
     # lies, so moving the folder keeps the store's jobs and models; where a level lacks either, the
-    # folder's path is added (and the hashes it has are kept).
+    # folder's path is added (and the hashes it has are kept). Every level of the folder counts, not
+    # only the scale's: a setting without ``levels`` trains on all of them.
+    all_levels = {lv: meta.get("levels", {}).get(str(lv), {}) for lv in have}
     levels_id = {lv: [m.get("settings_hash"), m.get("returns") and storage.settings_hash(dict(returns=m["returns"]))]
-                 for lv, m in per_level.items()}
+                 for lv, m in all_levels.items()}
     known = all(h and r for h, r in levels_id.values())
     ident = dict(levels=levels_id) if known else dict(source=str(path.resolve()), levels=levels_id)
     return path, ident
