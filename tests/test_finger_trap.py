@@ -1,5 +1,6 @@
 """tools/finger_trap.py on hand-made episodes: a finger held at its limit is trapped, one that visits
-it briefly or keeps earning reward is not; the CLI reads a store's records."""
+it briefly or keeps earning reward is not; one that earns nothing and touches nothing over the tail is
+idle, trapped or not; the CLI reads a store's records."""
 
 from __future__ import annotations
 
@@ -78,7 +79,17 @@ def test_trap_statistics(tmp_path):
     # held at the lower limit from step 7 on (the stochastic ensembles' trap): trapped too
     lower = _episode(tmp_path / "d.npz", np.where(t >= 7, -1.97, 0.0), np.zeros(1000))
     s = finger_trap.episode_stats(lower)
-    assert s["longest"] == 993 and s["trapped"]
+    assert s["longest"] == 993 and s["trapped"] and s["idle"]
+    # hovering just off the limit, touching nothing, earning nothing (stoch-multistep H = 5): idle, not
+    # trapped; one touch in the tail, or a touch only before it, decides
+    hover = np.where(t % 3 == 0, 1.93, 1.85)
+    s = finger_trap.episode_stats(_episode(tmp_path / "m.npz", hover, np.zeros(1000)))
+    assert not s["trapped"] and s["idle"] and s["touching"] == 0.0
+    assert not finger_trap.episode_stats(_episode(tmp_path / "n.npz", hover, np.zeros(1000),
+                                                  touch=np.where(t == 900, 1.0, 0.0)))["idle"]
+    assert finger_trap.episode_stats(_episode(tmp_path / "o.npz", hover, np.zeros(1000),
+                                              touch=np.where(t < 700, 1.0, 0.0)))["idle"]
+    assert finger_trap.episode_stats(held)["idle"] and not finger_trap.episode_stats(visits)["idle"]
 
 
 def test_cli_reads_the_stores_final_finger_records(tmp_path, capsys):
@@ -93,8 +104,8 @@ def test_cli_reads_the_stores_final_finger_records(tmp_path, capsys):
     store.write(dict(rec, job_id="job", checkpoint="u1", job_hash="h"))
     store.write(dict(rec, job_id="job", checkpoint="u0", job_hash="h", final=False))
     store.write(dict(rec, experiment="y", task="walker-walk", job_id="w", checkpoint="u1", job_hash="h"))
-    expected = ["| x | det | 0 | 0 | 320.0 | 0.60 | 600 | proximal | 0 | 1.00 | 0.00 | yes |",
-                "| x | det | 0 | 1 | 900.0 | 0.00 | 0 | - | 900 | 0.00 | 0.50 | no |"]
+    expected = ["| x | det | 0 | 0 | 320.0 | 0.60 | 600 | proximal | 0 | 1.00 | 0.00 | yes | yes |",
+                "| x | det | 0 | 1 | 900.0 | 0.00 | 0 | - | 900 | 0.00 | 0.50 | no | no |"]
     for argv in ([str(tmp_path)], [str(tmp_path), "x"]):
         assert finger_trap.main(argv) == 0
         out = capsys.readouterr().out.splitlines()
@@ -115,8 +126,8 @@ def test_cli_reads_evaluation_folders(tmp_path, capsys):
     (ev / "summary.json").write_text(json.dumps(dict(task="finger-spin", seed=3, episodes=[{}])))
     assert finger_trap.main(["--eval-dir", str(ev)]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert out[0].startswith("| evaluation | seed | episode |") and out[1].count("---") == 11
-    assert out[2:] == [f"| {ev} | 3 | 0 | 320.0 | 0.60 | 600 | proximal | 0 | 1.00 | 0.00 | yes |"]
+    assert out[0].startswith("| evaluation | seed | episode |") and out[1].count("---") == 12
+    assert out[2:] == [f"| {ev} | 3 | 0 | 320.0 | 0.60 | 600 | proximal | 0 | 1.00 | 0.00 | yes | yes |"]
     # a folder without summary.json, another task, episodes not stored, a store beside folders: refused
     (tmp_path / "empty").mkdir()
     other = tmp_path / "walker"

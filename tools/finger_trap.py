@@ -10,8 +10,9 @@ with a finger joint (proximal or distal) beyond LIMIT rad at either end of its r
 longest run of consecutive such steps and the joint(s) held at the limit over it, and the normalized
 reward and the fraction of steps at a limit over the last TAIL steps, and the fraction of steps with
 either touch sensor on (the finger touching the spinner; 0 in an episode trapped from its start, and
-in one that hovers just off the limit from its start, which the rule below misses: stoch-multistep
-H = 5). An episode counts as trapped when the tail earns nothing and the finger is at a limit for a
+in one that hovers just off the limit from its start, which the trapped rule misses: stoch-multistep
+H = 5). An episode is idle when its tail earns nothing and neither touch sensor is on over the tail,
+at the limit or not (the hovering finger is idle, not trapped). An episode counts as trapped when the tail earns nothing and the finger is at a limit for a
 run of at least TRAPPED steps or for at least TAIL_AT of the tail (a finger that leaves the limit for a step now and then breaks every run): the
 finger held against its limits, motionless, while the plans predict reward that never comes
 (docs/finger-spin_cpu_2026-12-18.md: the det ensembles with the proximal joint at its upper limit;
@@ -58,21 +59,24 @@ def episode_stats(path: Path) -> dict:
         joint = "both" if (share > 0.5).all() or share[0] == share[1] else JOINTS[int(np.argmax(share))]
     r = z["rewards"]
     tail, tail_at = float(1000 * r[-TAIL:].mean()), float(at[-TAIL:].mean())
-    touching = float((obs[:, TOUCH] > 0).any(axis=1).mean())
+    touch = (obs[:, TOUCH] > 0).any(axis=1)  # (T,)
     trapped = tail < 1.0 and (longest >= TRAPPED or tail_at >= TAIL_AT)
+    idle = tail < 1.0 and not touch[-TAIL:].any()
     return dict(normalized=float(1000 * r.mean()), at_limit=float(at.mean()), longest=longest, joint=joint,
-                tail=tail, tail_at_limit=tail_at, touching=touching, trapped=bool(trapped))
+                tail=tail, tail_at_limit=tail_at, touching=float(touch.mean()), trapped=bool(trapped),
+                idle=bool(idle))
 
 
 HEADER = ("| normalized | at limit | longest run | joint | last 250 | last 250 at limit | touching "
-          "| trapped |")
+          "| trapped | idle |")
 
 
 def row(path: Path) -> str:
     """The statistics' cells of one episode's table row."""
     s = episode_stats(path)
     return (f"| {s['normalized']:.1f} | {s['at_limit']:.2f} | {s['longest']} | {s['joint']} | {s['tail']:.0f} "
-            f"| {s['tail_at_limit']:.2f} | {s['touching']:.2f} | {'yes' if s['trapped'] else 'no'} |")
+            f"| {s['tail_at_limit']:.2f} | {s['touching']:.2f} | {'yes' if s['trapped'] else 'no'} "
+            f"| {'yes' if s['idle'] else 'no'} |")
 
 
 def main(argv: list[str] | None = None) -> int:
