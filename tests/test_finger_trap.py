@@ -82,9 +82,10 @@ def test_trap_statistics(tmp_path):
     assert s["longest"] == 993 and s["trapped"] and s["idle"]
     # hovering just off the limit, touching nothing, earning nothing (stoch-multistep H = 5): idle, not
     # trapped; one touch in the tail, or a touch only before it, decides
-    hover = np.where(t % 3 == 0, 1.93, 1.85)
+    hover = np.where(t % 3 == 0, 1.93, 1.85)  # beyond the limit every third step, just off it between
     s = finger_trap.episode_stats(_episode(tmp_path / "m.npz", hover, np.zeros(1000)))
-    assert not s["trapped"] and s["idle"] and s["touching"] == 0.0
+    assert not s["trapped"] and s["idle"] and s["touching"] == 0.0 and s["longest"] == 1
+    assert abs(s["tail_at_limit"] - 84 / 250) < 1e-12
     assert not finger_trap.episode_stats(_episode(tmp_path / "n.npz", hover, np.zeros(1000),
                                                   touch=np.where(t == 900, 1.0, 0.0)))["idle"]
     assert finger_trap.episode_stats(_episode(tmp_path / "o.npz", hover, np.zeros(1000),

@@ -167,9 +167,15 @@ def test_a_moved_dataset_keeps_its_jobs_and_models(tmp_path):
     assert "source" not in a["det"].data_id
     e = plan(_fake_data_root(tmp_path / "e", returns=[1.5]))  # same collection settings, other episodes
     assert e["det"].job_hash != a["det"].job_hash and e["det"].model_path() != a["det"].model_path()
-    # a setting without levels trains on every level of the folder, beyond the smoke scale's 0 and 1
+    # a setting without levels trains on every level of the folder, beyond the smoke scale's 0 and 1;
+    # one that names its levels does not, and keeps its job when the folder gains others
     f = plan(_fake_data_root(tmp_path / "f", extra_levels=[2, 3, 4]))
     assert f["det"].job_hash != a["det"].job_hash and f["det"].model_path() != a["det"].model_path()
+    by_level = [{j.setting.label: j for j in plan_jobs(get_experiment("dataset-level"), ("cartpole-swingup",), 1,
+                                                       sc, tmp_path / "s", "cpu", data_root=tmp_path / r)}
+                for r in ("a", "f")]
+    assert by_level[0]["det level 1"].job_hash == by_level[1]["det level 1"].job_hash
+    assert by_level[0]["det level 1"].model_path() == by_level[1]["det level 1"].model_path()
     c, d = plan(_fake_data_root(tmp_path / "c", False)), plan(_fake_data_root(tmp_path / "d", False))
     assert c["det"].job_hash != d["det"].job_hash and c["det"].data_id["source"] == str((tmp_path / "c" /
                                                                                        "cartpole-swingup").resolve())

@@ -62,9 +62,12 @@ def dataset_name(task: str, scale: Scale) -> str:
     return f"{task}-{scale.name}-seed{DATA_SEED}"
 
 
-def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[int, ...]) -> tuple[Path, dict]:
+def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[int, ...]) -> tuple[Path, dict, dict]:
     """The dataset of ``task`` under ``--data-root`` (``ROOT/<task>`` or ``ROOT/<task>-<scale>-seed0``)
-    and its identity for the job hash; ValueError when it is missing or does not fit."""
+    and two identities for the job hash: over ``levels`` (for settings that name the levels they train
+    on, all among them) and over every level in the folder (for settings without ``levels``, which
+    train on all of them; the same where the folder holds just ``levels``). ValueError when it is
+    missing or does not fit."""
     cands = [Path(root) / task, Path(root) / dataset_name(task, scale)]
     path = next((c for c in cands if (c / "meta.json").is_file()), None)
     if path is None:
@@ -89,14 +92,13 @@ def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[in
     # Each level is known by its collection hash and a digest of its episodes' returns (the hash alone
     # misses what it leaves out, e.g. the batch size, which seeds the random streams), wherever it
     # lies, so moving the folder keeps the store's jobs and models; where a level lacks either, the
-    # folder's path is added (and the hashes it has are kept). Every level of the folder counts, not
-    # only the scale's: a setting without ``levels`` trains on all of them.
-    all_levels = {lv: meta.get("levels", {}).get(str(lv), {}) for lv in have}
-    levels_id = {lv: [m.get("settings_hash"), m.get("returns") and storage.settings_hash(dict(returns=m["returns"]))]
-                 for lv, m in all_levels.items()}
-    known = all(h and r for h, r in levels_id.values())
-    ident = dict(levels=levels_id) if known else dict(source=str(path.resolve()), levels=levels_id)
-    return path, ident
+    # folder's path is added (and the hashes it has are kept).
+    def identity(lvs) -> dict:
+        ids = {lv: [m.get("settings_hash"), m.get("returns") and storage.settings_hash(dict(returns=m["returns"]))]
+               for lv in lvs for m in [meta.get("levels", {}).get(str(lv), {})]}
+        known = all(h and r for h, r in ids.values())
+        return dict(levels=ids) if known else dict(source=str(path.resolve()), levels=ids)
+    return path, identity(levels), identity(have)
 
 
 def collected_dataset_identity(task: str, scale: Scale) -> dict:
@@ -247,20 +249,24 @@ def plan_jobs(experiment: Experiment, tasks: tuple[str, ...], seeds: int, scale:
     """
     pairs = [(s, t) for s, t in experiment.grid(tasks)
              if set(s.train.get("levels", ())) <= set(scale.levels)]
-    data: dict[str, tuple[str, dict]] = {}
+    data: dict[str, tuple[str, dict, dict]] = {}  # task -> (path, identity over the scale's levels, over the folder's)
     for s, t in pairs:
         src = s.train_task or t
         if s.model == "true" or src in data:
             continue
         if data_root is not None:
-            path, ident = find_data_root_dataset(data_root, src, scale, scale.levels)
-            data[src] = (str(path), ident)
+            path, ident, folder_ident = find_data_root_dataset(data_root, src, scale, scale.levels)
+            data[src] = (str(path), ident, folder_ident)
         else:
-            data[src] = (str(Path(store) / "data" / dataset_name(src, scale)), collected_dataset_identity(src, scale))
+            ident = collected_dataset_identity(src, scale)
+            data[src] = (str(Path(store) / "data" / dataset_name(src, scale)), ident, ident)
     jobs = []
     for seed in range(seeds):
         for s, t in pairs:
-            path, ident = data.get(s.train_task or t, (None, None)) if s.model != "true" else (None, None)
+            path, ident = None, None
+            if s.model != "true":
+                path, ident, folder_ident = data[s.train_task or t]
+                ident = ident if s.train.get("levels") is not None else folder_ident
             jobs.append(Job(experiment.name, s, t, seed, scale, experiment.curves, str(store), device, path, ident,
                             data_root is None, learned_backend, true_backend, train_cuda_graph))
     for j in jobs:
