@@ -9,15 +9,16 @@ summary.json and episode_*.npz) and prints, per episode: the normalized reward, 
 with a finger joint (proximal or distal) beyond LIMIT rad at either end of its range (+-1.92 rad), the
 longest run of consecutive such steps and the joint(s) held at the limit over it, and the normalized
 reward and the fraction of steps at a limit over the last TAIL steps, and the fraction of steps with
-either touch sensor on (the finger touching the spinner; 0 in an episode trapped from its start, and
-in one that hovers just off the limit from its start, which the trapped rule misses: stoch-multistep
-H = 5). An episode is idle when its tail earns nothing and neither touch sensor is on over the tail,
-at the limit or not (the hovering finger is idle, not trapped). An episode counts as trapped when the tail earns nothing and the finger is at a limit for a
-run of at least TRAPPED steps or for at least TAIL_AT of the tail (a finger that leaves the limit for
-a step now and then breaks every run): the finger held against its limits, motionless, while the plans predict reward that never comes
-(docs/finger-spin_cpu_2026-12-18.md: the det ensembles with the proximal joint at its upper limit;
-the input-noise / --gaussian-mean runs: the stochastic ones at its lower limit; beta-NLL beta = 1
-seed 2: the distal joint at its lower limit).
+either touch sensor on (the finger touching the spinner; 0 in an episode trapped from its start, and in
+one that hovers just off the limit from its start, which the trapped rule misses: stoch-multistep H =
+5). An episode is idle when its tail earns nothing and neither touch sensor is on over the tail, at the
+limit or not (the hovering finger is idle, not trapped). An episode counts as trapped when the tail
+earns nothing and the finger is at a limit for a run of at least TRAPPED steps or for at least TAIL_AT
+of the tail (a finger that leaves the limit for a step now and then breaks every run): the finger held
+against its limits, motionless, while the plans predict reward that never comes
+(docs/finger-spin_cpu_2026-12-18.md: the det ensembles with the proximal joint at its upper limit; the
+input-noise / --gaussian-mean runs: the stochastic ones at its lower limit; beta-NLL beta = 1 seed 2:
+the distal joint at its lower limit).
 """
 
 from __future__ import annotations
