@@ -84,8 +84,8 @@ def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[in
     if missing:
         raise ValueError(f"--data-root: {path} has levels {have}; the {scale.name} scale needs {list(levels)} "
                          f"(missing {missing})")
-    per_level = {lv: meta.get("levels", {}).get(str(lv), {}) for lv in levels}
-    counts = {lv: m.get("n_episodes") for lv, m in per_level.items()}
+    level_meta = {lv: meta.get("levels", {}).get(str(lv), {}) for lv in have}
+    counts = {lv: level_meta[lv].get("n_episodes") for lv in levels}
     if any(c != scale.episodes_per_level for c in counts.values()):
         print(f"warpmb.ablate: note: {path} has {counts} episodes per level, the {scale.name} scale collects "
               f"{scale.episodes_per_level}; using them as they are", file=sys.stderr)
@@ -93,9 +93,11 @@ def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[in
     # misses what it leaves out, e.g. the batch size, which seeds the random streams), wherever it
     # lies, so moving the folder keeps the store's jobs and models; where a level lacks either, the
     # folder's path is added (and the hashes it has are kept).
+    level_ids = {lv: [m.get("settings_hash"), m.get("returns") and storage.settings_hash(dict(returns=m["returns"]))]
+                 for lv, m in level_meta.items()}
+
     def identity(lvs) -> dict:
-        ids = {lv: [m.get("settings_hash"), m.get("returns") and storage.settings_hash(dict(returns=m["returns"]))]
-               for lv in lvs for m in [meta.get("levels", {}).get(str(lv), {})]}
+        ids = {lv: level_ids[lv] for lv in lvs}
         known = all(h and r for h, r in ids.values())
         return dict(levels=ids) if known else dict(source=str(path.resolve()), levels=ids)
     return path, identity(levels), identity(have)
