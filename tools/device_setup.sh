@@ -7,6 +7,7 @@
 if [ ! -d /tmp/pkg ] || [ "${WARPMB_FRESH:-0}" = 1 ]; then
   rm -rf /tmp/pkg && mkdir -p /tmp/pkg
   cp -r warpmb /tmp/pkg/warpmb && cp -r tasks /tmp/pkg/warpmb/tasks && cp -r tests /tmp/pkg/tests
+  cp pyproject.toml /tmp/pkg/  # pytest's markers (gpu, slow) and testpaths
   [ -d kernels ] && cp -r kernels /tmp/pkg/warpmb/kernels
 fi
 export PYTHONPATH=$HOME/.warpmb-site:/tmp/pkg PYTHONUNBUFFERED=1 WARP_CACHE_PATH=$HOME/warp-cache MUJOCO_GL=disable

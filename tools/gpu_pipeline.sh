@@ -13,7 +13,7 @@
 # keeps every RUNS_DIR/data/TASK/level_K.npz already there, whatever it was collected with),
 # TRAIN_FLAGS [--cuda-graph on CUDA; a failed graphed run is resumed eagerly], WARM_ENVS batch sizes whose
 # tilings the compile stage builds [5].
-# Progress: RUNS_DIR/stage (warm | collect | train | evaluate | done) and RUNS_DIR/logs/*.log.
+# Progress: RUNS_DIR/stage (start | warm | collect | train | evaluate | done) and RUNS_DIR/logs/*.log.
 set -u
 runs=${1:?usage: gpu_pipeline.sh RUNS_DIR}
 TASKS=${TASKS:-cartpole-swingup finger-spin ball_in_cup-catch walker-walk}
@@ -59,6 +59,7 @@ train_one() {  # CUDA-graph updates first; should they fail, the eager loop resu
   python -m warpmb.train "$@"
 }
 want() { case " $STAGES " in *" $1 "*) return 0;; *) return 1;; esac; }
+stage start  # tools/gpu_wait.sh reads the stages after the last start (a RUNS_DIR used before keeps its lines)
 
 if want collect; then
 stage warm  # mujoco-warp's kernels are compiled into the cache first; the collectors then load them
