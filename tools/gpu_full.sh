@@ -10,6 +10,7 @@ cd /tmp/pkg
 RUNS=/tmp/runs
 mkdir -p $RUNS /tmp/logs
 export PER_LEVEL=${PER_LEVEL:-20} MAX_STEPS=${MAX_STEPS:-500} UPDATES=${UPDATES:-12000}
+echo "start $(date +%s)" >> $RUNS/stage  # before the pollers below (tools/gpu_wait.sh: stages since the last start)
 setsid nohup bash "$R/tools/gpu_pipeline.sh" $RUNS > $RUNS/pipeline.log 2>&1 < /dev/null &
 sleep 20  # let the mujoco-warp compile start first: it is on the critical path
 for t in ${BENCH_TASKS:-cartpole-swingup walker-walk}; do

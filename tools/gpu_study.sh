@@ -89,7 +89,7 @@ done
 wait
 echo "done \$(date +%s)" >> "$RUNS/stage"
 EOS
-# RUNS/stage: start, warm, collect, collected (the pipeline), ablate, ablated, then, finals, done (after the TF32 evaluations
+# RUNS/stage: start (twice: here and the pipeline's), warm, collect, collected (the pipeline), ablate, ablated, then, finals, done (after the TF32 evaluations
 # of TF32_EVAL [walker-walk-det-s0 cartpole-swingup-det-s0]).
 echo "start $(date +%s)" >> "$RUNS/stage"  # tools/gpu_wait.sh reads the stages after the last start
 setsid nohup bash "$RUNS/run.sh" > "$RUNS/logs/run.log" 2>&1 < /dev/null &
