@@ -47,7 +47,7 @@ def _plt():
 
 
 def _save(fig, path: Path) -> None:
-    storage._atomic(path, lambda f: fig.savefig(f, format="png", dpi=110))
+    storage.atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110))
     _plt().close(fig)
 
 

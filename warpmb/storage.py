@@ -49,7 +49,9 @@ def settings_dict(cfg: Any, added_later: tuple[str, ...] = ()) -> dict[str, Any]
     return d
 
 
-def _atomic(path: Path, write) -> None:
+def atomic_write(path: Path, write) -> None:
+    """Calls ``write(f)`` on a temporary binary file beside ``path`` and renames it into place, so a reader
+    sees the old file or the whole new one, never a part (fsync before the rename)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -67,22 +69,22 @@ def _atomic(path: Path, write) -> None:
 
 def write_json(path: Path, obj: Any) -> None:
     """Writes ``obj`` as JSON to ``path`` atomically (a reader never sees a partial file)."""
-    _atomic(path, lambda f: f.write(json.dumps(obj, indent=2, default=_jsonable).encode()))
+    atomic_write(path, lambda f: f.write(json.dumps(obj, indent=2, default=_jsonable).encode()))
 
 
 def write_text(path: Path, text: str) -> None:
-    _atomic(path, lambda f: f.write(text.encode()))
+    atomic_write(path, lambda f: f.write(text.encode()))
 
 
 def save_torch(path: Path, obj: Any) -> None:
     """``torch.save(obj)`` to ``path`` atomically."""
     import torch
-    _atomic(path, lambda f: torch.save(obj, f))
+    atomic_write(path, lambda f: torch.save(obj, f))
 
 
 def save_npz(path: Path, **arrays: Any) -> None:
     """``np.savez_compressed`` to ``path`` atomically."""
-    _atomic(path, lambda f: np.savez_compressed(f, **arrays))
+    atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def _jsonable(x: Any) -> Any:

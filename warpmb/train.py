@@ -741,7 +741,7 @@ def _plot_losses(out: Path, history: list[dict]) -> None:
     if all(r["loss"] > 0 for r in history):
         ax.set_yscale("log")
     fig.tight_layout()
-    storage._atomic(out.with_name(out.name + ".losses.png"), lambda f: fig.savefig(f, format="png"))
+    storage.atomic_write(out.with_name(out.name + ".losses.png"), lambda f: fig.savefig(f, format="png"))
     plt.close(fig)
 
 
