@@ -32,6 +32,8 @@ import math
 import shutil
 import sys
 import time
+import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,8 +42,9 @@ import torch
 
 from . import storage
 from .agent import MPCAgent
-from .backends import TRUE_BACKENDS, default_true_backend, make_true_dynamics
+from .backends import LEARNED_IMPLS, TRUE_BACKENDS, default_true_backend, make_true_dynamics
 from .config import paper_planner
+from .coverage import flat_levels, level_coverage
 from .data import Episodes, load_level, save_level, write_meta
 from .devices import device_name, resolve_device
 from .episodes import run_episodes
@@ -129,8 +132,14 @@ def level_reset(seed: int, level: int, index: int) -> np.random.RandomState:
 
 def collect_batch(task: Task, rule: LevelRule, level: int, indices: list[int], seed: int, max_steps: int,
                   device: torch.device, backend: str, progress: bool,
-                  random_actions: str = "uniform", action_noise: str = "gaussian") -> tuple[Episodes, np.ndarray]:
-    """Episodes ``indices`` of a level, side by side; returns them and their dm_control returns."""
+                  random_actions: str = "uniform", action_noise: str = "gaussian",
+                  make_agent: Callable[[int, int], MPCAgent] | None = None) -> tuple[Episodes, np.ndarray]:
+    """Episodes ``indices`` of a level, side by side; returns them and their dm_control returns.
+
+    The level acts by ``rule``: random, or an MPC agent whose actions get ``rule.noise``. The agent is
+    the true model's at ``rule.particles`` unless ``make_agent(n_envs, torch_seed)`` builds another
+    (the learner's rounds: the planner on a learned ensemble).
+    """
     envs = [task.make_env(level_reset(seed, level, i)) for i in indices]
     for e in envs:
         e.reset()
@@ -144,11 +153,14 @@ def collect_batch(task: Task, rule: LevelRule, level: int, indices: list[int], s
     elif rule.random:
         policy = lambda es: rng.uniform(lo, hi, (len(es), task.act_dim))  # noqa: E731
     else:
-        cfg = paper_planner(task.domain)
-        if rule.particles is not None:
-            cfg = cfg.replace(n_particles=rule.particles, n_elites=max(2, rule.particles // 10))
-        dyn = make_true_dynamics(backend, task, cfg.plan_dt, device)
-        agent = MPCAgent(task, cfg, dyn, len(envs), device, seed=torch_seed)
+        if make_agent is not None:
+            agent = make_agent(len(envs), torch_seed)
+        else:
+            cfg = paper_planner(task.domain)
+            if rule.particles is not None:
+                cfg = cfg.replace(n_particles=rule.particles, n_elites=max(2, rule.particles // 10))
+            dyn = make_true_dynamics(backend, task, cfg.plan_dt, device)
+            agent = MPCAgent(task, cfg, dyn, len(envs), device, seed=torch_seed)
         half = (hi - lo) / 2
         if action_noise == "colored" and rule.noise > 0:
             noise = colored_action_noise(task, len(envs), max_steps, torch_seed + 1)
@@ -169,28 +181,56 @@ def collect_batch(task: Task, rule: LevelRule, level: int, indices: list[int], s
     return ep, tr.dmc_rewards.sum(1)
 
 
-def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: int, max_steps: int, n_envs: int,
-                  device: torch.device, backend: str, progress: bool = True, random_actions: str = "uniform",
-                  action_noise: str = "gaussian") -> dict:
-    """Collects (or resumes) one level and writes ``out/level_<level>.npz``; returns its metadata."""
-    if random_actions not in RANDOM_ACTIONS:
-        raise ValueError(f"random_actions={random_actions!r}; allowed: {', '.join(RANDOM_ACTIONS)}")
-    if action_noise not in ACTION_NOISE:
-        raise ValueError(f"action_noise={action_noise!r}; allowed: {', '.join(ACTION_NOISE)}")
-    rule = LEVELS[level]
+def level_settings(task: Task, level: int, rule: LevelRule, *, seed: int, max_steps: int, n_episodes: int,
+                   backend: str, random_actions: str = "uniform", action_noise: str = "gaussian") -> dict:
+    """What decides a level's episodes (its settings hash): the task, the rule and the budget."""
     settings = dict(task=task.name, level=level, rule=dataclasses.asdict(rule), seed=seed, max_steps=max_steps,
                     n_episodes=n_episodes, base_dt=task.base_dt, backend=None if rule.random else backend)
     if rule.random and random_actions != "uniform":  # uniform levels keep the hashes they always had
         settings["random_actions"] = random_actions
     if rule.noise > 0 and action_noise != "gaussian":  # (likewise the white-noise levels)
         settings["action_noise"] = action_noise
+    return settings
+
+
+def read_level_meta(file: Path) -> dict | None:
+    """The metadata stored in a level file, or None where the file is unreadable (a damaged level is
+    collected again)."""
+    try:
+        with np.load(file) as z:
+            return json.loads(str(z["meta"]))
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        print(f"warpmb: {file} is unreadable ({type(e).__name__}); collecting it again", file=sys.stderr)
+        return None
+
+
+def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: int, max_steps: int, n_envs: int,
+                  device: torch.device, backend: str, progress: bool = True, random_actions: str = "uniform",
+                  action_noise: str = "gaussian", rule: LevelRule | None = None, settings: dict | None = None,
+                  make_agent: Callable[[int, int], MPCAgent] | None = None, extra_meta: dict | None = None) -> dict:
+    """Collects (or resumes) one level and writes ``out/level_<level>.npz``; returns its metadata.
+
+    ``rule`` defaults to ``LEVELS[level]`` and ``settings`` (what the settings hash covers) to
+    ``level_settings``; the learner passes its own for its rounds, with ``make_agent`` and the round's
+    ``extra_meta`` (its model). The metadata holds the level's coverage (``warpmb.coverage``).
+    """
+    if random_actions not in RANDOM_ACTIONS:
+        raise ValueError(f"random_actions={random_actions!r}; allowed: {', '.join(RANDOM_ACTIONS)}")
+    if action_noise not in ACTION_NOISE:
+        raise ValueError(f"action_noise={action_noise!r}; allowed: {', '.join(ACTION_NOISE)}")
+    rule = LEVELS[level] if rule is None else rule
+    if settings is None:
+        settings = level_settings(task, level, rule, seed=seed, max_steps=max_steps, n_episodes=n_episodes,
+                                  backend=backend, random_actions=random_actions, action_noise=action_noise)
     h = storage.settings_hash(settings)
     final = out / f"level_{level}.npz"
     if final.exists():
-        with np.load(final) as z:
-            meta = json.loads(str(z["meta"]))
-        if meta.get("settings_hash") == h:
+        meta = read_level_meta(final)
+        if meta is not None and meta.get("settings_hash") == h:
             print(f"warpmb: level {level} already collected in {final}", file=sys.stderr)
+            if "coverage" not in meta:  # a level collected before coverage was recorded
+                ep = load_level(final, task.name, task.base_dt)
+                meta["coverage"] = level_coverage(task, ep.obs, ep.qpos, ep.rewards, task.base_dt)
             return meta
     parts_dir = out / ".parts" / f"level_{level}"
     parts, dmc = [], []
@@ -205,11 +245,12 @@ def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: i
                     if str(z["settings_hash"]) == h:
                         ep = load_level(part, task.name, task.base_dt)
                         d = z["dmc_returns"]
-            except ValueError:
-                ep = None  # a corrupt part is collected again
+            except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as e:
+                print(f"warpmb: {part} is unreadable ({type(e).__name__}); collecting it again", file=sys.stderr)
+                ep = None
         if ep is None:
             ep, d = collect_batch(task, rule, level, idx, seed, max_steps, device, backend, progress, random_actions,
-                               action_noise)
+                                  action_noise, make_agent)
             storage.save_npz(part, settings_hash=h, dmc_returns=d,
                              meta=json.dumps(dict(task=task.name, base_dt=task.base_dt)),
                              **{k: getattr(ep, k) for k in ("obs", "actions", "rewards", "qpos", "qvel")})
@@ -217,24 +258,35 @@ def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: i
         dmc.append(d)
     ep = Episodes.concat(parts)
     returns = ep.returns()
+    cov = level_coverage(task, ep.obs, ep.qpos, ep.rewards, task.base_dt)
     meta = dict(settings, settings_hash=h, returns=returns.tolist(), dmc_returns=np.concatenate(dmc).tolist(),
-                return_min=float(returns.min()), return_mean=float(returns.mean()), return_max=float(returns.max()),
-                wall_time_s=time.perf_counter() - t0, device=str(device), device_name=device_name(device),
-                versions=storage.versions(), date=time.strftime("%Y-%m-%d"))
+                return_min=cov["return_min"], return_mean=cov["return_mean"], return_max=cov["return_max"],
+                coverage=cov, wall_time_s=time.perf_counter() - t0, device=str(device),
+                device_name=device_name(device), versions=storage.versions(), date=time.strftime("%Y-%m-%d"),
+                **(extra_meta or {}))
     save_level(out, task.name, task.base_dt, level, ep, meta)
     shutil.rmtree(parts_dir, ignore_errors=True)
-    print(f"warpmb: level {level}: normalized return min / mean / max {returns.min():.1f} / {returns.mean():.1f} "
-          f"/ {returns.max():.1f}", file=sys.stderr)
+    print(f"warpmb: level {level}: {describe_coverage(cov)}", file=sys.stderr)
     return meta
 
 
+def describe_coverage(cov: dict) -> str:
+    """One line of a level's coverage statistics."""
+    text = f"normalized return min / mean / max {cov['return_min']:.1f} / {cov['return_mean']:.1f} / {cov['return_max']:.1f}"
+    if "lying_share" in cov:
+        text += f"; torso below 0.8 m {100 * cov['lying_share']:.1f}% of steps, {cov['getups']} get-ups, {cov['falls']} falls"
+    if "contact_share" in cov:
+        text += f"; tip on the spinner {100 * cov['contact_share']:.1f}% of steps"
+    return text
+
+
 def present_level_metas(out: Path) -> dict[str, dict]:
-    """{level: metadata} of every ``level_<k>.npz`` in ``out`` (as written by collect_level)."""
+    """{level: metadata} of every readable ``level_<k>.npz`` in ``out`` (as written by collect_level)."""
     metas = {}
     for f in sorted(out.glob("level_*.npz")):
-        with np.load(f) as z:
-            m = json.loads(str(z["meta"]))
-        metas[str(m["level"])] = m
+        m = read_level_meta(f)
+        if m is not None:
+            metas[str(m["level"])] = m
     return metas
 
 
@@ -249,11 +301,127 @@ def parse_levels(text: str) -> list[int]:
     return levels
 
 
+SOURCES = ("mpc", "learner", "mpc-starts")
+"""Where a dataset's levels come from: the true model's MPC agent made weaker (``LEVELS``), the learning
+agent's rounds (``warpmb.learner``), or the MPC levels spent on STARTS_FACTOR times as many episodes of
+1 / STARTS_FACTOR the length (as many transitions, more random starts: more falls and get-ups)."""
+STARTS_FACTOR = 4
+
+
+def source_budget(source: str, episodes_per_level: int, max_steps: int) -> tuple[int, int]:
+    """(episodes per level, control steps per episode) that ``source`` collects for a budget of
+    ``episodes_per_level`` episodes of ``max_steps`` steps (the same transitions for every source)."""
+    if source not in SOURCES:
+        raise ValueError(f"--source {source!r} is not known; allowed: {', '.join(SOURCES)}")
+    if source == "mpc-starts":
+        if max_steps < STARTS_FACTOR:
+            raise ValueError(f"--source mpc-starts splits episodes into {STARTS_FACTOR}; --max-steps {max_steps} "
+                             f"must be >= {STARTS_FACTOR}")
+        return episodes_per_level * STARTS_FACTOR, max_steps // STARTS_FACTOR
+    return episodes_per_level, max_steps
+
+
+def collect_dataset(task: Task, out: Path, *, levels: list[int], episodes_per_level: int, source: str = "mpc",
+                    max_steps: int | None = None, seed: int = 0, device: torch.device | str = "cpu",
+                    n_envs: int | None = None, backend: str | None = None, random_actions: str = "uniform",
+                    action_noise: str = "gaussian", learner=None, progress: bool = True) -> dict:
+    """Collects (or resumes) the levels of a dataset from ``source`` into ``out`` and writes its meta.json.
+
+    Args:
+      levels: the levels to collect (the learner's must be rounds 0 .. n-1).
+      episodes_per_level, max_steps: the budget (``source_budget`` reshapes it for mpc-starts; None
+        steps: the task's full episode).
+      n_envs: episodes side by side (default 100 on CUDA, 1 on the CPU).
+      backend: the true model of the MPC levels (default: the device's best).
+      learner: a warpmb.learner.LearnerConfig for ``source="learner"`` (None: its defaults).
+
+    Returns:
+      the summary: per level its episode count and coverage, and ``flat_levels``, the pairs of levels
+      whose mean returns lie within 5% of each other.
+
+    Raises:
+      ValueError: a bad argument (naming it); warpmb.train.TrainingDiverged: a learner round's model
+      diverged (the rounds before it are kept).
+    """
+    device = torch.device(device)
+    max_steps = task.episode_steps if max_steps is None else max_steps
+    per_level, steps = source_budget(source, episodes_per_level, max_steps)
+    backend = backend or default_true_backend(device)
+    if backend not in TRUE_BACKENDS:
+        raise ValueError(f"--backend {backend!r} is not known; allowed: {', '.join(TRUE_BACKENDS)}")
+    if source == "learner" and sorted(levels) != list(range(len(levels))):
+        raise ValueError(f"--source learner collects rounds in order: --levels must be 0,1,...,n-1, "
+                         f"not {','.join(map(str, levels))}")
+    n_envs = min(n_envs or (100 if device.type == "cuda" else 1), per_level)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    common = dict(out=out, seed=seed, max_steps=steps, n_envs=n_envs, device=device, progress=progress)
+    mine: dict[int, dict] = {}
+    try:
+        if source == "learner":
+            from .learner import LearnerConfig, collect_round
+            learner = learner or LearnerConfig()
+            for lv in sorted(levels):
+                if lv == 0:  # smooth random actions (the same level as the mpc source's smooth level 0)
+                    mine[0] = collect_level(task, 0, per_level, backend=backend, random_actions="smooth", **common)
+                else:
+                    mine[lv] = collect_round(task, lv, per_level, learner=learner,
+                                             previous=[mine[j]["settings_hash"] for j in range(lv)], **common)
+        else:
+            for lv in levels:
+                mine[lv] = collect_level(task, lv, per_level, backend=backend, random_actions=random_actions,
+                                         action_noise=action_noise, **common)
+    finally:  # meta.json lists the levels there are, also when a learner round diverged
+        # meta.json lists every level in DIR, read back from the level files themselves, so processes that
+        # collect different levels into one DIR at the same time leave a complete meta.json behind.
+        with storage.file_lock(out / ".meta.lock"):  # list the level files and write meta.json as one step
+            meta = dict(levels=present_level_metas(out), source=source,
+                        level_rules={str(k): dataclasses.asdict(v) for k, v in LEVELS.items()})
+            if source == "learner":
+                meta["learner"] = (learner or LearnerConfig()).settings()
+            write_meta(out, task.name, task.base_dt, meta)
+    summary = {str(lv): dict(n_episodes=m["n_episodes"], max_steps=m["max_steps"],
+                             **(m.get("coverage") or level_coverage_of(task, out, lv))) for lv, m in mine.items()}
+    flat = flat_levels({lv: m["return_mean"] for lv, m in mine.items()})
+    for a, b in flat:
+        print(f"warpmb: levels {a} and {b} do not spread: mean returns {mine[a]['return_mean']:.1f} and "
+              f"{mine[b]['return_mean']:.1f} lie within 5% of each other", file=sys.stderr)
+    return dict(task=task.name, source=source, out=str(out), levels=summary, flat_levels=[list(p) for p in flat])
+
+
+def level_coverage_of(task: Task, out: Path, level: int) -> dict:
+    """Coverage of a level file (for a level collected before coverage was recorded)."""
+    ep = load_level(Path(out) / f"level_{level}.npz", task.name, task.base_dt)
+    return level_coverage(task, ep.obs, ep.qpos, ep.rewards, task.base_dt)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v} must be >= 1")
+    return v
+
+
+def _net(text: str) -> tuple[int, int]:
+    try:
+        layers, units = (int(x) for x in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give LAYERSxUNITS, e.g. 3x256") from None
+    return layers, units
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m warpmb.collect", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", required=True, help=f"one of: {', '.join(TASK_NAMES)}")
     p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--source", default="mpc",
+                   help=f"where the levels come from: {', '.join(SOURCES)} (default mpc: the true model's MPC agent "
+                        "made weaker; learner: the learning agent's rounds, warpmb.learner; mpc-starts: the mpc "
+                        f"levels as {STARTS_FACTOR}x the episodes of 1/{STARTS_FACTOR} the length)")
     p.add_argument("--episodes", type=int, default=500, help="episodes over all levels (split evenly)")
     p.add_argument("--levels", default="0,1,2,3,4")
     p.add_argument("--max-steps", type=int, default=None, help="control steps per episode (default: full)")
@@ -263,13 +431,32 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--backend", default=None, help=f"true-model backend: {', '.join(TRUE_BACKENDS)}")
     p.add_argument("--random-actions", default="uniform",
                    help=f"how the random level 0 acts: {' or '.join(RANDOM_ACTIONS)} (default uniform; a level "
-                        "collected with the other is collected again)")
+                        "collected with the other is collected again; the learner's round 0 is always smooth)")
     p.add_argument("--action-noise", default="gaussian",
                    help=f"how the noisy MPC levels 1-3 perturb the planner's actions: {' or '.join(ACTION_NOISE)} "
                         "(default gaussian, white per control step)")
+    g = p.add_argument_group("learner (--source learner)")
+    g.add_argument("--learner-model", default="det", help="the rounds' ensemble: det or stoch (default det)")
+    g.add_argument("--learner-updates", type=_positive_int, default=None,
+                   help="gradient updates of each round's model (default 10000)")
+    g.add_argument("--learner-particles", type=int, default=None,
+                   help="planning particles of the rounds' agent (default: the paper's)")
+    g.add_argument("--learner-noise", type=float, default=0.0,
+                   help="std of Gaussian exploration noise on the rounds' actions, in half action ranges (default 0)")
+    g.add_argument("--learner-net", type=_net, default=None, metavar="LAYERSxUNITS",
+                   help="the rounds' hidden layers and units, e.g. 2x32 (default: the paper's network)")
+    g.add_argument("--learner-backend", default=None,
+                   help=f"the rounds' learned-model implementation: {', '.join(LEARNED_IMPLS)} "
+                        "(default warp-graph on CUDA, torch on the CPU)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
+    learner_given = [f"--{k.replace('_', '-')}" for k in ("learner_updates", "learner_particles", "learner_net",
+                                                          "learner_backend") if getattr(args, k) is not None]
+    learner_given += [f for f, v, d in (("--learner-model", args.learner_model, "det"),
+                                        ("--learner-noise", args.learner_noise, 0.0)) if v != d]
     try:
+        if args.source not in SOURCES:
+            raise ValueError(f"--source {args.source!r} is not known; allowed: {', '.join(SOURCES)}")
         task = get_task(args.task)
         levels = parse_levels(args.levels)
         if args.episodes < len(levels) or args.episodes % len(levels):
@@ -278,6 +465,9 @@ def main(argv: list[str] | None = None) -> int:
             v = getattr(args, name)
             if v is not None and v < 1:
                 raise ValueError(f"--{name.replace('_', '-')} {v} must be >= 1")
+        if args.max_steps is not None and args.max_steps > task.episode_steps:
+            raise ValueError(f"--max-steps {args.max_steps} is longer than {task.name}'s episode of "
+                             f"{task.episode_steps} control steps")
         if args.random_actions not in RANDOM_ACTIONS:
             raise ValueError(f"--random-actions {args.random_actions!r} is not known; allowed: "
                              f"{', '.join(RANDOM_ACTIONS)}")
@@ -289,30 +479,32 @@ def main(argv: list[str] | None = None) -> int:
         if args.action_noise != "gaussian" and not any(LEVELS[lv].noise > 0 for lv in levels):
             raise ValueError(f"--action-noise {args.action_noise} acts on the noisy levels 1-3, which "
                              f"--levels {args.levels} leaves out")
+        learner = None
+        if args.source == "learner":
+            from .learner import LEARNER_UPDATES, LearnerConfig
+            train = {} if args.learner_net is None else dict(zip(("hidden_layers", "hidden_units"), args.learner_net))
+            learner = LearnerConfig(model=args.learner_model, updates=args.learner_updates or LEARNER_UPDATES,
+                                    particles=args.learner_particles, noise=args.learner_noise, train=train,
+                                    backend=args.learner_backend)
+            learner.train_config(task.name, args.seed)  # a network the trainer refuses fails here
+        elif learner_given:
+            raise ValueError(f"{', '.join(learner_given)} apply to --source learner, not --source {args.source}")
         device = resolve_device(args.device)
-        backend = args.backend or default_true_backend(device)
-        if backend not in TRUE_BACKENDS:
-            raise ValueError(f"--backend {backend!r} is not known; allowed: {', '.join(TRUE_BACKENDS)}")
+        source_budget(args.source, args.episodes // len(levels), args.max_steps or task.episode_steps)
     except ValueError as e:
         p.error(str(e))
-    per_level = args.episodes // len(levels)
-    n_envs = args.envs or (100 if device.type == "cuda" else 1)
-    max_steps = args.max_steps or task.episode_steps
-    args.out.mkdir(parents=True, exist_ok=True)
-    mine = {}
-    for lv in levels:
-        mine[lv] = collect_level(task, lv, per_level, out=args.out, seed=args.seed, max_steps=max_steps,
-                                 n_envs=min(n_envs, per_level), device=device, backend=backend,
-                                 progress=not args.no_progress, random_actions=args.random_actions,
-                                 action_noise=args.action_noise)
-    # meta.json lists every level in DIR, read back from the level files themselves, so processes that
-    # collect different levels into one DIR at the same time leave a complete meta.json behind.
-    with storage.file_lock(args.out / ".meta.lock"):  # list the level files and write meta.json as one step
-        metas = present_level_metas(args.out)
-        write_meta(args.out, task.name, task.base_dt, dict(levels=metas, level_rules={str(k): dataclasses.asdict(v)
-                                                                                      for k, v in LEVELS.items()}))
-    summary = {lv: {k: mine[lv][k] for k in ("return_min", "return_mean", "return_max", "n_episodes")}
-               for lv in levels}
+    from .train import TrainingDiverged
+    try:
+        summary = collect_dataset(task, args.out, levels=levels, episodes_per_level=args.episodes // len(levels),
+                                  source=args.source, max_steps=args.max_steps, seed=args.seed, device=device,
+                                  n_envs=args.envs, backend=args.backend, random_actions=args.random_actions,
+                                  action_noise=args.action_noise, learner=learner, progress=not args.no_progress)
+    except ValueError as e:
+        p.error(str(e))
+    except TrainingDiverged as e:
+        print(f"warpmb.collect: a learner round's model diverged, the rounds before it are kept in {args.out}: {e}",
+              file=sys.stderr)
+        return 1
     print(json.dumps(summary, indent=1))
     return 0
 

@@ -50,6 +50,8 @@ class Episode:
     horizon_reward_discrepancy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
     """(n_plans,) the chosen plan's predicted mean per-step reward over its horizon minus the mean reward
     then observed over the same span (see horizon_reward_discrepancy)."""
+    torso_height: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
+    """(K,) torso height [m] after each control step (walker, humanoid; empty for the other domains)."""
 
     @property
     def normalized_reward(self) -> float:
@@ -68,7 +70,7 @@ def episode_seed(seed: int, index: int) -> np.random.RandomState:
 
 
 def run_batch(task: Task, agent: MPCAgent, indices: list[int], seed: int, max_steps: int,
-              progress: bool = True) -> list[Episode]:
+              progress: bool = True, prefix_agent: MPCAgent | None = None, prefix_steps: int = 0) -> list[Episode]:
     """Runs episodes ``indices`` side by side, the agent planning for all of them at once.
 
     Reward discrepancy: at every replan the planner predicts the reward after the chosen plan's first
@@ -77,16 +79,24 @@ def run_batch(task: Task, agent: MPCAgent, indices: list[int], seed: int, max_st
     in time otherwise, see ``reward_discrepancy``). The horizon reward discrepancy compares the plan's
     predicted mean reward over its whole horizon with the mean then obtained (the agent replans on the
     way): the planner exploiting the model shows there even where the first step is predicted well.
+
+    With ``prefix_agent`` the first ``prefix_steps`` control steps are planned by it (the true model),
+    then ``agent`` takes over from a fresh plan; the discrepancies count ``agent``'s plans only.
     """
     envs = [task.make_env(episode_seed(seed, i)) for i in indices]
     for e in envs:
         e.reset()
     agent.reset()
+    if prefix_agent is not None:
+        prefix_agent.reset()
     predicted: list[tuple[int, np.ndarray]] = []  # (control step of the plan, (B,) predicted reward)
     predicted_h: list[tuple[int, np.ndarray]] = []  # (control step of the plan, (B,) mean over its horizon)
     step = [0]
 
     def policy(es):
+        if step[0] < prefix_steps:
+            step[0] += 1
+            return prefix_agent.act(es, task.control_dt)
         n = agent.n_plans
         a = agent.act(es, task.control_dt)
         if agent.n_plans > n:
@@ -101,8 +111,13 @@ def run_batch(task: Task, agent: MPCAgent, indices: list[int], seed: int, max_st
     disc = reward_discrepancy(predicted, tr.rewards, agent.cfg.plan_dt, task.control_dt)
     span = agent.cfg.n_steps * agent.cfg.plan_dt
     disc_h = horizon_reward_discrepancy(predicted_h, tr.rewards, span, task.control_dt)
+    from .coverage import LEGGED_DOMAINS, torso_height
+    heights = (torso_height(task.domain, tr.obs[:, 1:], tr.qpos[:, 1:],
+                            task.obs_slice("height") if task.domain == "walker" else None)
+               if task.domain in LEGGED_DOMAINS else np.zeros((len(indices), 0)))
     return [Episode(i, tr.qpos[j, 0], tr.qvel[j, 0], tr.actions[j], tr.obs[j], tr.rewards[j], tr.dmc_rewards[j],
-                    task.control_dt, disc[:, j], horizon_reward_discrepancy=disc_h[:, j])
+                    task.control_dt, disc[:, j], horizon_reward_discrepancy=disc_h[:, j],
+                    torso_height=heights[j].astype(np.float32))
             for j, i in enumerate(indices)]
 
 
@@ -150,7 +165,8 @@ def _load_episode(path: Path, expect_hash: str) -> Episode | None:
                 return None
             return Episode(int(z["index"]), z["qpos0"], z["qvel0"], z["actions"], z["observations"],
                            z["rewards"], z["dmc_rewards"], float(z["control_dt"]), z["reward_discrepancy"],
-                           int(z["n_diverged"]), z["horizon_reward_discrepancy"])
+                           int(z["n_diverged"]), z["horizon_reward_discrepancy"],
+                           z["torso_height"] if "torso_height" in z.files else np.zeros(0))
     except (OSError, KeyError, ValueError):
         return None
 
@@ -205,7 +221,8 @@ def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
 
 def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed: int, max_steps: int | None,
              device: torch.device, model: ModelChoice, out: Path, progress: bool = True,
-             transfer: bool = False, precision: str = "fp32", gaussian_mean: bool = False) -> dict:
+             transfer: bool = False, precision: str = "fp32", gaussian_mean: bool = False,
+             true_prefix: int = 0, true_backend: str | None = None) -> dict:
     """Runs (or resumes) the episodes and writes the summary; returns it.
 
     ``gaussian_mean=True`` plans with a Gaussian checkpoint's mean (``EnsembleMLP.mean_model``: no
@@ -217,8 +234,18 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
     ``transfer=True`` lets a checkpoint trained on another task of the same domain (same observation
     and action layout, e.g. walker-walk for walker-run) plan on ``task``, with ``task``'s reward; the
     summary then names the training task in ``trained_task``.
+
+    ``true_prefix=K`` plans the first K control steps of every episode with the true model
+    (``true_backend``, the paper's planner with the same overrides) and hands over to the learned model:
+    with the walker's fall and get-up played by the simulator, what remains is the learned model's
+    walking. The summary lists every episode's fall and get-up steps for walker and humanoid either way.
     """
     max_steps = task.episode_steps if max_steps is None else max_steps
+    if true_prefix < 0 or true_prefix > max_steps:
+        raise ValueError(f"--true-prefix {true_prefix} must be in [0, {max_steps}] (the episode's control steps)")
+    if true_prefix and not model.learned:
+        raise ValueError(f"--true-prefix {true_prefix} hands over to a learned model (--model CKPT); the true "
+                         "model plans the whole episode anyway")
     settings = dict(task=task.name, model="true" if not model.learned else str(model.checkpoint),
                     backend=model.backend, seed=seed, max_steps=max_steps, control_dt=task.control_dt,
                     planner=cfg.settings())
@@ -230,6 +257,9 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
         raise ValueError("gaussian_mean applies to a learned Gaussian model, not the true one")
     if gaussian_mean:  # (left out when off: earlier results keep their settings hashes)
         settings["gaussian_mean"] = True
+    if true_prefix:  # (likewise)
+        true_backend = true_backend or default_true_backend(device)
+        settings.update(true_prefix=true_prefix, true_backend=true_backend)
     extra: dict = {}
     net = info = None
     if model.learned:
@@ -253,15 +283,18 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
     if done:
         print(f"warpmb: resuming: {len(done)} of {episodes} episodes already in {out}", file=sys.stderr)
     todo = [i for i in range(episodes) if i not in done]
-    dynamics = None
+    dynamics = prefix = None
     if todo:
         dynamics = (make_learned_dynamics(net, task, model.backend, seed=seed, precision=precision) if model.learned
                     else make_true_dynamics(model.backend, task, cfg.plan_dt, device))
+        if true_prefix:
+            true_cfg = cfg.replace(plan_dt=paper_planner(task.domain).plan_dt, disagreement_penalty=0.0)
+            prefix = (true_prefix, true_cfg, make_true_dynamics(true_backend, task, true_cfg.plan_dt, device))
     tf32 = torch.backends.cuda.matmul.allow_tf32
     torch.backends.cuda.matmul.allow_tf32 = precision == "tf32"
     try:
         wall = _run_batches(task, cfg, todo, done, n_envs, seed, max_steps, device, model, dynamics, out, h,
-                            progress)
+                            progress, prefix)
     finally:
         torch.backends.cuda.matmul.allow_tf32 = tf32
     eps = [done[i] for i in range(episodes)]
@@ -273,17 +306,27 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
         episodes=[dict(index=e.index, normalized_reward=e.normalized_reward, dmc_return=e.dmc_return,
                        steps=len(e.rewards), reward_discrepancy_mean=_mean_or_none(e.reward_discrepancy),
                        horizon_reward_discrepancy_mean=_mean_or_none(e.horizon_reward_discrepancy),
-                       n_diverged=e.n_diverged) for e in eps],
+                       n_diverged=e.n_diverged, **_falls_and_getups(task, e)) for e in eps],
         normalized_reward_mean=float(norm.mean()), normalized_reward_p20=float(np.percentile(norm, 20)),
         normalized_reward_p80=float(np.percentile(norm, 80)),
         dmc_return_mean=float(np.mean([e.dmc_return for e in eps])),
         reward_discrepancy_mean=_mean_or_none(disc),
         reward_discrepancy_abs_mean=_mean_or_none(np.abs(disc)),
         horizon_reward_discrepancy_mean=_mean_or_none(disc_h),
-        n_diverged=int(sum(e.n_diverged for e in eps)),
+        n_diverged=int(sum(e.n_diverged for e in eps)), true_prefix=true_prefix,
         wall_time_s=wall, versions=storage.versions(), date=time.strftime("%Y-%m-%d"), **extra)
     storage.write_json(out / "summary.json", summary)
     return summary
+
+
+def _falls_and_getups(task: Task, ep: Episode) -> dict:
+    """The control steps of an episode's falls and get-ups (warpmb.coverage.transitions), for walker and
+    humanoid (episodes that record the torso height); nothing for the other domains."""
+    from .coverage import transitions
+    if ep.torso_height.size == 0:
+        return {}
+    ev = transitions(ep.torso_height, ep.control_dt)
+    return dict(fall_steps=[e.step for e in ev if e.kind == "fall"], getup_steps=[e.step for e in ev if e.kind == "getup"])
 
 
 def _mean_or_none(x: np.ndarray) -> float | None:
@@ -293,7 +336,7 @@ def _mean_or_none(x: np.ndarray) -> float | None:
 
 def _run_batches(task: Task, cfg: PlannerConfig, todo: list[int], done: dict, n_envs: int, seed: int,
                  max_steps: int, device: torch.device, model: ModelChoice, dynamics, out: Path, h: str,
-                 progress: bool) -> float:
+                 progress: bool, prefix: tuple | None = None) -> float:
     """Runs episodes ``todo`` in batches of ``n_envs``, writing each finished one (atomically) and
     adding it to ``done``; returns the seconds spent."""
     wall = 0.0
@@ -301,8 +344,11 @@ def _run_batches(task: Task, cfg: PlannerConfig, todo: list[int], done: dict, n_
         idx = todo[start:start + n_envs]
         agent = MPCAgent(task, cfg, dynamics, len(idx), device, seed=seed * 100003 + idx[0],
                          warp_planner=model.backend == "warp-graph")
+        prefix_agent = None
+        if prefix is not None:  # (steps, planner config, true dynamics)
+            prefix_agent = MPCAgent(task, prefix[1], prefix[2], len(idx), device, seed=seed * 100003 + idx[0])
         t0 = time.perf_counter()
-        batch = run_batch(task, agent, idx, seed, max_steps, progress)
+        batch = run_batch(task, agent, idx, seed, max_steps, progress, prefix_agent, 0 if prefix is None else prefix[0])
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         dt = time.perf_counter() - t0
@@ -313,7 +359,8 @@ def _run_batches(task: Task, cfg: PlannerConfig, todo: list[int], done: dict, n_
                              qvel0=ep.qvel0, actions=ep.actions, observations=ep.observations, rewards=ep.rewards,
                              dmc_rewards=ep.dmc_rewards, control_dt=ep.control_dt, wall_s=dt,
                              reward_discrepancy=ep.reward_discrepancy, n_diverged=ep.n_diverged,
-                             horizon_reward_discrepancy=ep.horizon_reward_discrepancy)
+                             horizon_reward_discrepancy=ep.horizon_reward_discrepancy,
+                             torso_height=ep.torso_height)
             done[ep.index] = ep
         print(f"warpmb: episodes {idx}: normalized reward "
               f"{', '.join(f'{ep.normalized_reward:.1f}' for ep in batch)} ({dt:.1f} s)", file=sys.stderr)
@@ -367,6 +414,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gaussian-mean", action="store_true",
                    help="plan with a stochastic (Gaussian) checkpoint's mean, xi = 0: no sampled noise in the "
                         "planner's rollouts")
+    p.add_argument("--true-prefix", type=int, default=0, metavar="K",
+                   help="plan the first K control steps of each episode with the true model, then hand over to "
+                        "the learned model (default 0: the learned model throughout)")
+    p.add_argument("--true-backend", default=None,
+                   help=f"the true model of --true-prefix: {', '.join(TRUE_BACKENDS)} (default: the device's best)")
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--no-progress", action="store_true")
     add_planner_args(p)
@@ -405,11 +457,19 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"--gaussian-mean needs a stochastic (Gaussian) checkpoint; {ckpt} is deterministic")
             cfg = cfg.replace(plan_dt=float(info["dt"]))  # same CEM, the model's step
         n_envs = args.envs or (args.episodes if device.type == "cuda" else 1)
+        steps = args.max_steps or task.episode_steps
+        if args.true_prefix < 0 or args.true_prefix > steps:
+            raise ValueError(f"--true-prefix {args.true_prefix} must be in [0, {steps}] (the episode's control steps)")
+        if args.true_prefix and not ckpt:
+            raise ValueError(f"--true-prefix {args.true_prefix} hands over to a learned model (--model CKPT)")
+        if args.true_backend is not None and args.true_backend not in TRUE_BACKENDS:
+            raise ValueError(f"--true-backend {args.true_backend!r} is not known; allowed: {', '.join(TRUE_BACKENDS)}")
     except ValueError as e:
         p.error(str(e))
     summary = evaluate(task, cfg, episodes=args.episodes, n_envs=n_envs, seed=args.seed, max_steps=args.max_steps,
                        device=device, model=ModelChoice(backend, ckpt, args.data), out=args.out,
-                       progress=not args.no_progress, precision=args.precision, gaussian_mean=args.gaussian_mean)
+                       progress=not args.no_progress, precision=args.precision, gaussian_mean=args.gaussian_mean,
+                       true_prefix=args.true_prefix, true_backend=args.true_backend)
     print(json.dumps({k: summary[k] for k in ("task", "normalized_reward_mean", "dmc_return_mean", "wall_time_s",
                                                 "device_name")}, indent=1))
     return 0
