@@ -17,6 +17,11 @@ shadowing the later: a job (experiment, job id) found in more than one store is 
 first that has any record of it, and ``index.md`` says how many records of each store were shadowed
 (and how many of those had other settings, a different ``job_hash``), and names the settings, tasks
 and seeds found under different job ids in different stores (pooled like separate seeds).
+
+A published study's folder (``results/<study>``, its records in ``records.jsonl``) is read like a
+store. ``--export DIR`` writes the stores' records into such a folder; ``--published RESULTS DOCS``
+draws every published figure into ``RESULTS/<study>/`` and rewrites the tables and figures of
+``DOCS/results.md`` (warpmb.published).
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ import numpy as np
 
 from . import storage
 from .experiments import EXPERIMENTS
-from .results import Store
+from .results import is_records_folder, read_records
 
 _MODEL_ORDER = {"true": 0, "det": 1, "stoch": 2}
 REWARD_YLIM = (0.0, 1030.0)
@@ -47,8 +52,16 @@ def _plt():
 
 
 def _save(fig, path: Path) -> None:
-    storage.atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=110))
+    """Writes ``fig`` as a PNG of 256 colours (a third of the bytes of matplotlib's RGBA; the figures
+    are line art)."""
+    import io
+
+    from PIL import Image
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
     _plt().close(fig)
+    image = Image.open(buf).convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+    storage.atomic_write(path, lambda f: image.save(f, format="png", optimize=True))
 
 
 def _stats(values: list[float]) -> tuple[float, float, float]:
@@ -198,6 +211,43 @@ def plot_sweep(experiment: str, records: list[dict], path: Path) -> None:
     _save(fig, path)
 
 
+def plot_bars(experiment: str, records: list[dict], path: Path) -> None:
+    """The final models' reward, one bar per setting (mean over seeds and episodes, 20/80 percentile
+    whiskers, each seed's mean a dot), the true model as a dashed line; one panel per task."""
+    plt = _plt()
+    final = _final(records)
+    tasks, labels = _tasks(final), _setting_order(experiment, final)
+    fig, axes = _axes(plt, 1, max(1, len(tasks)))
+    for col, task in enumerate(tasks):
+        ax = axes[0, col]
+        rec_t = [r for r in final if r["task"] == task]
+        bars = [lab for lab in labels if any(r["setting"] == lab and r["model"] != "true" for r in rec_t)]
+        for lab in labels:
+            rs = [r for r in rec_t if r["setting"] == lab]
+            if rs and lab not in bars:
+                m, lo, hi = _stats([x for r in rs for x in r["episode_rewards"]])
+                ax.axhline(m, color="black", ls="--", label=lab)
+                ax.axhspan(lo, hi, color="black", alpha=0.08)
+        for i, lab in enumerate(bars):
+            rs = [r for r in rec_t if r["setting"] == lab]
+            m, lo, hi = _stats([x for r in rs for x in r["episode_rewards"]])
+            ax.bar(i, m, color=plt.cm.tab10(i % 10), alpha=0.8)
+            ax.errorbar(i, m, yerr=[[max(0.0, m - lo)], [max(0.0, hi - m)]], color="black", capsize=4, lw=1)
+            seeds = defaultdict(list)
+            for r in rs:
+                seeds[r["seed"]].extend(r["episode_rewards"])
+            ax.plot([i] * len(seeds), [np.mean(v) for v in seeds.values()], "o", color="black", ms=3)
+        long = max(map(len, bars or [""])) > 8
+        ax.set_xticks(range(len(bars)), bars, rotation=20 if long else 0, ha="right" if long else "center", fontsize=8)
+        ax.set_title(task)
+        ax.set_ylabel("normalized reward (final model)")
+        ax.set_ylim(*REWARD_YLIM)
+        if any(not ln.get_label().startswith("_") for ln in ax.get_lines()):
+            ax.legend(fontsize=7, loc="center right")
+    _title(fig, f"{experiment}: final reward (mean, 20/80 percentile whiskers, seeds as dots)", records)
+    _save(fig, path)
+
+
 def _sortable(x):
     return (0, x, "") if isinstance(x, (int, float)) else (1, 0, str(x))
 
@@ -296,7 +346,7 @@ def mse_field_table(experiment: str, records: list[dict]) -> str:
     return "\n".join(["| task | setting | MSE | by field (dims) | seeds with it |", "|---|---|---:|---|---:|"] + rows) + "\n"
 
 
-PLOTS = {"curves": plot_curves, "sweep": plot_sweep, "hist": plot_hist}
+PLOTS = {"curves": plot_curves, "sweep": plot_sweep, "hist": plot_hist, "bars": plot_bars}
 
 
 def merged_records(roots: Sequence[Path]) -> tuple[dict[str, list[dict]], dict[Path, tuple[int, int]], list[str]]:
@@ -307,7 +357,7 @@ def merged_records(roots: Sequence[Path]) -> tuple[dict[str, list[dict]], dict[P
     setting, task, seed) found under different job ids in different stores (e.g. runs at other
     --snapshot-every), whose records are then pooled as separate seeds' would be."""
     owner: dict[tuple[str, str], tuple[int, str | None]] = {}  # job -> (first store with it, its job_hash)
-    per_store = [list(Store(root).records()) for root in roots]
+    per_store = [read_records(root) for root in roots]
     for i, recs in enumerate(per_store):
         for rec in recs:
             owner.setdefault((rec["experiment"], rec["job_id"]), (i, rec.get("job_hash")))
@@ -393,18 +443,44 @@ def report(roots: Path | Sequence[Path], out: Path | None = None) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m warpmb.report", description=__doc__.split("\n\n")[0])
-    p.add_argument("store", type=Path, nargs="+",
-                   help="results store(s) of python -m warpmb.ablate (their --out); several are merged")
+    p.add_argument("store", type=Path, nargs="*",
+                   help="results store(s) of python -m warpmb.ablate (their --out) or published study folders "
+                        "(results/<study>); several are merged")
     p.add_argument("--out", type=Path, default=None, help="where figures go (default: the first STORE/report)")
+    p.add_argument("--export", type=Path, default=None, metavar="DIR",
+                   help="instead of a report, write the stores' records into the study folder DIR "
+                        "(DIR/records.jsonl, and a DIR/study.json to edit where there is none)")
+    p.add_argument("--published", type=Path, nargs=2, default=None, metavar=("RESULTS", "DOCS"),
+                   help="redraw every published figure into RESULTS/<study>/ and rewrite the tables and figures "
+                        "of DOCS/results.md (e.g. --published results docs); takes no STORE")
     args = p.parse_args(argv)
+    if args.published is not None and (args.store or args.export or args.out):
+        p.error("--published takes no STORE, --out or --export")
+    if args.published is None and not args.store:
+        p.error("give at least one STORE, or --published RESULTS DOCS")
     for store in args.store:
-        if not (store / "records").is_dir():
-            p.error(f"{store} is not an ablation store: {store / 'records'} is missing")
+        if not is_records_folder(store):
+            p.error(f"{store} is not an ablation store: {store / 'records'} is missing "
+                    f"(nor is it a published study with a records.jsonl)")
+    from . import published
+    if args.export is not None:
+        try:
+            path = published.export(args.store, args.export)
+        except published.PublishError as e:
+            p.error(str(e))
+        print(f"warpmb.report: {path}", file=sys.stderr)
+        return 0
     try:
         _plt()
     except ImportError:
         p.error("the report needs matplotlib: pip install 'warpmb[report]'")
-    path = report(args.store, args.out)
+    if args.published is not None:
+        try:
+            path = published.publish(*args.published)
+        except published.PublishError as e:
+            p.error(str(e))
+    else:
+        path = report(args.store, args.out)
     print(f"warpmb.report: {path}", file=sys.stderr)
     return 0
 

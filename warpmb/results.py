@@ -13,6 +13,9 @@ A checkpoint is ``u<updates>`` (8 digits) for a learned model and ``true`` for t
 record holds the job's settings and their hash (``job_hash``), the metrics of evaluate's
 summary.json, the package versions, the device and timings; it is written atomically
 (``warpmb.storage.write_json``). A job is done when its final record exists with the job's hash.
+
+A published study (``results/<study>/``, warpmb.published) holds its records as ``records.jsonl``
+instead, one compact record a line (the fields the report draws from); ``read_records`` reads both.
 """
 
 from __future__ import annotations
@@ -25,6 +28,8 @@ from typing import Any
 from . import storage
 
 RECORD_FORMAT = "warpmb.ablate.record/1"
+RECORDS_FILE = "records.jsonl"
+"""A published study's records, one JSON object a line."""
 
 
 def checkpoint_name(updates: int | None) -> str:
@@ -85,3 +90,31 @@ class Store:
         """Names of the experiments with records."""
         base = self.root / "records"
         return sorted(p.name for p in base.iterdir() if p.is_dir()) if base.is_dir() else []
+
+
+def is_records_folder(root: Path | str) -> bool:
+    """Whether ``root`` is a store (``root/records/``) or a published study (``root/records.jsonl``)."""
+    root = Path(root)
+    return (root / "records").is_dir() or (root / RECORDS_FILE).is_file()
+
+
+def read_records(root: Path | str) -> list[dict]:
+    """The records of a store, or of a published study folder (its ``records.jsonl``, in file order)."""
+    root = Path(root)
+    path = root / RECORDS_FILE
+    if not path.is_file():
+        return list(Store(root).records())
+    records = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        if line.strip():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError as e:
+                raise ValueError(f"{path}:{n} is not a JSON record: {e}") from e
+            hist = rec.get("reward_discrepancy_hist")
+            if hist and "edges" not in hist:  # published: equal bins over "range"
+                lo, hi = hist["range"]
+                n_bins = len(hist["counts"])
+                hist["edges"] = [round(lo + (hi - lo) * i / n_bins, 12) for i in range(n_bins + 1)]
+            records.append(rec)
+    return records

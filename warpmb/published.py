@@ -1,0 +1,400 @@
+"""Published results: ``results/<study>/`` folders of records and figures, and the tables and figures
+of ``docs/results.md`` drawn from them (``python -m warpmb.report --published results docs``).
+
+A study folder holds::
+
+    study.json      what the study is and what is drawn from it (below)
+    records.jsonl   its records, one JSON object a line: the fields of the ablation runner's records
+                    that tables and figures are drawn from (``compact``), or rows of another kind
+                    (a dataset's levels: ``kind: "level"``)
+    *.png           the figures drawn from them
+
+and its ``study.json``::
+
+    {"title": "det-vs-stoch at the small scale (Fig. 2), NVIDIA H200, 2026-12-20",
+     "commands": ["python -m warpmb.ablate det-vs-stoch --scale small ..."],
+     "tables": [{"kind": "models"}, {"kind": "mse_fields"}],
+     "figures": [{"kind": "curves"}],
+     "paper": {"walker-walk": 920.9}}
+
+A table or figure may name ``experiment``, ``settings`` (labels) and ``tasks`` to draw from part of
+the records, and a table its ``caption``; ``paper`` (optional) gives the paper's number per task for
+the ``tasks`` table. Table kinds are the functions of ``TABLES`` (records, study -> markdown), figure
+kinds the report's plots (``warpmb.report.PLOTS``): a new kind of table or figure is one function
+there, a new study one folder. ``python -m warpmb.report STORE... --export results/NAME`` writes a
+store's records into a new folder, with a study.json to edit; ``--published`` then draws its figures
+and appends its section to docs/results.md.
+
+In docs/results.md each study's generated part lies between ``<!-- report: NAME -->`` and
+``<!-- /report -->``: the provenance (devices and dates of its records), its commands, tables and
+figures. Everything outside those lines is prose, kept as written.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import report, storage
+from .experiments import EXPERIMENTS
+from .results import RECORDS_FILE, read_records
+
+STUDY_FILE = "study.json"
+RESULTS_MD = "results.md"
+COMPACT_FIELDS = (
+    "experiment", "job_id", "job_hash", "scale", "task", "train_task", "setting", "model", "x", "seed",
+    "checkpoint", "updates", "final", "status", "device_name", "date", "backend",
+    "normalized_reward_mean", "normalized_reward_p20", "normalized_reward_p80", "dmc_return_mean",
+    "episode_rewards", "reward_discrepancy_mean", "horizon_reward_discrepancy_mean", "n_diverged",
+    "mse", "mse_train", "mse_per_dim", "reward_discrepancy_hist", "max_steps", "wall_time_s")
+"""What a published record keeps of a store's record (the settings stay in the store: ``job_hash``
+names them)."""
+
+
+class PublishError(ValueError):
+    """A results folder, study.json or docs file that cannot be published as it is (names what and why)."""
+
+
+_BLOCK = re.compile(r"<!-- report: (\S+) -->\n.*?<!-- /report -->", re.S)
+
+
+def _round(value, digits: int = 7):
+    """``value`` with every float rounded to ``digits`` significant digits (float32's precision)."""
+    if isinstance(value, float):
+        return float(f"{value:.{digits}g}")
+    if isinstance(value, list):
+        return [_round(v, digits) for v in value]
+    if isinstance(value, dict):
+        return {k: _round(v, digits) for k, v in value.items()}
+    return value
+
+
+def compact(rec: dict) -> dict:
+    """A store record cut to ``COMPACT_FIELDS``, its floats to 7 significant digits: a histogram of
+    equal bins keeps its ``range`` instead of its edges (``read_records`` gives the edges back)."""
+    out = {k: rec[k] for k in COMPACT_FIELDS if k in rec}
+    steps = rec.get("settings", {}).get("evaluation", {}).get("max_steps")
+    if steps is not None and "max_steps" not in out:
+        out["max_steps"] = steps
+    hist = out.get("reward_discrepancy_hist")
+    if hist and "edges" in hist:
+        edges = np.asarray(hist["edges"], dtype=np.float64)
+        if np.allclose(np.diff(edges), (edges[-1] - edges[0]) / (len(edges) - 1)):
+            out["reward_discrepancy_hist"] = {"range": [float(edges[0]), float(edges[-1])],
+                                              **{k: v for k, v in hist.items() if k != "edges"}}
+    return _round(out)
+
+
+def write_records(folder: Path, records: Sequence[dict]) -> Path:
+    """Writes ``folder/records.jsonl`` (one record a line, keys in order) atomically."""
+    text = "".join(json.dumps(r, allow_nan=True) + "\n" for r in records)
+    path = Path(folder) / RECORDS_FILE
+    storage.write_text(path, text)
+    return path
+
+
+def export(roots: Sequence[Path], folder: Path) -> Path:
+    """The records of the stores ``roots`` (merged as the report merges them) compacted into
+    ``folder/records.jsonl``; a ``study.json`` naming the experiments' figures is written beside them
+    where there is none. Returns the records file."""
+    by_experiment, _, _ = report.merged_records(report._distinct_stores(roots))
+    records = [compact(r) for recs in by_experiment.values() for r in recs]
+    if not records:
+        raise PublishError(f"no records in {', '.join(map(str, roots))}")
+    folder = Path(folder)
+    path = write_records(folder, records)
+    if not (folder / STUDY_FILE).exists():
+        plots = dict.fromkeys(k for e in by_experiment
+                              for k in (EXPERIMENTS[e].plots if e in EXPERIMENTS else ("curves",)))
+        storage.write_json(folder / STUDY_FILE, dict(
+            title=f"{', '.join(by_experiment)}, {report.provenance(records)}",
+            commands=[], tables=[{"kind": "models"}],
+            figures=[{"kind": k} for k in plots if k != "table"]))
+    return path
+
+
+@dataclass
+class Study:
+    """A published study: its folder's name, the folder, its study.json and its records."""
+
+    name: str
+    path: Path
+    spec: dict
+    records: list[dict]
+
+    @classmethod
+    def load(cls, path: Path) -> "Study":
+        path = Path(path)
+        try:
+            spec = json.loads((path / STUDY_FILE).read_text())
+        except FileNotFoundError as e:
+            raise PublishError(f"{path} is not a published study: {STUDY_FILE} is missing") from e
+        except json.JSONDecodeError as e:
+            raise PublishError(f"{path / STUDY_FILE} is corrupt: {e}") from e
+        if not (path / RECORDS_FILE).is_file():
+            raise PublishError(f"{path} is not a published study: {RECORDS_FILE} is missing")
+        try:
+            records = read_records(path)
+        except ValueError as e:
+            raise PublishError(str(e)) from e
+        return cls(path.name, path, spec, records)
+
+    def select(self, part: dict) -> list[dict]:
+        """The records that ``part`` (a table or figure of study.json) draws from."""
+        recs = self.records
+        for key, field in (("experiment", "experiment"), ("settings", "setting"), ("tasks", "task")):
+            if key in part:
+                want = {part[key]} if isinstance(part[key], str) else set(part[key])
+                recs = [r for r in recs if r.get(field) in want]
+        return recs
+
+
+def studies(results: Path) -> list[Study]:
+    """Every study folder under ``results`` (those with a study.json), by name."""
+    return [Study.load(p.parent) for p in sorted(Path(results).glob(f"*/{STUDY_FILE}"))]
+
+
+# ----------------------------------------------------------------------------------------- tables
+def _labels(records: list[dict]) -> list[str]:
+    """Setting labels: the experiment grid's order first, then the others in the order they appear."""
+    seen = list(dict.fromkeys(r["setting"] for r in records))
+    exp = EXPERIMENTS.get(records[0].get("experiment", "")) if records else None
+    order = [] if exp is None else [s.label for s, _ in exp.grid(tuple(dict.fromkeys(r["task"] for r in records)))]
+    return list(dict.fromkeys([lab for lab in order if lab in seen] + seen))
+
+
+def _mean(values) -> float:
+    v = [float(x) for x in values if x is not None and np.isfinite(x)]
+    return float(np.mean(v)) if v else float("nan")
+
+
+def _fmt(x: float, spec: str) -> str:
+    return "-" if not np.isfinite(x) else format(x, spec)
+
+
+def _provenance_column(records: list[dict]) -> bool:
+    """Whether a table needs a per-row 'made on' column: its records come from several devices or dates."""
+    return len({(r.get("device_name"), r.get("date")) for r in records}) > 1
+
+
+def _rewards(rs: list[dict]) -> list[float]:
+    return [x for r in rs for x in r["episode_rewards"]]
+
+
+def _row(cells: Sequence[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
+def _steps(rs: list[dict]) -> str:
+    """' of 1000 steps': how many control steps the records' episodes had, where recorded."""
+    steps = sorted({r["max_steps"] for r in rs if r.get("max_steps")})
+    return f" of {'/'.join(map(str, steps))} steps" if steps else ""
+
+
+def _episodes(rs: list[dict]) -> str:
+    """'3 x 2 of 1000 steps': seeds x episodes."""
+    seeds = {r["seed"] for r in rs}
+    n = [len(r["episode_rewards"]) for r in rs]
+    same = len(set(n)) == 1 and len(rs) == len(seeds)
+    return (f"{len(seeds)} x {n[0]}" if same else f"{len(seeds)} seeds, {sum(n)} episodes") + _steps(rs)
+
+
+def table_models(records: list[dict], study: Study) -> str:
+    """One row per task and setting of the final records: normalized reward over seeds and episodes,
+    per seed, multi-step MSE and horizon reward discrepancy (means over seeds)."""
+    final = report._final(records)
+    made_on = _provenance_column(final)
+    head = ["task", "setting", "normalized reward, mean (20th / 80th pct.)", "per seed", "multi-step MSE",
+            "horizon reward discrepancy", "seeds x episodes"] + (["made on"] if made_on else [])
+    lines = [_row(head), "|---|---|---:|---|---:|---:|---|" + ("---|" if made_on else "")]
+    for task in report._tasks(final):
+        rt = [r for r in final if r["task"] == task]
+        for lab in _labels(rt):
+            rs = sorted((r for r in rt if r["setting"] == lab), key=lambda r: r["seed"])
+            m, lo, hi = report._stats(_rewards(rs))
+            by_seed = defaultdict(list)
+            for r in rs:
+                by_seed[r["seed"]].extend(r["episode_rewards"])
+            per_seed = ", ".join(f"{np.mean(v):.1f}" for _, v in sorted(by_seed.items())) if len(by_seed) > 1 else ""
+            cells = [task, lab, f"{m:.1f} ({lo:.1f} / {hi:.1f})", per_seed,
+                     _fmt(_mean(r.get("mse") for r in rs), ".3g"),
+                     _fmt(_mean(r.get("horizon_reward_discrepancy_mean") for r in rs), "+.2f"), _episodes(rs)]
+            lines.append(_row(cells + ([report.provenance(rs)] if made_on else [])))
+    return "\n".join(lines) + "\n"
+
+
+def table_headline(records: list[dict], study: Study) -> str:
+    """Tasks as rows, the true model and the det and stoch ensembles as columns: the final models'
+    normalized reward, mean over seeds and episodes."""
+    final = report._final(records)
+    models = [m for m in ("true", "det", "stoch") if any(r["model"] == m for r in final)]
+    names = {"true": "true model", "det": "det. ensemble", "stoch": "stoch. ensemble"}
+    lines = [_row(["task"] + [names[m] for m in models]), "|---|" + "---:|" * len(models)]
+    for task in report._tasks(final):
+        means = [report._stats(_rewards([r for r in final if r["task"] == task and r["model"] == m]))[0]
+                 for m in models]
+        lines.append(_row([task] + [_fmt(x, ".1f") for x in means]))
+    return "\n".join(lines) + "\n"
+
+
+def table_tasks(records: list[dict], study: Study) -> str:
+    """One row per task (one model, e.g. the true model's planner): normalized reward, dm_control's
+    return, episodes, the paper's number where study.json gives it, wall time where recorded."""
+    paper = study.spec.get("paper", {})
+    wall = any(r.get("wall_time_s") for r in records)
+    head = ["task", "normalized reward, mean (20th / 80th pct.)", "dm_control return (mean)", "episodes"]
+    head += (["paper"] if paper else []) + (["wall time [s]"] if wall else [])
+    lines = [_row(head), "|---|" + "---:|" * (len(head) - 1)]
+    for task in dict.fromkeys(r["task"] for r in records):
+        rs = [r for r in records if r["task"] == task]
+        m, lo, hi = report._stats(_rewards(rs))
+        cells = [task, f"{m:.1f} ({lo:.1f} / {hi:.1f})", _fmt(_mean(r.get("dmc_return_mean") for r in rs), ".1f"),
+                 f"{len(_rewards(rs))}{_steps(rs)}"]
+        cells += [str(paper.get(task, "-"))] if paper else []
+        cells += [_fmt(sum(r.get("wall_time_s") or 0 for r in rs), ".0f")] if wall else []
+        lines.append(_row(cells))
+    return "\n".join(lines) + "\n"
+
+
+def table_by_updates(records: list[dict], study: Study) -> str:
+    """One row per task and setting, one column per evaluated snapshot: normalized reward, mean over
+    seeds and episodes (the true model's in every column)."""
+    ok = [r for r in records if r.get("status") == "ok"]
+    updates = sorted({r["updates"] for r in ok if r["updates"] is not None})
+    names = [f"{u // 1000}k updates" if u % 1000 == 0 else f"{u} updates" for u in updates]
+    lines = [_row(["task", "setting", *names, "seeds"]), "|---|---|" + "---:|" * (len(updates) + 1)]
+    for task in report._tasks(ok):
+        rt = [r for r in ok if r["task"] == task]
+        for lab in _labels(rt):
+            rs = [r for r in rt if r["setting"] == lab]
+            at = [rs if rs[0]["updates"] is None else [r for r in rs if r["updates"] == u] for u in updates]
+            cells = [_fmt(report._stats(_rewards(part))[0], ".1f") for part in at]
+            lines.append(_row([task, lab, *cells, str(len({r["seed"] for r in rs}))]))
+    return "\n".join(lines) + "\n"
+
+
+def table_levels(records: list[dict], study: Study) -> str:
+    """A dataset's competence levels (records of kind "level"): normalized return min / mean / max of
+    each level's episodes, one row per task (and device, where several collected it)."""
+    rows = [r for r in records if r.get("kind") == "level"]
+    levels = sorted({r["level"] for r in rows})
+    made_on = len({r.get("device_name") for r in rows}) > 1
+    head = ["task", "episodes x steps"] + [f"level {lv}" for lv in levels] + (["collected on"] if made_on else [])
+    lines = [_row(head), "|---|---|" + "---|" * (len(levels) + made_on)]
+    for task, device in dict.fromkeys((r["task"], r.get("device_name")) for r in rows):
+        rs = [r for r in rows if r["task"] == task and r.get("device_name") == device]
+        by = {r["level"]: r for r in rs}
+        cells = [f"{by[lv]['return_min']:.1f} / {by[lv]['return_mean']:.1f} / {by[lv]['return_max']:.1f}"
+                 if lv in by else "-" for lv in levels]
+        cells += [report.provenance(rs)] if made_on else []
+        lines.append(_row([task, f"{rs[0]['n_episodes']} x {rs[0]['n_steps']}", *cells]))
+    return "\n".join(lines) + "\n"
+
+
+def _experiment(records: list[dict]) -> str:
+    return records[0].get("experiment", "") if records else ""
+
+
+TABLES: dict[str, Callable[[list[dict], Study], str]] = {
+    "models": table_models,
+    "headline": table_headline,
+    "tasks": table_tasks,
+    "by_updates": table_by_updates,
+    "levels": table_levels,
+    "final": lambda recs, st: report.final_table(_experiment(recs), recs),
+    "mse_fields": lambda recs, st: report.mse_field_table(_experiment(recs), recs),
+    "transfer": lambda recs, st: report.transfer_table(recs),
+}
+CAPTIONS = {
+    "models": "Final models: normalized reward (1000 = the task's maximum), mean (20th / 80th percentile) over "
+              "seeds and episodes, and per seed; 0.5 s multi-step MSE (normalized by the data variance) and "
+              "horizon reward discrepancy (predicted minus obtained reward per step over the plan), means over seeds.",
+    "headline": "Final models' normalized reward, mean over seeds and episodes.",
+    "tasks": "Normalized reward (1000 = the task's maximum) and dm_control's own return of the same episodes.",
+    "by_updates": "Normalized reward at each evaluated snapshot, mean over seeds and episodes.",
+    "levels": "Normalized return of each level's episodes (1000 x the mean per-step reward): min / mean / max.",
+    "final": "Final models: normalized reward mean (20th / 80th percentile over seeds and episodes).",
+    "mse_fields": "Final models' 0.5 s multi-step MSE by observation field (mean over the field's dimensions "
+                  "and the seeds).",
+    "transfer": "20th percentile / mean / 80th percentile over seeds and episodes.",
+}
+
+
+# ---------------------------------------------------------------------------------------- figures
+def draw_figures(study: Study, draw: bool = True) -> list[Path]:
+    """Draws every figure of ``study`` into its folder (with ``draw`` False: only names them); one per
+    figure entry and (experiment, scale) of its records, named ``<experiment>-<scale>-<kind>.png``."""
+    paths = []
+    for part in study.spec.get("figures", []):
+        kind = part["kind"]
+        if kind not in report.PLOTS:
+            raise PublishError(f"{study.path / STUDY_FILE}: figure kind {kind!r}; known: {', '.join(report.PLOTS)}")
+        recs = [r for r in study.select(part) if "experiment" in r]
+        for exp, scale in dict.fromkeys((r["experiment"], r.get("scale")) for r in recs):
+            rs = [r for r in recs if r["experiment"] == exp and r.get("scale") == scale]
+            if kind == "curves" and not any(r.get("updates") for r in rs):
+                continue
+            path = study.path / f"{exp}-{scale}-{kind}.png"
+            if draw:
+                report.PLOTS[kind](exp, rs, path)
+            paths.append(path)
+    return paths
+
+
+# ---------------------------------------------------------------------------------- docs/results.md
+def _link(path: Path, md_dir: Path) -> str:
+    return Path(os.path.relpath(path, md_dir)).as_posix()
+
+
+def block(study: Study, md_dir: Path, draw: bool = True) -> str:
+    """The generated part of ``study``'s section of a markdown file in ``md_dir``, markers included."""
+    recs = study.records
+    shown = f"{study.path.parent.name}/{study.name}/{RECORDS_FILE}"
+    out = [f"<!-- report: {study.name} -->",
+           f"Made on {report.provenance(recs)}; records: [`{shown}`]({_link(study.path / RECORDS_FILE, md_dir)}).", ""]
+    if study.spec.get("commands"):
+        out += ["```bash", *study.spec["commands"], "```", ""]
+    for part in study.spec.get("tables", []):
+        kind = part["kind"]
+        if kind not in TABLES:
+            raise PublishError(f"{study.path / STUDY_FILE}: table kind {kind!r}; known: {', '.join(TABLES)}")
+        table = TABLES[kind](study.select(part), study)
+        if table:
+            out += [part.get("caption", CAPTIONS.get(kind, "")), "", table]
+    for path in draw_figures(study, draw):
+        out += [f"![{path.stem}]({_link(path, md_dir)})", ""]
+    return "\n".join(out).rstrip("\n") + "\n<!-- /report -->"
+
+
+def render(text: str, found: Sequence[Study], md_dir: Path, draw: bool = True) -> str:
+    """``text`` with every study's block regenerated; a study without a block gets a section at the end.
+    A block naming no study under the results folder is refused (a study folder was renamed or removed)."""
+    by_name = {s.name: s for s in found}
+    unknown = [m for m in _BLOCK.findall(text) if m not in by_name]
+    if unknown:
+        raise PublishError(f"{', '.join(unknown)}: no such study (no study.json under the results folder)")
+    text = _BLOCK.sub(lambda m: block(by_name[m.group(1)], md_dir, draw), text)
+    present = set(_BLOCK.findall(text))
+    for s in found:
+        if s.name not in present:
+            text = text.rstrip("\n") + f"\n\n## {s.spec.get('title', s.name)}\n\n{block(s, md_dir, draw)}\n"
+    return text
+
+
+def publish(results: Path, docs: Path, draw: bool = True) -> Path:
+    """Draws every study's figures under ``results`` and rewrites the generated parts of
+    ``docs/results.md`` (created where missing); returns it."""
+    found = studies(results)
+    if not found:
+        raise PublishError(f"{results} holds no study (no */{STUDY_FILE})")
+    path = Path(docs) / RESULTS_MD
+    text = path.read_text() if path.exists() else "# Results\n"
+    storage.write_text(path, render(text, found, path.parent, draw))
+    return path
