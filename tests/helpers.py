@@ -1,11 +1,7 @@
-"""Shared test helpers: a dm_control environment advanced to a non-trivial state, its start state,
-random actions, and the scripts under tools/ loaded as modules."""
+"""Shared test helpers: a dm_control environment advanced to a non-trivial state, its start state and
+random actions."""
 
 from __future__ import annotations
-
-import importlib.util
-from pathlib import Path
-from types import ModuleType
 
 import numpy as np
 import torch
@@ -40,11 +36,3 @@ def random_actions(task: Task, shape: tuple[int, ...], seed: int = 0) -> torch.T
     lo, hi = task.action_bounds
     rng = np.random.default_rng(seed)
     return torch.tensor(rng.uniform(lo, hi, (*shape, task.act_dim)), dtype=torch.float32)
-
-
-def load_tool(name: str) -> ModuleType:
-    """The script ``tools/<name>.py`` (not a package) loaded as a module."""
-    spec = importlib.util.spec_from_file_location(name, Path(__file__).parents[1] / "tools" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module

@@ -1,6 +1,6 @@
-"""tools/finger_trap.py on hand-made episodes: a finger held at its limit is trapped, one that visits
-it briefly or keeps earning reward is not; one that earns nothing and touches nothing over the tail is
-idle, trapped or not; the CLI reads a store's records."""
+"""python -m warpmb.diagnose finger_trap on hand-made episodes: a finger held at its limit is trapped, one
+that visits it briefly or keeps earning reward is not; one that earns nothing and touches nothing over
+the tail is idle, trapped or not; the CLI reads a store's records."""
 
 from __future__ import annotations
 
@@ -10,11 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from warpmb.diagnose import finger_trap
 from warpmb.results import Store
-
-from .helpers import load_tool
-
-finger_trap = load_tool("finger_trap")
 
 
 def _episode(path: Path, proximal: np.ndarray, rewards: np.ndarray, distal: np.ndarray | None = None,

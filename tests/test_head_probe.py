@@ -1,24 +1,19 @@
-"""tools/head_probe.py against a hand-computed answer: an ensemble whose last layer is zero predicts
-the output mean and the std bound_std(0) everywhere, so its per-dimension error and std follow from
-the dataset's test split in numpy."""
+"""python -m warpmb.diagnose head_probe against a hand-computed answer: an ensemble whose last layer is
+zero predicts the output mean and the std bound_std(0) everywhere, so its per-dimension error and std
+follow from the dataset's test split in numpy."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from warpmb.data import subsample
+from warpmb.diagnose import head_probe
 from warpmb.ensemble import EnsembleMLP, bound_std, std_supremum
 
 from .test_train import BASE_DT, synthetic_dataset
-
-_spec = importlib.util.spec_from_file_location("head_probe", Path(__file__).parents[1] / "tools" / "head_probe.py")
-head_probe = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(head_probe)
 
 
 def test_head_probe_of_a_constant_gaussian_ensemble(tmp_path):

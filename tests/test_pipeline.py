@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from warpmb import collect, evaluate, train
-
-from .helpers import load_tool
+from warpmb.diagnose import mse_by_dim, plan_disagreement, summarize_runs
 
 
 @pytest.fixture(scope="module")
@@ -92,10 +91,10 @@ def test_gaussian_mean_plans_a_stochastic_checkpoint_with_its_mean(checkpoint, t
 
 
 def test_the_mse_by_dimension_tool_reads_a_checkpoint(checkpoint, capsys):
-    """tools/mse_by_dim.py prints warpmb.metrics' per-dimension MSE, grouped by cartpole's fields."""
+    """python -m warpmb.diagnose mse_by_dim prints warpmb.metrics' per-dimension MSE, grouped by cartpole's
+    fields."""
     root, data, ckpt = checkpoint
-    tool = load_tool("mse_by_dim")
-    assert tool.main([str(ckpt), "--data", str(data), "--stride", "1"]) == 0
+    assert mse_by_dim.main([str(ckpt), "--data", str(data), "--stride", "1"]) == 0
     line = capsys.readouterr().out.strip()
     from warpmb.data import Dataset
     from warpmb.metrics import multistep_mse_detail
@@ -106,79 +105,106 @@ def test_the_mse_by_dimension_tool_reads_a_checkpoint(checkpoint, capsys):
     assert "; position " + " ".join(f"{v:.3g}" for v in r.per_dim[:3]) + "; velocity " in line
 
 
+def test_summarize_runs_tabulates_a_run_folder(checkpoint, tmp_path, capsys):
+    """python -m warpmb.diagnose summarize_runs on the layout scripts/learned-models.sh writes: a row per
+    collected level, per checkpoint and per evaluation."""
+    root, data, ckpt = checkpoint
+    runs = tmp_path / "runs"
+    (runs / "data").mkdir(parents=True)
+    (runs / "data" / "cartpole-swingup").symlink_to(data)
+    (runs / "models").mkdir()
+    (runs / "models" / "cartpole-swingup-det-s0.pt").symlink_to(ckpt)
+    assert evaluate.main(["--task", "cartpole-swingup", "--model", str(ckpt), "--backend", "torch", "--episodes", "1",
+                          "--envs", "1", "--max-steps", "4", "--device", "cpu", "--particles", "8", "--no-progress",
+                          "--out", str(runs / "eval" / "cartpole-swingup-det-s0")]) == 0
+    capsys.readouterr()
+    assert summarize_runs.main([str(runs), "--out", str(tmp_path / "runs.md")]) == 0
+    out = capsys.readouterr().out
+    assert out == (tmp_path / "runs.md").read_text() + "\n"
+    lines = out.splitlines()
+    assert [ln.split(" | ")[:3] for ln in lines if ln.startswith("| cartpole-swingup | ")] == [
+        ["| cartpole-swingup", "0", "2 x 60"], ["| cartpole-swingup", "1", "2 x 60"]]
+    assert any(ln.startswith("| cartpole-swingup-det-s0 | 40 | ") for ln in lines)  # 40 updates
+    assert any(ln.startswith("| cartpole-swingup-det-s0 | 1 x 4 | ") for ln in lines)  # 1 episode of 4 steps
+    with pytest.raises(SystemExit) as e:
+        summarize_runs.main([str(tmp_path / "none")])
+    assert e.value.code == 2 and "is not a directory" in capsys.readouterr().err
+
+
 def test_the_plan_disagreement_tool_reads_a_checkpoint_and_an_episode(checkpoint, tmp_path, capsys):
-    """tools/plan_disagreement.py: the planner's ranking returns are the members' mean, the members
-    disagree (two independently initialised members), and the CLI prints one line per step or names a
-    step outside the episode."""
+    """python -m warpmb.diagnose plan_disagreement: the planner's ranking returns are the members' mean,
+    the members disagree (two independently initialised members), and the CLI prints one line per step
+    or names a step outside the episode."""
     from warpmb.backends import make_learned_dynamics
     from warpmb.config import paper_planner
     from warpmb.data import Dataset
     from warpmb.tasks import get_task
     root, data, ckpt = checkpoint
-    tool = load_tool("plan_disagreement")
     model, info = train.load_checkpoint(ckpt, "cpu")
     task = get_task("cartpole-swingup")
     cfg = paper_planner("cartpole").replace(plan_dt=float(info["dt"]), n_particles=16, n_elites=4)
     obs = Dataset.load(data).split("train").obs[0]  # (T + 1, 5) one episode's observations
-    d = tool.disagreement_at(make_learned_dynamics(model, task, "torch"), task, cfg, obs[3], warm=2)
+    d = plan_disagreement.disagreement_at(make_learned_dynamics(model, task, "torch"), task, cfg, obs[3], warm=2)
     m = d["member_returns"]
     assert m.shape == (2, 16) and np.isfinite(m).all() and np.isfinite(d["plan_return"])
     np.testing.assert_allclose(d["returns"], m.mean(0), rtol=1e-5, atol=1e-5)
     assert (m.std(0) > 0).all()
     episode = tmp_path / "episode_0.npz"
     np.savez(episode, observations=obs)
-    assert tool.main([str(ckpt), str(episode), "--steps", "0,3", "--warm", "1"]) == 0
+    assert plan_disagreement.main([str(ckpt), str(episode), "--steps", "0,3", "--warm", "1"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert [ln.split(":")[0] for ln in lines] == ["step 0", "step 3"] and "corr(mean, std)" in lines[0]
     with pytest.raises(SystemExit) as e:
-        tool.main([str(ckpt), str(episode), "--steps", f"0,{len(obs)}"])
+        plan_disagreement.main([str(ckpt), str(episode), "--steps", f"0,{len(obs)}"])
     assert e.value.code == 2 and f"--steps [{len(obs)}] outside the episode's 0..{len(obs) - 1}" in capsys.readouterr().err
 
 
 def test_plan_disagreement_true_replays_an_evaluation_and_scores_sequences_with_c_mujoco(checkpoint, tmp_path,
                                                                                          capsys):
-    """tools/plan_disagreement.py --true: the replay in dm_control reproduces the stored observations, C
-    MuJoCo's rollout of the episode's own actions from the replayed start gives the rewards the episode
-    recorded, a wrong seed is refused, and the CLI adds one line of true returns per step."""
+    """python -m warpmb.diagnose plan_disagreement --true: the replay in dm_control reproduces the stored
+    observations, C MuJoCo's rollout of the episode's own actions from the replayed start gives the
+    rewards the episode recorded, a wrong seed is refused, and the CLI adds one line of true returns per
+    step."""
     import torch
 
     from warpmb.tasks import get_task
     root, data, ckpt = checkpoint
-    tool = load_tool("plan_disagreement")
     out = tmp_path / "eval"
     assert evaluate.main(["--task", "cartpole-swingup", "--model", str(ckpt), "--episodes", "1", "--envs", "1",
                           "--max-steps", "6", "--seed", "3", "--device", "cpu", "--out", str(out),
                           "--particles", "8", "--no-progress"]) == 0
     task, episode = get_task("cartpole-swingup"), dict(np.load(out / "episode_0.npz"))
-    states = tool.replay_states(task, episode, 3, [0, 2, 6])
+    states = plan_disagreement.replay_states(task, episode, 3, [0, 2, 6])
     assert sorted(states) == [0, 2, 6]
     np.testing.assert_allclose(states[6][2], episode["observations"][6], rtol=0, atol=1e-6)
     actions = torch.tensor(episode["actions"][2:6][None, None], dtype=torch.float32)  # (1, 1, 4, act_dim)
     from warpmb.backends import make_true_dynamics
-    true, true_obs = tool.true_rollout(make_true_dynamics("mujoco-c", task, task.control_dt, "cpu"), states[2], actions)
+    true_model = make_true_dynamics("mujoco-c", task, task.control_dt, "cpu")
+    true, true_obs = plan_disagreement.true_rollout(true_model, states[2], actions)
     # the stored actions are float64; float32 here moves the rewards by ~1e-7
     np.testing.assert_allclose(true, [episode["rewards"][2:6].sum()], rtol=0, atol=1e-4)
     np.testing.assert_allclose(true_obs[0], episode["observations"][3:7], rtol=0, atol=1e-4)
     with pytest.raises(ValueError, match="does not reset episode 0"):
-        tool.replay_states(task, episode, 4, [2])
+        plan_disagreement.replay_states(task, episode, 4, [2])
     capsys.readouterr()  # evaluate's summary
-    assert tool.main([str(ckpt), str(out / "episode_0.npz"), "--steps", "1,4", "--warm", "1", "--true"]) == 0
+    assert plan_disagreement.main([str(ckpt), str(out / "episode_0.npz"), "--steps", "1,4", "--warm", "1",
+                                   "--true"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert [ln.split(":")[0] for ln in lines] == ["step 1", "  true", "step 4", "  true"]
     assert "corr(true, std)" in lines[1] and "lambda 0: " in lines[1] and " 3: " in lines[1]
-    assert tool.main([str(ckpt), str(out / "episode_0.npz"), "--steps", "2", "--warm", "1", "--true",
-                      "--field", "velocity"]) == 0
+    assert plan_disagreement.main([str(ckpt), str(out / "episode_0.npz"), "--steps", "2", "--warm", "1", "--true",
+                                   "--field", "velocity"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
     assert len(lines) == 3 and lines[2].startswith("  velocity (mean over its dims) now ")
     assert "predicted" in lines[2] and "true" in lines[2]
-    assert tool.first_ranked(np.array([1.0, np.nan, 3.0, 2.0]), np.array([0.0, 0.0, 1.0, 0.0]), 0.0) == 2
-    assert tool.first_ranked(np.array([1.0, np.nan, 3.0, 2.0]), np.array([0.0, 0.0, 1.0, 0.0]), 3.0) == 3
+    assert plan_disagreement.first_ranked(np.array([1.0, np.nan, 3.0, 2.0]), np.array([0.0, 0.0, 1.0, 0.0]), 0.0) == 2
+    assert plan_disagreement.first_ranked(np.array([1.0, np.nan, 3.0, 2.0]), np.array([0.0, 0.0, 1.0, 0.0]), 3.0) == 3
     for bad, msg in ((["--true", "--field", "height"], "'height': cartpole-swingup has no observation field"),
                      (["--field", "velocity"], "--field needs --true"),
                      (["--eval-seed", "3"], "--eval-seed needs --true"),
                      (["--true", "--eval-seed", "4"], "does not reset episode 0 to its stored qpos0")):
         with pytest.raises(SystemExit) as e:
-            tool.main([str(ckpt), str(out / "episode_0.npz"), "--steps", "2", *bad])
+            plan_disagreement.main([str(ckpt), str(out / "episode_0.npz"), "--steps", "2", *bad])
         assert e.value.code == 2 and msg in capsys.readouterr().err
     bare = tmp_path / "bare" / "episode_0.npz"  # no summary.json beside it, observations only
     bare.parent.mkdir()
@@ -186,5 +212,5 @@ def test_plan_disagreement_true_replays_an_evaluation_and_scores_sequences_with_
     for extra, msg in (([], "--true needs --eval-seed: no seed in"),
                        (["--eval-seed", "3"], "lacks ['index', 'qpos0', 'actions']; it needs an evaluation's")):
         with pytest.raises(SystemExit) as e:
-            tool.main([str(ckpt), str(bare), "--steps", "2", "--true", *extra])
+            plan_disagreement.main([str(ckpt), str(bare), "--steps", "2", "--true", *extra])
         assert e.value.code == 2 and msg in capsys.readouterr().err

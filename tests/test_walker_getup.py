@@ -1,5 +1,5 @@
-"""tools/walker_getup.py on hand-made walker episodes: the fall, the step it stands again (a run of
-HOLD steps above UP m), the reward from then on; the CLI reads stores and evaluation folders."""
+"""python -m warpmb.diagnose walker_getup on hand-made walker episodes: the fall, the step it stands again
+(a run of HOLD steps above UP m), the reward from then on; the CLI reads stores and evaluation folders."""
 
 from __future__ import annotations
 
@@ -9,11 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from warpmb.diagnose import walker_getup
 from warpmb.results import Store
-
-from .helpers import load_tool
-
-walker_getup = load_tool("walker_getup")
 
 
 def _episode(path: Path, height: np.ndarray, rewards: np.ndarray) -> Path:

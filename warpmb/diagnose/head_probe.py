@@ -1,6 +1,6 @@
 """Per-dimension one-step fit of trained ensembles on their dataset's test split.
 
-    python tools/head_probe.py --data DATASET CKPT [CKPT ...]
+    python -m warpmb.diagnose head_probe --data DATASET CKPT [CKPT ...]
 
 For each checkpoint: the mean absolute error of the predicted derivative (x' - x) / dt, and for a
 Gaussian head its predicted std and the fraction of predictions within 10% of the largest std the
@@ -18,9 +18,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from warpmb.data import Dataset, subsample
-from warpmb.ensemble import EnsembleMLP, std_supremum
-from warpmb.train import load_checkpoint
+from ..data import Dataset, subsample
+from ..ensemble import EnsembleMLP, std_supremum
+from ..train import load_checkpoint
+from . import prog
 
 
 def probe(model: EnsembleMLP, dataset: Dataset) -> dict[str, np.ndarray]:
@@ -42,11 +43,11 @@ def probe(model: EnsembleMLP, dataset: Dataset) -> dict[str, np.ndarray]:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog=prog("head_probe"), description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, required=True, help="the dataset folder the models were trained on")
     ap.add_argument("ckpts", type=Path, nargs="+")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     dataset = Dataset.load(args.data)
     np.set_printoptions(precision=3, suppress=True, linewidth=200)
     for ckpt in args.ckpts:
@@ -54,7 +55,8 @@ def main() -> None:
         print(f"{ckpt}: {model.head}, {info['updates_done']} updates, dt {model.dt}")
         for name, v in probe(model, dataset).items():
             print(f"  {name:9s} {v}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -1,6 +1,6 @@
 """The 0.5 s multi-step MSE of checkpoints split by observation dimension and field.
 
-    python tools/mse_by_dim.py CHECKPOINT [CHECKPOINT ...] --data DATASET_DIR [--stride 10]
+    python -m warpmb.diagnose mse_by_dim CHECKPOINT [CHECKPOINT ...] --data DATASET_DIR [--stride 10]
 
 Prints, per checkpoint, the MSE of warpmb.metrics (mean rollout of every member from every
 stride-th start of the test split, normalised by the training data's variance) and its per-dimension
@@ -13,17 +13,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from . import prog
+
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog=prog("mse_by_dim"), description=__doc__.splitlines()[0])
     p.add_argument("checkpoints", nargs="+", type=Path)
     p.add_argument("--data", type=Path, required=True, help="the dataset the checkpoints were trained on")
     p.add_argument("--stride", type=int, default=10, help="every N-th start of every test episode (default 10)")
     args = p.parse_args(argv)
-    from warpmb.data import Dataset
-    from warpmb.metrics import multistep_mse_detail
-    from warpmb.tasks import get_task
-    from warpmb.train import load_checkpoint
+    from ..data import Dataset
+    from ..metrics import multistep_mse_detail
+    from ..tasks import get_task
+    from ..train import load_checkpoint
 
     for ckpt in args.checkpoints:
         model, info = load_checkpoint(ckpt, "cpu")

@@ -1,7 +1,7 @@
 """Which finger-spin episodes of an ablation store got trapped at the joint limits.
 
-    python tools/finger_trap.py STORE [EXPERIMENT ...]
-    python tools/finger_trap.py --eval-dir DIR [DIR ...]
+    python -m warpmb.diagnose finger_trap STORE [EXPERIMENT ...]
+    python -m warpmb.diagnose finger_trap --eval-dir DIR [DIR ...]
 
 For every finger-spin record (final checkpoint) of the experiments (default: all), reads its
 evaluation's stored episodes (or those of `python -m warpmb.evaluate --out DIR` folders: their
@@ -27,8 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from warpmb.episode_tables import episode_table_cli
-from warpmb.tasks import get_task
+from ..tasks import get_task
+from . import prog
+from .episode_tables import episode_table_cli
 
 LIMIT = 1.9
 """|Joint angle| [rad] counted as at a limit (both finger joints' range is +-110 degrees, 1.92 rad)."""
@@ -81,7 +82,7 @@ def row(path: Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return episode_table_cli(__doc__.splitlines()[0], ("finger-spin",), HEADER, row, argv)
+    return episode_table_cli(__doc__.splitlines()[0], ("finger-spin",), HEADER, row, argv, prog=prog("finger_trap"))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Whether the walker got back up after a fall at the start of its episode (most of them start with one).
 
-    python tools/walker_getup.py STORE [EXPERIMENT ...]
-    python tools/walker_getup.py --eval-dir DIR [DIR ...]
+    python -m warpmb.diagnose walker_getup STORE [EXPERIMENT ...]
+    python -m warpmb.diagnose walker_getup --eval-dir DIR [DIR ...]
 
 dm_control's walker starts each episode in a random pose and often falls within its first 30-60 control
 steps, the true-model planner included (torso height 1.30 m at the start, 0.06-0.52 m at its lowest
@@ -19,8 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from warpmb.episode_tables import episode_table_cli
-from warpmb.tasks import get_task
+from ..tasks import get_task
+from . import prog
+from .episode_tables import episode_table_cli
 
 TASKS = ("walker-walk", "walker-stand", "walker-run")
 HEIGHT = get_task("walker-walk").obs_slice("height")
@@ -63,7 +64,7 @@ def row(path: Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return episode_table_cli(__doc__.splitlines()[0], TASKS, HEADER, row, argv)
+    return episode_table_cli(__doc__.splitlines()[0], TASKS, HEADER, row, argv, prog=prog("walker_getup"))
 
 
 if __name__ == "__main__":

@@ -1,9 +1,11 @@
-"""Markdown tables of a tools/gpu_pipeline.sh run: per-level returns, training, learned-model planning.
+"""Markdown tables of a run folder: per-level returns, training, planning.
 
-    python tools/summarize_runs.py RUNS_DIR [--out FILE]
+    python -m warpmb.diagnose summarize_runs RUNS_DIR [--out FILE]
 
-Reads RUNS_DIR/data/<task>/level_<k>.npz metadata, RUNS_DIR/models/<task>-<model>.pt checkpoints
-and RUNS_DIR/eval/<run>/summary.json; missing pieces are skipped (a run still in progress).
+A run folder is laid out as ``scripts/learned-models.sh`` writes it: RUNS_DIR/data/<task>/level_<k>.npz
+(``python -m warpmb.collect --out``), RUNS_DIR/models/<name>.pt checkpoints (``python -m warpmb.train
+--out``) and RUNS_DIR/eval/<run>/summary.json (``python -m warpmb.evaluate --out``); missing pieces
+are skipped (a run still in progress).
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+from . import prog
 
 
 def level_table(runs: Path) -> list[str]:
@@ -55,14 +59,15 @@ def eval_table(runs: Path) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(prog=prog("summarize_runs"), description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", type=Path)
     p.add_argument("--out", type=Path, default=None)
     args = p.parse_args(argv)
     if not args.runs.is_dir():
         p.error(f"{args.runs} is not a directory")
     text = "\n".join(["## Datasets", *level_table(args.runs), "", "## Training", *train_table(args.runs), "",
-                      "## Planning with the learned models", *eval_table(args.runs), ""])
+                      "## Planning", *eval_table(args.runs), ""])
     print(text)
     if args.out:
         args.out.write_text(text)

@@ -1,8 +1,8 @@
-"""Per-episode tables over stored evaluation episodes, shared by the diagnostics in tools/
-(finger_trap.py, walker_getup.py): the CLI that takes an ablation store or evaluation folders, the
-episodes it selects, and the markdown table.
+"""Per-episode tables over stored evaluation episodes, shared by the diagnostics finger_trap and
+walker_getup: the CLI that takes an ablation store or evaluation folders, the episodes it selects, and
+the markdown table.
 
-    python tools/finger_trap.py STORE [EXPERIMENT ...]  |  --eval-dir DIR [DIR ...]
+    python -m warpmb.diagnose finger_trap STORE [EXPERIMENT ...]  |  --eval-dir DIR [DIR ...]
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Callable, Iterable
 
-from .results import Store
+from ..results import Store
 
 
 def episode_paths(eval_dir: Path, n: int) -> list[Path]:
@@ -27,13 +27,14 @@ def _missing(paths: list[Path]) -> list[int]:
 
 
 def episode_table_cli(description: str, tasks: Iterable[str], header: str,
-                      row: Callable[[Path], str], argv: list[str] | None = None) -> int:
+                      row: Callable[[Path], str], argv: list[str] | None = None, prog: str | None = None) -> int:
     """Parses ``STORE [EXPERIMENT ...]`` or ``--eval-dir DIR ...`` and prints one markdown row per
     stored episode of ``tasks``: a store's final records (led by experiment, [task,] setting, seed) or
     ``python -m warpmb.evaluate --out`` folders (led by folder, seed). ``header`` is the statistics'
-    part of the header row ("| a | b |"); ``row(episode_path)`` gives that part of a row."""
+    part of the header row ("| a | b |"); ``row(episode_path)`` gives that part of a row; ``prog``:
+    the command's name in its usage lines."""
     tasks = tuple(tasks)
-    p = argparse.ArgumentParser(description=description)
+    p = argparse.ArgumentParser(prog=prog, description=description)
     p.add_argument("store", type=Path, nargs="?", help="an ablation store (python -m warpmb.ablate --out)")
     p.add_argument("experiments", nargs="*", help="the store's experiments to read (default: all)")
     p.add_argument("--eval-dir", type=Path, nargs="+", default=[], metavar="DIR",

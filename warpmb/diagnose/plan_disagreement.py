@@ -1,7 +1,7 @@
 """What a disagreement penalty sees: an ensemble's predicted returns at states of a stored episode.
 
-    python tools/plan_disagreement.py CHECKPOINT EPISODE.npz [--steps 5,100,400] [--warm 3] [--seed 0]
-                                      [--gaussian-mean] [--true [--eval-seed N] [--field NAME]]
+    python -m warpmb.diagnose plan_disagreement CHECKPOINT EPISODE.npz [--steps 5,100,400] [--warm 3]
+        [--seed 0] [--gaussian-mean] [--true [--eval-seed N] [--field NAME]]
 
 At each listed control step of the episode (an evaluation's ``episode_<i>.npz``; its stored
 observation is the start state), plans ``--warm`` times with the checkpoint (the paper's CEM for the
@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import prog
+
 
 def disagreement_at(dynamics, task, cfg, obs: np.ndarray, *, warm: int = 3, seed: int = 0,
                     need_obs: bool = False) -> dict:
@@ -46,8 +48,8 @@ def disagreement_at(dynamics, task, cfg, obs: np.ndarray, *, warm: int = 3, seed
     """
     import torch
 
-    from warpmb.backends.protocol import StartStates
-    from warpmb.planner import CEMPlanner, member_returns_of
+    from ..backends.protocol import StartStates
+    from ..planner import CEMPlanner, member_returns_of
 
     if warm < 1:
         raise ValueError(f"warm={warm} must be >= 1")
@@ -81,9 +83,9 @@ def replay_states(task, episode, seed: int, steps: list[int], atol: float = 1e-6
     Raises:
       ValueError if the replay leaves the stored observations by more than ``atol``.
     """
-    from warpmb.backends.true_model import get_start_state
-    from warpmb.episodes import step_physics
-    from warpmb.evaluate import episode_seed
+    from ..backends.true_model import get_start_state
+    from ..episodes import step_physics
+    from ..evaluate import episode_seed
 
     env = task.make_env(episode_seed(seed, int(episode["index"])))
     env.reset()
@@ -115,7 +117,7 @@ def true_rollout(true_model, state: tuple, actions) -> tuple[np.ndarray, np.ndar
     """
     import torch
 
-    from warpmb.backends.protocol import StartStates
+    from ..backends.protocol import StartStates
     physics, warm, obs = state
     start = StartStates(torch.tensor(obs[None], dtype=torch.float32), physics[None], warm[None])
     rollout = true_model.rollout(start, actions, need_obs=True)
@@ -133,7 +135,7 @@ def _corr(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog=prog("plan_disagreement"), description=__doc__.splitlines()[0])
     p.add_argument("checkpoint", type=Path)
     p.add_argument("episode", type=Path, help="an evaluation's episode_<i>.npz (its observations)")
     p.add_argument("--steps", default="5,100,400,800", help="control steps of the episode (default 5,100,400,800)")
@@ -148,10 +150,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="with --true: an observation field (e.g. walker's height) whose predicted and true "
                         "values along the lambda = 0 first-ranked sequence are printed")
     args = p.parse_args(argv)
-    from warpmb.backends import make_learned_dynamics, make_true_dynamics
-    from warpmb.config import paper_planner
-    from warpmb.tasks import get_task
-    from warpmb.train import load_checkpoint
+    from ..backends import make_learned_dynamics, make_true_dynamics
+    from ..config import paper_planner
+    from ..tasks import get_task
+    from ..train import load_checkpoint
 
     episode = dict(np.load(args.episode))
     obs = episode["observations"]
