@@ -1,13 +1,17 @@
-"""Compiling the fused rollout for a GPU on a machine without one (tools/aot_compile.py): the cubin
-lands under the cache entry a CUDA launch with the tiling's block_dim looks up; the CUDA source has one
-cuBLASDx GEMM per matmul shape for TF32, or none with the scalar GEMM."""
+"""Compiling the fused rollout for a GPU on a machine without one (``python -m warpmb.warmup --aot``):
+the cubin lands under the cache entry a CUDA launch with the tiling's block_dim looks up, in the folder
+that ``WARP_CACHE_PATH`` names on the GPU machine; the CUDA source has one cuBLASDx GEMM per matmul shape
+for TF32, or none with the scalar GEMM."""
 
 import re
 
 import pytest
 import torch
+import warp as wp
 
-from warpmb.ensemble import EnsembleMLP
+from warpmb import warmup
+from warpmb.config import paper_planner
+from warpmb.ensemble import EnsembleMLP, paper_ensemble
 from warpmb.kernels import ensemble_mlp, rollout
 
 
@@ -27,6 +31,41 @@ def test_aot_cubin_is_where_a_cuda_launch_looks():
     assert kernel.module.options["block_dim"] != tiling.block_dim  # the module's own default is left as it was
     assert [f.name for f in files] == [f"{entry}.sm90.cubin"]
     assert files[0].parent.name == entry and files[0].stat().st_size > 10_000
+
+
+def test_warmup_aot_writes_what_a_launch_on_the_target_gpu_looks_up(tmp_path, capsys):
+    """The paper cartpole network at one environment: the tiling auto picks on an H100/H200 (132 SMs,
+    227 KiB of shared memory per block), its sm_90 cubin under DIR/<warp-lang version>/<cache entry>,
+    and the process's own kernel cache left where it was."""
+    own_cache = wp.config.kernel_cache_dir
+    assert warmup.main(["--aot", str(tmp_path), "--tasks", "cartpole-swingup", "--models", "det", "--no-true",
+                        "--envs", "1"]) == 0
+    assert wp.config.kernel_cache_dir == own_cache
+    params = ensemble_mlp.params_from_torch(paper_ensemble("cartpole-swingup", kind="det", seed=None))
+    particles = paper_planner("cartpole").n_particles
+    tiling = rollout.pick_tiling(params, particles, warmup.H100_SMS, warmup.H100_SHARED_BYTES)
+    module = rollout._fused_kernel_for(params, "cartpole-swingup", tiling)[0].module
+    entry = module.get_module_identifier(tiling.block_dim)
+    cubin = tmp_path / wp.config.version / entry / f"{entry}.sm90.cubin"
+    assert cubin.is_file() and cubin.stat().st_size > 10_000
+    err = capsys.readouterr().err
+    assert f"cartpole-swingup   learned/warp det   {tiling!s:11s} sm_90" in err
+    assert f"run the GPU machine with WARP_CACHE_PATH={tmp_path} and warp-lang {wp.config.version}" in err
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--arch", "80"], "--arch applies only with --aot DIR"),
+    (["--sms", "108", "--shared-bytes", "166912"], "--sms, --shared-bytes apply only with --aot DIR"),
+    (["--aot", "DIR", "--device", "cpu"], "--device cpu does not apply with --aot"),
+    (["--aot", "DIR", "--arch", "0"], "--arch 0 must be >= 1"),
+    (["--aot", "DIR", "--tasks", "walker-walk", "--models", "det", "--tiling", "64,32,256", "--shared-bytes",
+      "100000"], "walker-walk det tiling 64x32x256 cannot launch on the --aot GPU (100000 shared bytes per block)"),
+])
+def test_warmup_aot_usage_errors_exit_2(tmp_path, capsys, argv, message):
+    with pytest.raises(SystemExit) as e:
+        warmup.main([str(tmp_path / "aot") if a == "DIR" else a for a in argv])
+    assert e.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "aot").exists()  # refused before anything is written
 
 
 def test_every_matmul_shape_gets_its_own_gemm(monkeypatch):
