@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# Reproduces the planning-step benchmarks (README): "learned models" (NVIDIA H200 and H100, 2026-12-16):
+# the paper's deterministic networks of cartpole-swingup and walker-walk at B = 1, 16, 64 environments,
+# the Warp planner against torch (OUT_DIR/bench), other tilings of the fused rollout (bench_tilings),
+# TF32 (bench_tf32) and the A/Bs of its build: cuBLASDx instead of the scalar GEMM for fp32
+# (bench_mathdx), whole-chunk weight staging (bench_stage0), Warp's own CUDA output instead of cubins
+# (bench_auto); and "true model" (NVIDIA H100, 2026-12-13): mujoco-warp on every task at B = 5
+# (bench_true_model). Each folder holds bench.json and bench.md. About 15 minutes on one H100 or H200,
+# most of it compiling (torch.compile's shapes, each tiling and build of the fused rollout). Run it on
+# a quiet GPU: nothing else should share it while it times.
+#   bash scripts/bench.sh OUT_DIR
+set -euo pipefail
+dir=${1:?usage: bash scripts/bench.sh OUT_DIR}
+tasks=(cartpole-swingup walker-walk)
+bench=(python -m warpmb.bench --device cuda --tasks "${tasks[@]}" --envs 1 16 64)
+
+"${bench[@]}" --impls learned/warp-graph learned/torch-compile learned/torch-graph learned/torch-eager \
+  --out "$dir/bench"
+"${bench[@]}" --tiling 8,32,256 8,32,512 32,32,256 --impls learned/warp-graph --out "$dir/bench_tilings"
+"${bench[@]}" --precision tf32 --impls learned/warp-graph learned/torch-compile learned/torch-graph \
+  --out "$dir/bench_tf32"
+WARPMB_GEMM=mathdx "${bench[@]}" --impls learned/warp-graph --out "$dir/bench_mathdx"
+WARPMB_STAGE_ROWS=0 "${bench[@]}" --impls learned/warp-graph --out "$dir/bench_stage0"
+WARPMB_CUDA_OUTPUT=auto "${bench[@]}" --impls learned/warp-graph --out "$dir/bench_auto"
+python -m warpmb.bench --device cuda --envs 5 --repeats 5 --impls true/mujoco-warp --out "$dir/bench_true_model"
