@@ -1,15 +1,20 @@
-"""python -m warpmb.report on a store of hand-made records: figures, the walker-transfer table, index.md."""
+"""python -m warpmb.report on a store of hand-made records: figures, the walker-transfer table, index.md;
+and the published studies: results/<study> folders and the tables and figures of docs/results.md."""
 
 from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from warpmb import report
+from warpmb import published, report
 from warpmb.jobs import HIST_EDGES
 from warpmb.results import Store, checkpoint_name
 
 pytest.importorskip("matplotlib")
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _rec(experiment, task, setting, model, seed, updates, rewards, *, final, x=None, train_task=None, mse=0.5):
@@ -172,3 +177,81 @@ def test_a_job_is_taken_whole_from_the_first_store_that_has_it(tmp_path):
                       f"({first.root}), smoke-cartpole-swingup-det-seed0-snap200 ({second.root})"]
     text = report.report([first.root, second.root], tmp_path / "r").read_text()
     assert "Pooled from several stores under different job ids" in text and pooled[0] in text
+
+
+# ------------------------------------------------------------------ published studies (results/, docs/results.md)
+
+def test_a_study_folder_of_records_reports_as_its_store_does(store, tmp_path):
+    """--export compacts a store's records into results/<study>/records.jsonl (a study.json to edit beside
+    them); that folder is a report input like the store, with the same tables."""
+    assert report.main([str(store), "--export", str(tmp_path / "study")]) == 0
+    study = published.Study.load(tmp_path / "study")
+    assert len(study.records) == 38 and all("settings" not in r for r in study.records)
+    assert study.spec["figures"] == [{"kind": "curves"}, {"kind": "sweep"}, {"kind": "hist"}]
+    hist = study.records[0]["reward_discrepancy_hist"]
+    assert hist["edges"][:3] == pytest.approx([-1.0, -0.98, -0.96]) and len(hist["edges"]) == len(HIST_EDGES)
+    from_store = report.report(store, tmp_path / "a").read_text().split("\n", 1)[1]
+    from_study = report.report(tmp_path / "study", tmp_path / "b").read_text().split("\n", 1)[1]
+    assert from_study == from_store
+    assert (tmp_path / "b" / "det-vs-stoch-smoke-curves.png").stat().st_size > 5000
+
+
+def test_publish_appends_a_new_study_keeps_the_prose_and_is_idempotent(store, tmp_path):
+    results, docs = tmp_path / "results", tmp_path / "docs"
+    published.export([store], results / "new-study")
+    spec = json.loads((results / "new-study" / "study.json").read_text())
+    spec.update(commands=["python -m warpmb.ablate det-vs-stoch --out runs/x"],
+                tables=[{"kind": "headline", "experiment": "det-vs-stoch"}],
+                figures=[{"kind": "bars", "experiment": "det-vs-stoch"}])
+    (results / "new-study" / "study.json").write_text(json.dumps(spec))
+    docs.mkdir()
+    (docs / "results.md").write_text("# Results\n\nSome prose.\n")
+    path = published.publish(results, docs)
+    text = path.read_text()
+    assert text.startswith("# Results\n\nSome prose.\n\n## det-vs-stoch, replan-interval, reward-discrepancy, walker-transfer, ")
+    assert "<!-- report: new-study -->\nMade on CPU: test, 2026-12-13 to 2026-12-15; records: " in text
+    assert "```bash\npython -m warpmb.ablate det-vs-stoch --out runs/x\n```" in text
+    assert "| cartpole-swingup | 810.0 | 705.2 | 505.2 |" in text  # true, det, stoch: the final models' means
+    assert "![det-vs-stoch-smoke-bars](../results/new-study/det-vs-stoch-smoke-bars.png)" in text
+    assert (results / "new-study" / "det-vs-stoch-smoke-bars.png").stat().st_size > 5000
+    path.write_text(text.replace("Some prose.", "Other prose."))
+    assert published.publish(results, docs).read_text() == text.replace("Some prose.", "Other prose.")
+
+
+def test_publish_refuses_a_block_of_no_study_and_an_unknown_kind(store, tmp_path, capsys):
+    results, docs = tmp_path / "results", tmp_path / "docs"
+    published.export([store], results / "s")
+    docs.mkdir()
+    (docs / "results.md").write_text("<!-- report: gone -->\nold\n<!-- /report -->\n")
+    with pytest.raises(SystemExit) as e:
+        report.main(["--published", str(results), str(docs)])
+    assert e.value.code == 2 and "gone: no such study" in capsys.readouterr().err
+    (docs / "results.md").write_text("")
+    (results / "s" / "study.json").write_text(json.dumps({"tables": [{"kind": "nope"}]}))
+    with pytest.raises(published.PublishError, match="table kind 'nope'; known: models, headline"):
+        published.publish(results, docs)
+    with pytest.raises(SystemExit) as e:
+        report.main(["--published", str(results), str(docs), str(store)])
+    assert e.value.code == 2
+
+
+def test_docs_results_md_is_what_the_published_records_give():
+    """Every table of docs/results.md is regenerated from results/ (figures named, not drawn): the
+    committed page is what `python -m warpmb.report --published results docs` writes."""
+    text = (REPO / "docs" / "results.md").read_text()
+    assert published.render(text, published.studies(REPO / "results"), REPO / "docs", draw=False) == text
+
+
+def test_the_headline_figure_is_redrawn_from_its_records(tmp_path):
+    """det-vs-stoch on one GPU (the paper's Fig. 2): its records give the published table's numbers and
+    redraw its figure."""
+    src = REPO / "results" / "det-vs-stoch_h200_2026-12-20"
+    for name in ("study.json", "records.jsonl"):
+        (tmp_path / name).write_bytes((src / name).read_bytes())
+    study = published.Study.load(tmp_path)
+    headline = published.table_headline(study.records, study).splitlines()
+    assert headline[2:] == ["| cartpole-swingup | 855.3 | 836.6 | 853.2 |", "| finger-spin | 983.0 | 418.9 | 0.2 |",
+                            "| walker-walk | 922.9 | 119.0 | 87.5 |"]
+    (path,) = published.draw_figures(study)
+    assert path.name == "det-vs-stoch-small-bars.png" and path.stat().st_size > 5000
+    assert (src / path.name).is_file()  # the committed figure of the same name
