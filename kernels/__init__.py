@@ -1,4 +1,9 @@
-"""Warp kernels of warpmb (installed as ``warpmb.kernels``) and their thin typed launch wrappers."""
+"""Warp kernels of warpmb (installed as ``warpmb.kernels``) and their thin typed launch wrappers.
+
+Importing this package or any of its modules reads no environment variable and does not initialise
+Warp: init_warp() does both, where a device is first needed (params_from_torch, the rollout's workspace
+and ahead-of-time compile, the Warp planner and mujoco-warp backends call it).
+"""
 
 import os
 
@@ -11,11 +16,35 @@ H100) and ``precision="tf32"`` is honoured. ``auto`` is Warp's own choice, which
 Warp's toolkit is PTX for sm_75: cuBLASDx then targets sm_75 and TF32 silently falls back to fp32.
 ``ptx``: PTX at Warp's PTX target architecture."""
 
-
-CUDA_OUTPUT: str = os.environ.get("WARPMB_CUDA_OUTPUT", "cubin")
-"""This process's choice (one of CUDA_OUTPUTS)."""
-if CUDA_OUTPUT not in CUDA_OUTPUTS:
-    raise ValueError(f"WARPMB_CUDA_OUTPUT={CUDA_OUTPUT!r} is not allowed; use one of {', '.join(CUDA_OUTPUTS)}")
-wp.config.cuda_output = None if CUDA_OUTPUT == "auto" else CUDA_OUTPUT
 wp.config.log_level = max(wp.config.log_level, wp.LOG_WARNING)  # no banner or per-module load lines
-wp.init()  # zero-copy views of torch tensors (wp.from_torch) need an initialised runtime
+
+_cuda_output: str | None = None
+"""The value init_warp applied (None before its first call)."""
+
+
+def cuda_output_from_env() -> str:
+    """``WARPMB_CUDA_OUTPUT`` ("cubin" when unset), read now; ValueError when not one of CUDA_OUTPUTS."""
+    text = os.environ.get("WARPMB_CUDA_OUTPUT", "cubin")
+    if text not in CUDA_OUTPUTS:
+        raise ValueError(f"WARPMB_CUDA_OUTPUT={text!r} is not allowed; use one of {', '.join(CUDA_OUTPUTS)}")
+    return text
+
+
+def init_warp() -> None:
+    """Apply ``WARPMB_CUDA_OUTPUT`` to ``wp.config.cuda_output`` (at the first call; later calls keep that
+    value) and initialise Warp's runtime (zero-copy views of torch tensors, wp.from_torch, need it).
+    Cheap after the first call; call it before Warp first compiles or loads a CUDA module."""
+    global _cuda_output
+    if _cuda_output is None:
+        value = cuda_output_from_env()
+        wp.config.cuda_output = None if value == "auto" else value
+        _cuda_output = value
+    wp.init()
+
+
+def __getattr__(name: str):
+    """CUDA_OUTPUT: this process's choice (one of CUDA_OUTPUTS): the value init_warp applied, or before
+    its first call the one it would apply."""
+    if name == "CUDA_OUTPUT":
+        return _cuda_output if _cuda_output is not None else cuda_output_from_env()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

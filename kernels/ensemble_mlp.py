@@ -25,6 +25,8 @@ from typing import TYPE_CHECKING
 
 import warp as wp
 
+from . import init_warp
+
 if TYPE_CHECKING:
     from warpmb.ensemble import EnsembleMLP
 
@@ -251,6 +253,7 @@ def params_from_torch(model: EnsembleMLP) -> EnsembleMLPParams:
     """
     import torch  # noqa: PLC0415  (only this helper needs torch)
 
+    init_warp()  # wp.from_torch needs an initialised runtime
     tensors = [*model.weights, *model.biases, model.in_mean, model.in_std, model.out_mean, model.out_std]
     for t in tensors:
         if t.dtype != torch.float32 or not t.is_contiguous():

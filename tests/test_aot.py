@@ -3,6 +3,7 @@ the cubin lands under the cache entry a CUDA launch with the tiling's block_dim 
 that ``WARP_CACHE_PATH`` names on the GPU machine; the CUDA source has one cuBLASDx GEMM per matmul shape
 for TF32, or none with the scalar GEMM."""
 
+import dataclasses
 import re
 
 import pytest
@@ -68,16 +69,15 @@ def test_warmup_aot_usage_errors_exit_2(tmp_path, capsys, argv, message):
     assert not (tmp_path / "aot").exists()  # refused before anything is written
 
 
-def test_every_matmul_shape_gets_its_own_gemm(monkeypatch):
+def test_every_matmul_shape_gets_its_own_gemm():
     """The 2x32 cartpole network's TF32 rollout multiplies (8x16)(16x32) in the input layer, (8x32)(32x32)
     in the hidden one and (8x32)(32x5) in the head: three TF32 cuBLASDx GEMMs in the sm_90 source. With
     the matmul in one generic @wp.func, TF32 got a single GEMM for all three (the H100 crash of
-    2026-12-16). The fp32 cuBLASDx build (WARPMB_GEMM=mathdx, not the default) goes through the same
+    2026-12-16). The fp32 cuBLASDx build (TileConfig.gemm "mathdx", not the default) goes through the same
     code with another dtype; it is checked on a GPU (tests/test_gpu.py), not compiled here: each of
     these builds costs CI ~55 s."""
-    monkeypatch.setattr(rollout, "GEMM", "mathdx")
     params = _small_cartpole_params()
-    tiling = rollout.TileConfig(8, 32, 128, "tf32")
+    tiling = rollout.TileConfig(8, 32, 128, "tf32", gemm="mathdx")
     cubin = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0]
     src = (cubin.parent / f"{cubin.parent.name}.cu").read_text()
     gemms = set(re.findall(r"\bdot_(\d+)_(\d+)_(\d+)_90_128_\d+_\d+_\d+_(\d+)_(\d+)_", src))
@@ -117,10 +117,12 @@ def test_blocks_over_256_threads_get_a_register_cap(monkeypatch):
     assert rollout.register_cap(256, min_blocks=2) == 128 and rollout.register_cap(128, min_blocks=2) is None
     with pytest.raises(ValueError, match="3 block\\(s\\) of 1024 threads per SM .* are 96 warps; an SM holds 64"):
         rollout.register_cap(1024, min_blocks=3)
+    assert rollout.TileConfig(8, 32, 256, min_blocks=2).max_registers == 128  # the cap is the config's
     params = _small_cartpole_params()
-    tiling = rollout.TileConfig(8, 32, 512)
+    tiling = rollout.TileConfig(8, 32, 512, min_blocks=1)
+    assert tiling.max_registers == 128
     capped = _cubin_register_count(rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0])
-    monkeypatch.setattr(rollout, "register_cap", lambda block_dim: None)
+    monkeypatch.setattr(rollout.TileConfig, "max_registers", property(lambda self: None))
     free = _cubin_register_count(rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0])
     assert 0 < capped <= 128 < free
 
@@ -129,8 +131,8 @@ def _has_cublasdx_gemm(cubin) -> bool:
     return bool(re.search(r"\bdot_\d+_\d+_\d+_90_", (cubin.parent / f"{cubin.parent.name}.cu").read_text()))
 
 
-def test_gemm_choice_reaches_the_cuda_source(monkeypatch):
-    """WARPMB_GEMM (rollout.GEMM): auto and scalar build the fp32 rollout with Warp's scalar GEMM (no
+def test_gemm_choice_reaches_the_cuda_source():
+    """TileConfig.gemm (default WARPMB_GEMM): auto and scalar build the fp32 rollout with Warp's scalar GEMM (no
     cuBLASDx GEMM in the sm_90 source; one cache entry); mathdx sets the module's enable_mathdx_gemm, so
     another cache entry (not compiled here, see above); auto takes cuBLASDx for TF32 (in its source),
     and the scalar GEMM refuses TF32 (it would compute in fp32)."""
@@ -138,29 +140,34 @@ def test_gemm_choice_reaches_the_cuda_source(monkeypatch):
     fp32, tf32 = rollout.TileConfig(8, 32, 128), rollout.TileConfig(8, 32, 128, "tf32")
     cubins, entries = {}, {}
     for gemm in ("auto", "scalar", "mathdx"):
-        monkeypatch.setattr(rollout, "GEMM", gemm)
-        module = rollout._fused_kernel_for(params, "cartpole-swingup", fp32)[0].module
-        entries[gemm] = (module.get_module_identifier(fp32.block_dim), module.options["enable_mathdx_gemm"])
+        tiling = dataclasses.replace(fp32, gemm=gemm)
+        module = rollout._fused_kernel_for(params, "cartpole-swingup", tiling)[0].module
+        entries[gemm] = (module.get_module_identifier(tiling.block_dim), module.options["enable_mathdx_gemm"])
         if gemm != "mathdx":
-            cubins[gemm] = rollout.compile_rollout_aot(params, "cartpole-swingup", fp32, arch=90)[0]
+            cubins[gemm] = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0]
     assert not _has_cublasdx_gemm(cubins["auto"]) and not _has_cublasdx_gemm(cubins["scalar"])
     assert cubins["auto"].parent == cubins["scalar"].parent and cubins["scalar"].parent.name == entries["scalar"][0]
     assert entries["auto"] == entries["scalar"] and entries["scalar"][1] is False
     assert entries["mathdx"][1] is True and entries["mathdx"][0] != entries["scalar"][0]
-    monkeypatch.setattr(rollout, "GEMM", "auto")
-    assert rollout.gemm_for("tf32") == "mathdx" and rollout.gemm_for("fp32") == "scalar"
-    assert _has_cublasdx_gemm(rollout.compile_rollout_aot(params, "cartpole-swingup", tf32, arch=90)[0])
-    monkeypatch.setattr(rollout, "GEMM", "scalar")
+    assert rollout.gemm_for("tf32", "auto") == "mathdx" and rollout.gemm_for("fp32", "auto") == "scalar"
+    tf32_auto = dataclasses.replace(tf32, gemm="auto")
+    assert _has_cublasdx_gemm(rollout.compile_rollout_aot(params, "cartpole-swingup", tf32_auto, arch=90)[0])
     with pytest.raises(ValueError, match="tf32.*WARPMB_GEMM=mathdx or auto"):
-        rollout._fused_kernel_for(params, "cartpole-swingup", tf32)
+        rollout._fused_kernel_for(params, "cartpole-swingup", dataclasses.replace(tf32, gemm="scalar"))
 
 
 def test_gemm_env_value_is_checked(monkeypatch):
+    """WARPMB_GEMM is read when a TileConfig is made (not at import) and checked there."""
     monkeypatch.setenv("WARPMB_GEMM", "cublas")
     with pytest.raises(ValueError, match="WARPMB_GEMM='cublas' is not allowed; use one of auto, scalar, mathdx"):
         rollout._gemm_from_env()
+    with pytest.raises(ValueError, match="WARPMB_GEMM='cublas'"):
+        rollout.TileConfig()
     monkeypatch.setenv("WARPMB_GEMM", "scalar")
-    assert rollout._gemm_from_env() == "scalar"
+    assert rollout._gemm_from_env() == "scalar" and rollout.GEMM == "scalar"
+    assert rollout.TileConfig().gemm == "scalar" and rollout.TileConfig(gemm="mathdx").gemm == "mathdx"
+    with pytest.raises(ValueError, match="TileConfig.gemm 'cublas' is not known"):
+        rollout.TileConfig(gemm="cublas")
 
 
 def test_min_blocks_env_value_is_checked(monkeypatch):
@@ -169,4 +176,5 @@ def test_min_blocks_env_value_is_checked(monkeypatch):
         with pytest.raises(ValueError, match=f"WARPMB_MIN_BLOCKS='{bad}' is not allowed; use a block count per SM"):
             rollout._min_blocks_from_env()
     monkeypatch.setenv("WARPMB_MIN_BLOCKS", "2")
-    assert rollout._min_blocks_from_env() == 2
+    assert rollout._min_blocks_from_env() == 2 and rollout.MIN_BLOCKS == 2
+    assert rollout.TileConfig(8, 32, 512).min_blocks == 2 and rollout.TileConfig(8, 32, 512).max_registers == 64

@@ -110,23 +110,23 @@ def test_tf32_rollout_is_honoured_and_close_to_torch(tiling):
     ("walker-3x512-gauss", (16, 32, 256)),   # the Gaussian head with given noise
 ])
 @pytest.mark.parametrize("gemm", ["scalar", "mathdx"])  # innermost: the tests of one GEMM run together
-def test_fp32_rollout_on_cuda_matches_torch(monkeypatch, gemm, case, tiling):
-    """The fp32 tiled rollout on CUDA with either GEMM (WARPMB_GEMM: scalar, auto's fp32 choice, or
+def test_fp32_rollout_on_cuda_matches_torch(gemm, case, tiling):
+    """The fp32 tiled rollout on CUDA with either GEMM (TileConfig.gemm: scalar, auto's fp32 choice, or
     cuBLASDx) equals the plain torch loop over 20 steps, to 1e-4 of the observations' scale (the
     tolerance of the fp32 part of the TF32 test above; the GPU sums in another order than the CPU)."""
     from warpmb.kernels import ensemble_mlp, rollout
 
     from .test_kernel_rollout import _actions, _model, _reference, _run, _task_data
-    monkeypatch.setattr(rollout, "GEMM", gemm)
+    tiling = rollout.TileConfig(*tiling, gemm=gemm)
     model, task = _model(case)
     start, actions = _task_data(task.name)[0], _actions(task, t=20)
     b, p, t, _ = actions.shape
     xi = (torch.randn(model.ensemble_size, b * p, t, task.obs_dim, generator=torch.Generator().manual_seed(5))
           if model.gaussian else None)
     ref = _reference(model, task, start, actions, xi=xi)
-    got, ws = _run(model, task, start, actions, xi=xi, tiling=rollout.TileConfig(*tiling), device="cuda")
+    got, ws = _run(model, task, start, actions, xi=xi, tiling=tiling, device="cuda")
     assert ws.tiled
-    kernel = rollout._fused_kernel_for(ensemble_mlp.params_from_torch(model), task.name, rollout.TileConfig(*tiling))[0]
+    kernel = rollout._fused_kernel_for(ensemble_mlp.params_from_torch(model), task.name, tiling)[0]
     assert kernel.module.options["enable_mathdx_gemm"] is (gemm == "mathdx")  # the GEMM asked for is the one built
     scale = float(ref["obs"].abs().max())
     torch.testing.assert_close(got["obs"], ref["obs"], rtol=0, atol=1e-4 * scale)

@@ -24,6 +24,8 @@ import functools
 import glob
 import json
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -396,16 +398,14 @@ def test_backend_implements_the_protocol():
     ("walker-3x256-det", 32, 3, (2, 2)),  # the largest divisor of each chunk <= 3
     ("cartpole-4x64-det", 16, 12, (8, 8)),  # depth 4 (w3), the input layer in the hidden layers' chunk
 ])
-def test_weight_staging_rows_do_not_change_the_result(monkeypatch, name, chunk, stage_rows, subs):
-    """Staging each weight slice in smaller register tiles (STAGE_ROWS, default 8) or whole (0) moves the
-    same numbers into shared memory: bitwise the default's rollout."""
+def test_weight_staging_rows_do_not_change_the_result(name, chunk, stage_rows, subs):
+    """Staging each weight slice in smaller register tiles (TileConfig.stage_rows, default 8) or whole (0)
+    moves the same numbers into shared memory: bitwise the default's rollout."""
     model, task = _model(name)
     start, actions = _task_data(task.name)[0], _actions(task)
-    tiling = rollout.TileConfig(8, chunk, 128)
-    monkeypatch.setattr(rollout, "STAGE_ROWS", 8)
-    default, _ = _run(model, task, start, actions, "fixed", "tiled", tiling=tiling)
-    monkeypatch.setattr(rollout, "STAGE_ROWS", stage_rows)
-    other, _ = _run(model, task, start, actions, "fixed", "tiled", tiling=tiling)
+    default, _ = _run(model, task, start, actions, "fixed", "tiled", tiling=rollout.TileConfig(8, chunk, 128, stage_rows=8))
+    other, _ = _run(model, task, start, actions, "fixed", "tiled",
+                    tiling=rollout.TileConfig(8, chunk, 128, stage_rows=stage_rows))
     for key in default:
         torch.testing.assert_close(other[key], default[key], rtol=0.0, atol=0.0, equal_nan=True)
     shape = (task.obs_dim, task.act_dim, model.hidden_units, model.hidden_layers, False, 8, chunk)
@@ -508,3 +508,22 @@ def test_tf32_rollout_compiles_and_on_the_cpu_computes_in_fp32():
     assert rollout.auto_tiling(params, 10, "tf32") == rollout.TileConfig(precision="tf32")
     keys = {k for k in rollout._FUSED_KERNELS if k[1:8] == (task.obs_dim, task.act_dim, 512, 3, True, 16, 16)}
     assert {k[8] for k in keys} == {"fp32", "tf32"}  # two modules: the precision is in the kernel's key
+
+
+def test_import_reads_no_environment_and_leaves_warp_uninitialised():
+    """Importing the rollout API (and the modules that import it) reads no WARPMB_* variable and does not
+    initialise Warp: a bad value is refused when a TileConfig is made (or init_warp runs), not at import."""
+    code = ("import warpmb.kernels.rollout as r, warpmb.kernels as k, warpmb.bench, warpmb.planner_warp\n"
+            "from warp._src import context\n"
+            "assert context.runtime is None, 'Warp initialised at import'\n"
+            "for f in (r.TileConfig, k.init_warp):\n"
+            "    try:\n"
+            "        f()\n"
+            "    except ValueError as e:\n"
+            "        print(e)\n")
+    env = dict(os.environ, WARPMB_GEMM="cublas", WARPMB_STAGE_ROWS="x", WARPMB_MIN_BLOCKS="0",
+               WARPMB_CUDA_OUTPUT="sass")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "WARPMB_GEMM='cublas' is not allowed" in out.stdout
+    assert "WARPMB_CUDA_OUTPUT='sass' is not allowed" in out.stdout

@@ -38,7 +38,7 @@ from .backends.learned_warp import WarpEnsembleDynamics
 from .backends.protocol import Dynamics, StartStates
 from .colored_noise import colored_noise_matrix
 from .config import PlannerConfig
-from .kernels import cem
+from .kernels import cem, init_warp
 from .kernels.rollout import allocate_rollout_workspace, ensemble_rollout
 from .planner import PlanResult, check_plan_inputs, member_returns_of
 
@@ -76,6 +76,7 @@ class WarpCEMPlanner:
         self.device = torch.device(device)
         if self.device.type == "cuda" and self.device.index is None:
             self.device = torch.device("cuda", torch.cuda.current_device())
+        init_warp()  # wp.device_from_torch needs an initialised runtime
         self.wp_device = wp.device_from_torch(self.device)
         self.n_envs = n_envs
         self.graph = graph

@@ -18,7 +18,8 @@ from .true_model import TrueModelBase, state_offsets
 def _warp():
     import warp as wp
 
-    from .. import kernels  # noqa: F401  (warpmb's Warp settings: WARPMB_CUDA_OUTPUT, initialised runtime)
+    from ..kernels import init_warp
+    init_warp()  # warpmb's Warp settings (WARPMB_CUDA_OUTPUT) and an initialised runtime
     wp.config.log_level = wp.LOG_WARNING  # no per-module load messages
     return wp
 

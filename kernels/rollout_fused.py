@@ -1,0 +1,386 @@
+"""The tiled path of the fused rollout (kernels/rollout.py): one tiled launch for all T steps.
+
+Block (e, k) owns ``rows`` slots of member e and keeps their state in shared memory for the whole
+horizon; every step streams the member's weights through one (chunk, H) shared tile, and one lane per
+row scores the reward. _fused_kernel builds (and caches in _FUSED_KERNELS) one kernel, in its own Warp
+module, per (task reward function, obs_dim, act_dim, width, depth, head, rows, chunk, matmul precision,
+register cap, weight staging rows); the GEMM is an option of that module (_with_gemm). launch_tiled
+launches it; compile_rollout_aot compiles it for a GPU without one.
+
+Shapes: E members, B environments, N sequences, T steps, obs_dim D, act_dim A; planes = E (fixed
+mode) or 1 (random mode).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import warp as wp
+
+from . import init_warp
+from .ensemble_mlp import EnsembleMLPParams, _activate, _det_update, _gauss_update, _normalize, _round_up
+from .rewards import clamp_unit, task_reward_func
+from .rollout_common import (
+    _env_of,
+    _noise_key,
+    _noise_of_key,
+    _plane_row,
+    _row_finite,
+    _row_sequence,
+    _step_seed,
+)
+from .rollout_tiling import (
+    RolloutWorkspace,
+    TileConfig,
+    _stage_rows_from_env,
+    check_rollout_tiled,
+    gemm_for,
+    input_chunk,
+    stage_rows_for,
+)
+
+wp.set_module_options({"enable_backward": False})
+
+_FUSED_KERNELS: dict[tuple, wp.Kernel] = {}
+"""Built kernels by (reward_fn.key, D, A, H, depth, gaussian, rows, chunk, precision, max_registers,
+staging rows of the hidden and of the input layer's chunks)."""
+
+
+def _fused_kernel(
+    reward_fn: wp.Function, d: int, a: int, h: int, depth: int, gaussian: bool, rows: int, chunk: int,
+    precision: str = "fp32", max_registers: int | None = None, stage_rows: int | None = None,
+    gemm: str | None = None,
+) -> wp.Kernel:
+    """The tiled rollout kernel of one network shape, task reward, tiling and matmul precision, with
+    ``max_registers`` per thread (register_cap; None: no cap), staging weights ``stage_rows`` rows at a
+    time (TileConfig.stage_rows; stage_rows_for makes it divide each chunk), matmuls by
+    gemm_for(precision, gemm) (TileConfig.gemm). None for stage_rows or gemm: the default a TileConfig
+    made now takes (WARPMB_STAGE_ROWS, WARPMB_GEMM).
+
+    Every matmul site calls ``wp.tile_matmul`` itself. A generic ``@wp.func`` wrapper (as before
+    2026-12-16) compiles to one C++ template whose cuBLASDx GEMM Warp generates for the first call's
+    shapes only: every layer then ran the input layer's GEMM, and the head's wrote past its tile (the
+    illegal memory access of the TF32 rollout on the H100; the CPU's scalar GEMM hid it).
+    tests/test_aot.py checks the CUDA source for one GEMM per shape.
+
+    Warp's kernel cache and the ahead-of-time cubins (tools/aot_compile.py) are keyed by the kernel's
+    source, comments included (its "(STAGE_ROWS)" notes name what is now TileConfig.stage_rows), and
+    by the names ``_fused_kernel`` and ``_fused_rollout``, which make its key: edit them knowing that
+    every cached variant then compiles again.
+    """
+    in_chunk = input_chunk(chunk)
+    stage = _stage_rows_from_env() if stage_rows is None else stage_rows
+    sub_h = stage_rows_for(stage, chunk)  # rows per staging tile of the (chunk x h) weight slices
+    sub_in = stage_rows_for(stage, in_chunk)  # and of the input layer's (in_chunk x h) ones
+    gemm = gemm_for(precision, gemm)
+    key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers, sub_h, sub_in)
+    if key in _FUSED_KERNELS:
+        return _with_gemm(_FUSED_KERNELS[key], gemm)
+    tf32 = precision == "tf32"  # a bool: Warp hashes no str constants
+    in_pad = _round_up(d + a, in_chunk)
+    out = 2 * d if gaussian else d
+
+    @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_registers)
+    def _fused_rollout(
+        # In:
+        start_in: wp.array2d(dtype=float),
+        actions_in: wp.array2d(dtype=float),
+        slots_in: wp.array2d(dtype=wp.int32),
+        counts_in: wp.array(dtype=wp.int32),
+        xi_in: wp.array2d(dtype=float),
+        seed_in: wp.array(dtype=wp.int32),
+        in_mean_in: wp.array(dtype=float),
+        in_std_in: wp.array(dtype=float),
+        w0_in: wp.array3d(dtype=float),
+        b0_in: wp.array2d(dtype=float),
+        w1_in: wp.array3d(dtype=float),
+        b1_in: wp.array2d(dtype=float),
+        w2_in: wp.array3d(dtype=float),
+        b2_in: wp.array2d(dtype=float),
+        w3_in: wp.array3d(dtype=float),
+        b3_in: wp.array2d(dtype=float),
+        w_head_in: wp.array3d(dtype=float),
+        b_head_in: wp.array2d(dtype=float),
+        out_mean_in: wp.array(dtype=float),
+        out_std_in: wp.array(dtype=float),
+        n_particles: int,
+        n_steps: int,
+        random_mode: int,
+        draw_noise: int,
+        write_obs: int,
+        task_param: float,
+        activation: int,
+        consts: wp.vec3,  # (dt, s_min, s_max)
+        n_in_chunks: int,  # run-time loop counts keep Warp from unrolling (and duplicating) tiles
+        n_h_chunks: int,
+        # Out:
+        step_rewards_out: wp.array3d(dtype=float),
+        obs_out: wp.array2d(dtype=float),
+    ):
+        """Launch dim (E, ceil(S / rows)), tiled; the whole horizon in one launch.
+
+        start_in (B, D); actions_in (N, T A); slots_in (E, S) slot table (random mode); counts_in (E,)
+        slots per member; xi_in (E N, T D) given noise (draw_noise == 0); step_rewards_out
+        (planes, T, N); obs_out (planes N, T D) when write_obs. w2/w3 are read only when depth >= 3/4.
+        """
+        e, blk, lane = wp.tid()
+        r0 = blk * rows
+        count = counts_in[e]
+        if r0 >= count:  # block-uniform: the whole block leaves
+            return
+        n_seq = actions_in.shape[0]
+        plane = e
+        if random_mode != 0:
+            plane = 0
+
+        # Row bookkeeping: sequence of each row (-1 = padding), its environment and output rows.
+        table = wp.tile_load(slots_in[e], shape=rows, offset=r0)  # reads 0 past the end
+        seq = wp.tile_zeros(shape=rows, dtype=int, storage="shared")
+        wp.tile_assign(seq, wp.tile_map(_row_sequence, wp.tile_arange(rows, dtype=int), table, r0, count, random_mode))
+        env = wp.tile_zeros(shape=rows, dtype=int, storage="shared")
+        wp.tile_assign(env, wp.tile_map(_env_of, seq, n_particles))
+        out_row = wp.tile_zeros(shape=rows, dtype=int, storage="shared")
+        wp.tile_assign(out_row, wp.tile_map(_plane_row, seq, plane, n_seq))
+
+        # State, inputs and constants that live for the whole horizon.
+        obs = wp.tile_zeros(shape=(rows, d), dtype=float, storage="shared")
+        wp.tile_assign(obs, wp.tile_load_indexed(start_in, indices=env, shape=(rows, d), axis=0))
+        act = wp.tile_zeros(shape=(rows, a), dtype=float, storage="shared")
+        x = wp.tile_zeros(shape=(rows, in_pad), dtype=float, storage="shared")  # zero padding stays 0
+        m_obs = wp.tile_broadcast(wp.tile_load(in_mean_in, shape=d, offset=0), shape=(rows, d))
+        s_obs = wp.tile_broadcast(wp.tile_load(in_std_in, shape=d, offset=0), shape=(rows, d))
+        m_act = wp.tile_broadcast(wp.tile_load(in_mean_in, shape=a, offset=d), shape=(rows, a))
+        s_act = wp.tile_broadcast(wp.tile_load(in_std_in, shape=a, offset=d), shape=(rows, a))
+        o_mean = wp.tile_broadcast(wp.tile_load(out_mean_in, shape=d), shape=(rows, d))
+        o_std = wp.tile_broadcast(wp.tile_load(out_std_in, shape=d), shape=(rows, d))
+        bias0 = wp.tile_broadcast(wp.tile_load(b0_in[e], shape=h), shape=(rows, h))
+        bias1 = wp.tile_broadcast(wp.tile_load(b1_in[e], shape=h), shape=(rows, h))
+        bias2 = wp.tile_broadcast(wp.tile_load(b2_in[e], shape=h), shape=(rows, h))
+        bias3 = wp.tile_broadcast(wp.tile_load(b3_in[e], shape=h), shape=(rows, h))
+        bias_head = wp.tile_broadcast(wp.tile_load(b_head_in[e], shape=out), shape=(rows, out))
+
+        h_a = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")
+        h_b = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")
+        w_chunk = wp.tile_zeros(shape=(chunk, h), dtype=float, storage="shared")
+        if wp.static(in_chunk != chunk):  # the narrow input layer streams in its own, smaller chunks
+            w_in = wp.tile_zeros(shape=(in_chunk, h), dtype=float, storage="shared")
+        acc_head = wp.tile_zeros(shape=(rows, out), dtype=float, storage="shared")
+        w_head = wp.tile_zeros(shape=(chunk, out), dtype=float, storage="shared")
+
+        if wp.static(gaussian):
+            xi = wp.tile_zeros(shape=(rows, d), dtype=float, storage="shared")
+            xi_row = wp.tile_zeros(shape=rows, dtype=int, storage="shared")
+            wp.tile_assign(xi_row, wp.tile_map(_plane_row, seq, e, n_seq))
+            seq_b = wp.tile_broadcast(wp.tile_reshape(seq, shape=(rows, 1)), shape=(rows, d))
+            cols = wp.tile_broadcast(wp.tile_arange(d, dtype=int, storage="shared"), shape=(rows, d))
+            noise_key = wp.tile_zeros(shape=(rows, d), dtype=int, storage="shared")
+            wp.tile_assign(noise_key, wp.tile_map(_noise_key, seq_b, cols, d))
+
+        for t in range(n_steps):
+            wp.tile_assign(act, wp.tile_load_indexed(actions_in, indices=seq, shape=(rows, a), offset=(0, t * a), axis=0))
+            wp.tile_assign(x, wp.tile_map(_normalize, obs, m_obs, s_obs), offset=(0, 0))
+            wp.tile_assign(x, wp.tile_map(_normalize, act, m_act, s_act), offset=(0, d))
+
+            # Layer 0: x -> h_a. Weight rows past in_dim read as 0 and meet the zero padding of x.
+            wp.tile_assign(h_a, bias0)
+            for c in range(n_in_chunks):
+                if wp.static(in_chunk == chunk):
+                    for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
+                        wp.tile_assign(w_chunk, wp.tile_load(w0_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
+                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a, precision="tf32")
+                    else:
+                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
+                else:
+                    for r in range(in_chunk // sub_in):  # the slice sub_in rows at a time (STAGE_ROWS)
+                        wp.tile_assign(w_in, wp.tile_load(w0_in[e], shape=(sub_in, h), offset=(c * in_chunk + r * sub_in, 0)), offset=(r * sub_in, 0))
+                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, h_a, precision="tf32")
+                    else:
+                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, h_a)
+            wp.tile_assign(h_a, wp.tile_map(_activate, h_a, activation))
+
+            # Layer 1: h_a -> h_b.
+            wp.tile_assign(h_b, bias1)
+            for c in range(n_h_chunks):
+                for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
+                    wp.tile_assign(w_chunk, wp.tile_load(w1_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
+                if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                    wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b, precision="tf32")
+                else:
+                    wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b)
+            wp.tile_assign(h_b, wp.tile_map(_activate, h_b, activation))
+
+            if wp.static(depth >= 3):  # layer 2: h_b -> h_a
+                wp.tile_assign(h_a, bias2)
+                for c in range(n_h_chunks):
+                    for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
+                        wp.tile_assign(w_chunk, wp.tile_load(w2_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
+                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                        wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a, precision="tf32")
+                    else:
+                        wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
+                wp.tile_assign(h_a, wp.tile_map(_activate, h_a, activation))
+            if wp.static(depth >= 4):  # layer 3: h_a -> h_b
+                wp.tile_assign(h_b, bias3)
+                for c in range(n_h_chunks):
+                    for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
+                        wp.tile_assign(w_chunk, wp.tile_load(w3_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
+                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                        wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b, precision="tf32")
+                    else:
+                        wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b)
+                wp.tile_assign(h_b, wp.tile_map(_activate, h_b, activation))
+
+            # Head: the last hidden activation is h_b for even depth, h_a for odd depth.
+            wp.tile_assign(acc_head, bias_head)
+            for c in range(n_h_chunks):
+                wp.tile_assign(w_head, wp.tile_load(w_head_in[e], shape=(chunk, out), offset=(c * chunk, 0)))
+                if wp.static(depth % 2 == 0):
+                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                        wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head, precision="tf32")
+                    else:
+                        wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
+                else:
+                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                        wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head, precision="tf32")
+                    else:
+                        wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
+
+            # Euler step of the state, in place.
+            mu = wp.tile_view(acc_head, offset=(0, 0), shape=(rows, d))
+            if wp.static(gaussian):
+                raw = wp.tile_view(acc_head, offset=(0, d), shape=(rows, d))
+                if draw_noise != 0:
+                    step_seed = _step_seed(seed_in[0], e, t, n_steps)
+                    wp.tile_assign(xi, wp.tile_map(_noise_of_key, noise_key, step_seed))
+                else:
+                    wp.tile_assign(
+                        xi, wp.tile_load_indexed(xi_in, indices=xi_row, shape=(rows, d), offset=(0, t * d), axis=0)
+                    )
+                wp.tile_assign(obs, wp.tile_map(_gauss_update, obs, mu, raw, o_std, o_mean, xi, consts))
+            else:
+                wp.tile_assign(obs, wp.tile_map(_det_update, obs, mu, o_std, o_mean, consts[0]))
+            if write_obs != 0:
+                wp.tile_store_indexed(obs_out, indices=out_row, t=obs, offset=(0, t * d), axis=0)
+
+            # Reward of each row, one lane per row (tile reads need no barrier: the next write to obs
+            # or act synchronizes the block first).
+            for r in range(lane, rows, wp.block_dim()):
+                n = wp.tile_extract(seq, r)
+                if n >= 0:
+                    rew = float(wp.nan)  # a non-finite prediction scores NaN
+                    if _row_finite(obs, r, d):
+                        rew = clamp_unit(reward_fn(obs, act, r, task_param))
+                    step_rewards_out[plane, t, n] = rew
+
+    _FUSED_KERNELS[key] = _fused_rollout
+    return _with_gemm(_fused_rollout, gemm)
+
+
+
+def _with_gemm(kernel: wp.Kernel, gemm: str) -> wp.Kernel:
+    """``kernel`` with its module's ``enable_mathdx_gemm`` option for ``gemm`` (gemm_for): True for
+    "mathdx" (the module hash is the same as with Warp's default, None, which defers to
+    wp.config.enable_mathdx_gemm), False for "scalar". Set on the module, not in the decorator, whose
+    text is part of the module hash, and re-hashed when it changes: both GEMMs of one kernel share one
+    module object, since Warp names a unique module by its source. A TileConfig's GEMM is meant to stay
+    the process's: a switch reloads the module at the next launch (inside a CUDA graph capture, too)."""
+    want = gemm == "mathdx"
+    if kernel.module.options.get("enable_mathdx_gemm") != want:
+        kernel.module.options["enable_mathdx_gemm"] = want
+        kernel.module.mark_modified()
+    return kernel
+
+
+def _fused_kernel_for(params: EnsembleMLPParams, task_name: str, tiling: TileConfig) -> tuple[wp.Kernel, Any]:
+    """The tiled rollout kernel of this network, task and tiling, and the task's reward parameter."""
+    reward_fn, task_param = task_reward_func(task_name)
+    kernel = _fused_kernel(reward_fn, params.obs_dim, params.act_dim, params.hidden_widths[0], len(params.hidden_widths),
+                           params.gaussian, tiling.rows, tiling.chunk, tiling.precision, tiling.max_registers,
+                           tiling.stage_rows, tiling.gemm)
+    return kernel, task_param
+
+
+def compile_rollout_aot(params: EnsembleMLPParams, task_name: str, tiling: TileConfig, arch: int,
+                        use_ptx: bool = False) -> list[Path]:
+    """Compile the tiled rollout of this network, task and tiling for CUDA architecture ``arch``
+    without a GPU (NVRTC), into Warp's kernel cache, under the entry a launch with
+    ``tiling.block_dim`` on such a GPU looks up; returns the files written (tools/aot_compile.py)."""
+    init_warp()
+    check_rollout_tiled(params, tiling, limit_bytes=1 << 30)  # the GPU's limit is checked at launch there
+    module = _fused_kernel_for(params, task_name, tiling)[0].module
+    previous = module.options["block_dim"]
+    module.options["block_dim"] = tiling.block_dim  # compile_aot_module builds the module's default block_dim
+    try:
+        return [Path(f) for f in wp.compile_aot_module(module, arch=arch, use_ptx=use_ptx)]
+    finally:
+        module.options["block_dim"] = previous
+
+
+def launch_tiled(
+    params: EnsembleMLPParams,
+    ws: RolloutWorkspace,
+    task_name: str,
+    start: wp.array,
+    actions2: wp.array,
+    xi2: wp.array,
+    seed_arr: wp.array,
+    draw: bool,
+    obs2: wp.array,
+    write_obs: bool,
+) -> None:
+    """The whole horizon in one tiled launch, into ws.step_rewards (planes, T, N).
+
+    Args:
+        start: (B, D) start observations; actions2: (N, T A) actions.
+        xi2: (E N, T D) given noise (read when not draw); seed_arr: (1,) int32 seed (read when draw).
+        obs2: (planes N, T D) written with the predictions when write_obs.
+    """
+    tiling = ws.tiling
+    h = params.hidden_widths[0]
+    depth = len(params.hidden_widths)
+    kernel, task_param = _fused_kernel_for(params, task_name, tiling)
+    hidden_w = list(params.weights[1:-1]) + [params.weights[1]] * (3 - (depth - 1))  # unread fillers
+    hidden_b = list(params.biases[1:-1]) + [params.biases[1]] * (3 - (depth - 1))
+    n_slots = ws.slots.shape[1] if ws.member_mode == "random" else ws.n_seq
+    wp.launch_tiled(
+        kernel,
+        dim=(params.ensemble_size, (n_slots + tiling.rows - 1) // tiling.rows),
+        inputs=[
+            start,
+            actions2,
+            ws.slots,
+            ws.counts,
+            xi2,
+            seed_arr,
+            params.in_mean,
+            params.in_std,
+            params.weights[0],
+            params.biases[0],
+            hidden_w[0],
+            hidden_b[0],
+            hidden_w[1],
+            hidden_b[1],
+            hidden_w[2],
+            hidden_b[2],
+            params.weights[-1],
+            params.biases[-1],
+            params.out_mean,
+            params.out_std,
+            ws.n_particles,
+            ws.n_steps,
+            int(ws.member_mode == "random"),
+            int(draw),
+            int(write_obs),
+            task_param,
+            params.activation,
+            wp.vec3(params.dt, params.s_min, params.s_max),
+            _round_up(params.obs_dim + params.act_dim, input_chunk(tiling.chunk)) // input_chunk(tiling.chunk),
+            h // tiling.chunk,
+        ],
+        outputs=[ws.step_rewards, obs2],
+        block_dim=tiling.block_dim,
+        device=params.device,
+    )
