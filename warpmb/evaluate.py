@@ -215,8 +215,27 @@ def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
     except ValueError as e:  # e.g. test episodes shorter than the 0.5 s horizon
         print(f"warpmb: no multi-step MSE: {e}", file=sys.stderr)
         return dict(mse=None, mse_error=str(e), mse_data=str(data))
-    return dict(mse=r.mse, mse_per_dim=[float(v) for v in r.per_dim], mse_nonfinite_rollouts=r.n_nonfinite,
-                mse_train=r_train.mse, mse_data=str(data))
+    out = dict(mse=r.mse, mse_per_dim=[float(v) for v in r.per_dim], mse_nonfinite_rollouts=r.n_nonfinite,
+               mse_train=r_train.mse, mse_data=str(data))
+    out.update(_lying_mse(model, info, task, ds))
+    return out
+
+
+def _lying_mse(model, info: dict, task: Task, ds) -> dict:
+    """For walker and humanoid, the multi-step MSE from the test split's start states with the torso below
+    0.8 m (lying or falling: where data from near-expert agents is thin) and their share of the starts."""
+    from .coverage import LEGGED_DOMAINS, LYING_HEIGHT, torso_height
+    from .metrics import multistep_mse_detail
+    if task.domain not in LEGGED_DOMAINS:
+        return {}
+    sl = task.obs_slice("height") if task.domain == "walker" else None
+    lying = lambda ep: torso_height(task.domain, ep.obs, ep.qpos, sl) < LYING_HEIGHT  # noqa: E731
+    test = ds.split("test")
+    try:
+        r = multistep_mse_detail(model, test, ds.base_dt, 0.5, info["obs_var"], start_mask=lying)
+    except ValueError as e:  # no lying start in the test split
+        return dict(mse_lying=None, mse_lying_error=str(e))
+    return dict(mse_lying=r.mse, mse_lying_starts=r.n_starts)
 
 
 def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed: int, max_steps: int | None,

@@ -22,6 +22,8 @@ from .config import paper_model
 from .tasks import TASK_NAMES, get_task
 
 MODELS = ("det", "stoch", "true")
+DATA_SOURCES = ("mpc", "learner", "mpc-starts")
+"""As warpmb.collect.SOURCES (a test checks they agree; experiments stay free of collect's imports)."""
 
 FIVE_DOMAINS = ("cartpole-swingup", "finger-spin", "ball_in_cup-catch", "walker-walk", "humanoid-stand")
 """The paper's five test domains (Fig. 2 and Fig. 6)."""
@@ -64,10 +66,16 @@ class Setting:
     """With another model step dt, scale the multi-step loss horizon H to cover the paper's H x dt."""
     x: float | str | None = None
     """The setting's value on a sweep plot's x axis (None: the label)."""
+    data_source: str = "mpc"
+    """Where the training data come from (warpmb.collect.SOURCES): 'mpc' (the true model's MPC agent made
+    weaker), 'learner' (the learning agent's rounds) or 'mpc-starts' (the mpc levels as 4x the episodes of
+    a quarter the length); every source at the scale's transition budget."""
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
             raise ValueError(f"model {self.model!r} is not known; allowed: {', '.join(MODELS)}")
+        if self.data_source not in DATA_SOURCES:
+            raise ValueError(f"data source {self.data_source!r} is not known; allowed: {', '.join(DATA_SOURCES)}")
 
     @property
     def slug(self) -> str:
@@ -178,6 +186,12 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
                  "beta", "nll_beta", NLL_BETAS, "beta of the beta-NLL"),
     _stoch_sweep("stoch-multistep", "stochastic ensembles trained with the multi-step NLL (the mean fed back), "
                  "H in 1 (the paper's), 3, 5, 10", "H", "horizon", STOCH_HORIZONS, "multi-step NLL horizon H"),
+    Experiment("data-source", "training data from the true model's MPC agent (mpc), from the learning agent's "
+               "rounds (learner), and from the mpc levels as 4x the episodes of a quarter the length (mpc-starts), "
+               "at equal transitions: det and stoch ensembles, the true model for reference (beyond the paper)",
+               (Setting("true", "true", x="true"),)
+               + tuple(Setting(f"{m} {src}", m, x=src, data_source=src) for src in DATA_SOURCES for m in ("det", "stoch")),
+               default_tasks=BEYOND_TASKS, curves=False, plots=("sweep",), x_label="data source"),
     Experiment("fixed-compute", "ensemble size against network width at the FLOPs of 5 members per planning "
                "step (the paper's open question)",
                tuple(Setting(f"{m} E={e}", m, {"ensemble_size": e}, flop_members=5, x=e)
@@ -256,11 +270,10 @@ SCALES: dict[str, Scale] = {s.name: s for s in (
           levels=(0, 1), episodes_per_level=2, max_steps=100, updates=30, snapshot_every=15, log_every=5,
           eval_episodes=1, eval_max_steps=20,
           train={"hidden_layers": 2, "hidden_units": 32, "batch_size": 32}, planner={"n_particles": 16, "horizon": 0.2}),
-    Scale("small", "a first GPU look sized for one 30-minute GPU session: 5 levels x 20 episodes of 500 "
-          "steps (as tools/gpu_pipeline.sh), the paper's networks, 12k updates, snapshots every 6k, 2 "
-          "evaluation episodes of 1000 steps per snapshot",
+    Scale("small", "a first GPU look in about ten minutes of one GPU per task: 5 levels x 20 episodes of 500 "
+          "steps, the paper's networks, 12k updates, snapshots every 6k, 2 full evaluation episodes per snapshot",
           levels=(0, 1, 2, 3, 4), episodes_per_level=20, max_steps=500, updates=12_000, snapshot_every=6_000,
-          log_every=100, eval_episodes=2, eval_max_steps=1000),
+          log_every=100, eval_episodes=2, eval_max_steps=None),
     Scale("paper", "the paper's budget: 5 levels x 100 episodes (full length), 100k updates, snapshots "
           "every 5k, 5 full evaluation episodes",
           levels=(0, 1, 2, 3, 4), episodes_per_level=100, max_steps=None, updates=100_000, snapshot_every=5_000,

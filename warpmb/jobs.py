@@ -50,7 +50,7 @@ HIST_EDGES = np.linspace(-1.0, 1.0, 101)
 [0, 1], so a finite discrepancy is in [-1, 1]); the record keeps the (100,) counts."""
 METRICS = ("normalized_reward_mean", "normalized_reward_p20", "normalized_reward_p80", "dmc_return_mean",
            "reward_discrepancy_mean", "reward_discrepancy_abs_mean", "horizon_reward_discrepancy_mean", "n_diverged",
-           "mse", "mse_per_dim", "mse_train", "mse_nonfinite_rollouts")
+           "mse", "mse_per_dim", "mse_train", "mse_nonfinite_rollouts", "mse_lying", "mse_lying_starts")
 """What a record copies from evaluate's summary.json."""
 
 
@@ -58,17 +58,29 @@ METRICS = ("normalized_reward_mean", "normalized_reward_p20", "normalized_reward
 # Datasets
 
 
-def dataset_name(task: str, scale: Scale) -> str:
-    return f"{task}-{scale.name}-seed{DATA_SEED}"
+def dataset_name(task: str, scale: Scale, source: str = "mpc") -> str:
+    """The store's folder name of a dataset (the mpc source's keeps the name it always had)."""
+    return f"{task}-{scale.name}-seed{DATA_SEED}" + ("" if source == "mpc" else f"-{source}")
 
 
-def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[int, ...]) -> tuple[Path, dict, dict]:
-    """The dataset of ``task`` under ``--data-root`` (``ROOT/<task>`` or ``ROOT/<task>-<scale>-seed0``)
+def scale_learner(scale: Scale):
+    """The learning agent's rounds at ``scale``: its networks and updates, its planner overrides."""
+    from .learner import LearnerConfig
+    planner = dict(scale.planner)
+    return LearnerConfig(updates=scale.updates, particles=planner.pop("n_particles", None), train=dict(scale.train),
+                         planner=planner)
+
+
+def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[int, ...],
+                           source: str = "mpc") -> tuple[Path, dict, dict]:
+    """The dataset of ``task`` under ``--data-root`` (``ROOT/<task>`` or ``ROOT/<task>-<scale>-seed0``;
+    for another source than mpc ``ROOT/<task>-<source>`` or ``ROOT/<task>-<scale>-seed0-<source>``)
     and two identities for the job hash: over ``levels`` (for settings that name the levels they train
     on, all among them) and over every level in the folder (for settings without ``levels``, which
     train on all of them; the same where the folder holds just ``levels``). ValueError when it is
     missing or does not fit."""
-    cands = [Path(root) / task, Path(root) / dataset_name(task, scale)]
+    own = task if source == "mpc" else f"{task}-{source}"
+    cands = [Path(root) / own, Path(root) / dataset_name(task, scale, source)]
     path = next((c for c in cands if (c / "meta.json").is_file()), None)
     if path is None:
         raise ValueError(f"--data-root {root}: no dataset of {task} (looked for {' and '.join(map(str, cands))} "
@@ -103,24 +115,28 @@ def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[in
     return path, identity(levels), identity(have)
 
 
-def collected_dataset_identity(task: str, scale: Scale) -> dict:
-    return dict(source="collect", task=task, levels=list(scale.levels), episodes_per_level=scale.episodes_per_level,
-                max_steps=scale.max_steps, seed=DATA_SEED)
+def collected_dataset_identity(task: str, scale: Scale, source: str = "mpc") -> dict:
+    """What identifies a dataset the store collects (the mpc source's identity is the one it always had)."""
+    ident = dict(source="collect", task=task, levels=list(scale.levels), episodes_per_level=scale.episodes_per_level,
+                 max_steps=scale.max_steps, seed=DATA_SEED)
+    if source != "mpc":
+        ident["data_source"] = source
+    if source == "learner":
+        ident["learner"] = scale_learner(scale).settings()
+    return ident
 
 
-def ensure_dataset(store: Store, task: str, scale: Scale, device: str) -> float:
-    """Collects the scale's dataset of ``task`` into the store unless it is there; returns the seconds spent."""
-    from . import collect
-    path = store.root / "data" / dataset_name(task, scale)
+def ensure_dataset(store: Store, task: str, scale: Scale, device: str, source: str = "mpc") -> float:
+    """Collects the scale's dataset of ``task`` from ``source`` into the store unless it is there; returns
+    the seconds spent."""
+    from .collect import collect_dataset
+    path = store.root / "data" / dataset_name(task, scale, source)
     t0 = time.perf_counter()
     with file_lock(store.lock_path(f"data-{path.name}")):
-        argv = ["--task", task, "--out", str(path), "--episodes", str(scale.episodes_per_level * len(scale.levels)),
-                "--levels", ",".join(map(str, scale.levels)), "--seed", str(DATA_SEED), "--device", device,
-                "--envs", str(min(scale.episodes_per_level, 100)), "--no-progress"]
-        if scale.max_steps is not None:
-            argv += ["--max-steps", str(scale.max_steps)]
-        if collect.main(argv) != 0:
-            raise RuntimeError(f"collecting {path} failed")
+        collect_dataset(get_task(task), path, levels=list(scale.levels), episodes_per_level=scale.episodes_per_level,
+                        source=source, max_steps=scale.max_steps, seed=DATA_SEED, device=resolve_device(device),
+                        n_envs=min(scale.episodes_per_level, 100), progress=False,
+                        learner=scale_learner(scale) if source == "learner" else None)
     return time.perf_counter() - t0
 
 
@@ -251,23 +267,24 @@ def plan_jobs(experiment: Experiment, tasks: tuple[str, ...], seeds: int, scale:
     """
     pairs = [(s, t) for s, t in experiment.grid(tasks)
              if set(s.train.get("levels", ())) <= set(scale.levels)]
-    data: dict[str, tuple[str, dict, dict]] = {}  # task -> (path, identity over the scale's levels, over the folder's)
+    # (task, source) -> (path, identity over the scale's levels, over the folder's)
+    data: dict[tuple[str, str], tuple[str, dict, dict]] = {}
     for s, t in pairs:
-        src = s.train_task or t
-        if s.model == "true" or src in data:
+        key = (s.train_task or t, s.data_source)
+        if s.model == "true" or key in data:
             continue
         if data_root is not None:
-            path, ident, folder_ident = find_data_root_dataset(data_root, src, scale, scale.levels)
-            data[src] = (str(path), ident, folder_ident)
+            path, ident, folder_ident = find_data_root_dataset(data_root, key[0], scale, scale.levels, key[1])
+            data[key] = (str(path), ident, folder_ident)
         else:
-            ident = collected_dataset_identity(src, scale)
-            data[src] = (str(Path(store) / "data" / dataset_name(src, scale)), ident, ident)
+            ident = collected_dataset_identity(key[0], scale, key[1])
+            data[key] = (str(Path(store) / "data" / dataset_name(key[0], scale, key[1])), ident, ident)
     jobs = []
     for seed in range(seeds):
         for s, t in pairs:
             path, ident = None, None
             if s.model != "true":
-                path, ident, folder_ident = data[s.train_task or t]
+                path, ident, folder_ident = data[(s.train_task or t, s.data_source)]
                 ident = ident if s.train.get("levels") is not None else folder_ident
             jobs.append(Job(experiment.name, s, t, seed, scale, experiment.curves, str(store), device, path, ident,
                             data_root is None, learned_backend, true_backend, train_cuda_graph))
@@ -361,7 +378,7 @@ def _train(job: Job, store: Store, timings: dict, progress: bool) -> str | None:
     """Collects (if the job does) and trains the job's model with its snapshots, under the model's
     lock (a finished model returns at once). Returns the divergence message, or None."""
     if job.collect:
-        timings["collect_s"] = ensure_dataset(store, job.train_task, job.scale, job.device)
+        timings["collect_s"] = ensure_dataset(store, job.train_task, job.scale, job.device, job.setting.data_source)
     dataset = Dataset.load(job.data_path, task=job.train_task)
     ckpt = job.model_path()
     device = resolve_device(job.device, announce=False)
@@ -392,6 +409,7 @@ def _run(job: Job, store: Store, t0: float, progress: bool) -> tuple[str, int]:
     timings = dict(collect_s=0.0, train_s=0.0)
     common = dict(experiment=job.experiment, job_id=job.job_id, job_hash=job.job_hash, scale=job.scale.name,
                   task=job.task, train_task=job.train_task, setting=job.setting.label, model=job.setting.model,
+                  data_source=job.setting.data_source,
                   x=job.setting.x, seed=job.seed, settings=job.settings(), device=str(device),
                   device_name=device_name(device), host=socket.gethostname(), versions=storage.versions())
     written = 0

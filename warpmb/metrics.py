@@ -67,7 +67,7 @@ def horizon_steps(horizon_s: float, dt: float) -> int:
 
 @torch.no_grad()
 def multistep_mse_detail(model, episodes, base_dt: float, horizon_s: float = 0.5, obs_var=None, *,
-                         stride: int = 1, chunk: int = 8192) -> MultiStepMSE:
+                         stride: int = 1, chunk: int = 8192, start_mask=None) -> MultiStepMSE:
     """The multi-step MSE of ``model`` on ``episodes`` with its parts.
 
     Args:
@@ -79,6 +79,8 @@ def multistep_mse_detail(model, episodes, base_dt: float, horizon_s: float = 0.5
         observations. Values below STD_FLOOR^2 are raised to it.
       stride: use every stride-th start index of every episode.
       chunk: start indices evaluated together (memory bound).
+      start_mask: a function of the episodes at the model step (warpmb.data.Episodes) returning an
+        (N, K'+1) bool array: only starts where it is True count (e.g. the walker lying on the ground).
 
     Raises:
       ValueError: model.dt not a multiple of base_dt, episodes shorter than T model steps, bad shapes.
@@ -115,6 +117,11 @@ def multistep_mse_detail(model, episodes, base_dt: float, horizon_s: float = 0.5
     e = model.ensemble_size
     starts = np.arange(0, k - n_steps + 1, stride)
     pairs = np.stack(np.meshgrid(np.arange(n_ep), starts, indexing="ij"), -1).reshape(-1, 2)  # (S, 2)
+    if start_mask is not None:
+        keep = np.asarray(start_mask(eps), dtype=bool)
+        pairs = pairs[keep[pairs[:, 0], pairs[:, 1]]]
+        if len(pairs) == 0:
+            raise ValueError("no start state of the episodes passes start_mask")
     inv_var = torch.tensor(1.0 / obs_var, dtype=torch.float64, device=device)
     obs_t = torch.tensor(obs, dtype=torch.float32, device=device)
     act_t = torch.tensor(act, dtype=torch.float32, device=device)
