@@ -10,7 +10,9 @@
 #
 # Needs one CUDA GPU. Walker's dataset is 5 x 100 episodes of 5 s (250k control steps; the paper's
 # budget is 500 episodes of 25 s). Finger's rounds plan with 200 particles (the paper's 500 in the
-# evaluation). Every command resumes where it stopped when run again.
+# evaluation). Every learned model plans with the torch CUDA-graph planner (--backend torch-graph: at
+# the rounds' 100 environments the faster one for walker, docs/performance.md). Every command resumes
+# where it stopped when run again.
 set -euo pipefail
 out=${1:?usage: bash scripts/learner-study.sh OUT_DIR [TASK ...]}
 shift
@@ -23,7 +25,7 @@ for task in "${tasks[@]}"; do
     *) budget=(--episodes 500) ;;
   esac
   python -m warpmb.collect --task "$task" --source learner --out "$d/data" --max-steps 500 "${budget[@]}" \
-    --no-progress
+    --learner-backend torch-graph --no-progress
   pids=()
   for model in det stoch; do
     for seed in 0 1 2; do
@@ -31,10 +33,10 @@ for task in "${tasks[@]}"; do
         python -m warpmb.train --task "$task" --data "$d/data" --model "$model" --seed "$seed" --updates 12000 \
           --cuda-graph --out "$d/models/$model-seed$seed.pt" --no-progress
         python -m warpmb.evaluate --task "$task" --model "$d/models/$model-seed$seed.pt" --episodes 2 \
-          --seed "$seed" --out "$d/eval/$model-seed$seed" --no-progress
+          --seed "$seed" --backend torch-graph --out "$d/eval/$model-seed$seed" --no-progress
         if [ "$model" = det ]; then
           python -m warpmb.evaluate --task "$task" --model "$d/models/$model-seed$seed.pt" --episodes 2 \
-            --seed "$seed" --true-prefix 300 --true-backend mujoco-c --out "$d/eval/$model-seed$seed-true300" \
+            --seed "$seed" --backend torch-graph --true-prefix 300 --true-backend mujoco-c --out "$d/eval/$model-seed$seed-true300" \
             --no-progress
         fi
       ) > "$d/$model-seed$seed.log" 2>&1 &
