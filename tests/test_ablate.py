@@ -62,8 +62,12 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
         assert len(r["date"]) == 10 and r["date"][:2] == "20"  # YYYY-MM-DD (UTC)
         assert r["settings"]["planner"]["n_particles"] == 16 and r["job_hash"]
         if r["model"] != "true":
-            assert r["mse"] is not None and np.isfinite(r["mse"]) and r["settings"]["train"]["updates"] == 30
-            assert np.mean(r["mse_per_dim"]) == pytest.approx(r["mse"])
+            assert r["settings"]["train"]["updates"] == 30
+            if r["data_source"] == "mpc-starts":  # its smoke episodes (25 steps) are shorter than the MSE's 0.5 s
+                assert r["mse"] is None
+            else:
+                assert r["mse"] is not None and np.isfinite(r["mse"])
+                assert np.mean(r["mse_per_dim"]) == pytest.approx(r["mse"])
             assert r["backend"] == "torch" and r["updates"] in (15, 30)
     # the settings reach the jobs
     if name == "timestep":
@@ -90,6 +94,16 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
     if name == "stoch-multistep":  # H = 1 is the paper's stochastic model, the det-vs-stoch job's
         hs = {(r["model"], (r["settings"]["train"] or {}).get("horizon")) for r in recs}
         assert hs == {("true", None), ("det", 20), ("stoch", 1), ("stoch", 3), ("stoch", 5), ("stoch", 10)}
+    if name == "data-source":  # one dataset per source, each of the scale's transitions
+        assert {r["data_source"] for r in recs if r["model"] != "true"} == {"mpc", "learner", "mpc-starts"}
+        steps = {}
+        for src, suffix in (("mpc", ""), ("learner", "-learner"), ("mpc-starts", "-mpc-starts")):
+            meta = json.loads((store / "data" / f"cartpole-swingup-smoke-seed0{suffix}" / "meta.json").read_text())
+            assert meta["source"] == src and meta["level_ids"] == list(SMOKE.levels)
+            steps[src] = sum(m["n_episodes"] * m["max_steps"] for m in meta["levels"].values())
+        assert steps["mpc"] == steps["learner"] == steps["mpc-starts"] == 2 * 2 * 100
+        ds = {r["setting"]: r["settings"]["dataset"] for r in recs if r["model"] != "true"}
+        assert ds["det mpc"] == ds["stoch mpc"] != ds["det learner"] != ds["det mpc-starts"]
     # a second run finds every job done and runs nothing
     mtimes = {p: p.stat().st_mtime_ns for p in (store / "records" / name).glob("*/*.json")}
     assert ablate.main([name, "--tasks", *tasks, *COMMON, "--out", str(store)]) == 0
