@@ -81,9 +81,9 @@ def test_the_first_run_runs_as_written_and_writes_what_it_says(tmp_path):
     out = tmp_path / "runs" / "first"
     records = sorted(p.relative_to(out / "records" / "det-vs-stoch").as_posix()
                      for p in (out / "records" / "det-vs-stoch").glob("*/*.json"))
-    assert records == ["smoke-cartpole-swingup-det-seed0/u00000015.json", "smoke-cartpole-swingup-det-seed0/u00000030.json",
-                       "smoke-cartpole-swingup-stoch-seed0/u00000015.json",
-                       "smoke-cartpole-swingup-stoch-seed0/u00000030.json", "smoke-cartpole-swingup-true-seed0/true.json"]
+    assert records == [f"smoke-cartpole-swingup-{m}-seed0/{c}.json"
+                       for m, c in (("det", "u00000015"), ("det", "u00000030"), ("stoch", "u00000015"),
+                                    ("stoch", "u00000030"), ("true", "true"))]
     rec = json.loads((out / "records" / "det-vs-stoch" / records[1]).read_text())
     assert rec["final"] and len(rec["episode_rewards"]) == 1 and rec["mse"] > 0
     for folder in ("data", "models", "evals", "logs"):

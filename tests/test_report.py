@@ -208,7 +208,8 @@ def test_publish_appends_a_new_study_keeps_the_prose_and_is_idempotent(store, tm
     (docs / "results.md").write_text("# Results\n\nSome prose.\n")
     path = published.publish(results, docs)
     text = path.read_text()
-    assert text.startswith("# Results\n\nSome prose.\n\n## det-vs-stoch, replan-interval, reward-discrepancy, walker-transfer, ")
+    assert text.startswith("# Results\n\nSome prose.\n\n"
+                           "## det-vs-stoch, replan-interval, reward-discrepancy, walker-transfer, ")
     assert "<!-- report: new-study -->\nMade on CPU: test, 2026-12-13 to 2026-12-15; records: " in text
     assert "```bash\npython -m warpmb.ablate det-vs-stoch --out runs/x\n```" in text
     assert "| cartpole-swingup | 810.0 | 705.2 | 505.2 |" in text  # true, det, stoch: the final models' means
@@ -255,3 +256,27 @@ def test_the_headline_figure_is_redrawn_from_its_records(tmp_path):
     (path,) = published.draw_figures(study)
     assert path.name == "det-vs-stoch-small-bars.png" and path.stat().st_size > 5000
     assert (src / path.name).is_file()  # the committed figure of the same name
+
+
+def test_export_takes_the_stores_dataset_levels_and_a_study_figure_draws_them(store, tmp_path):
+    """The levels of the datasets a store collected become rows of kind "level" (returns, coverage) that the
+    levels table and the level_returns figure are drawn from."""
+    meta = {"task": "cartpole-swingup", "levels": {str(lv): dict(
+        task="cartpole-swingup", level=lv, n_episodes=2, max_steps=100, backend="mujoco-c",
+        returns=[10.0 * lv, 20.0 * lv],
+        return_min=10.0 * lv, return_mean=15.0 * lv, return_max=20.0 * lv, coverage={"return_mean": 15.0 * lv},
+        device_name="CPU: test", date="2026-12-13") for lv in (0, 1)}}
+    (store / "data" / "cartpole-swingup-smoke-seed0").mkdir(parents=True)
+    (store / "data" / "cartpole-swingup-smoke-seed0" / "meta.json").write_text(json.dumps(meta))
+    published.export([store], tmp_path / "s")
+    spec = {"tables": [{"kind": "levels"}], "figures": [{"kind": "level_returns"}]}
+    (tmp_path / "s" / "study.json").write_text(json.dumps(spec))
+    study = published.Study.load(tmp_path / "s")
+    rows = [r for r in study.records if r.get("kind") == "level"]
+    assert [(r["level"], r["returns"], r["dataset"], r["coverage"]) for r in rows] == [
+        (0, [0.0, 0.0], "cartpole-swingup-smoke-seed0", {"return_mean": 0.0}),
+        (1, [10.0, 20.0], "cartpole-swingup-smoke-seed0", {"return_mean": 15.0})]
+    assert published.table_levels(study.records, study).splitlines()[2] == \
+        "| cartpole-swingup | 2 x 100 | 0.0 / 0.0 / 0.0 | 10.0 / 15.0 / 20.0 |"
+    (path,) = published.draw_figures(study)
+    assert path.name == "level_returns.png" and path.stat().st_size > 5000

@@ -20,8 +20,9 @@ and its ``study.json``::
 A table or figure may name ``experiment``, ``settings`` (labels) and ``tasks`` to draw from part of
 the records, and a table its ``caption``; ``paper`` (optional) gives the paper's number per task for
 the ``tasks`` table. Table kinds are the functions of ``TABLES`` (records, study -> markdown), figure
-kinds the report's plots (``warpmb.report.PLOTS``): a new kind of table or figure is one function
-there, a new study one folder. ``python -m warpmb.report STORE... --export results/NAME`` writes a
+kinds the report's plots (``warpmb.report.PLOTS``, one per experiment and scale) and the study figures
+of ``FIGURES`` (records, study, path): a new kind of table or figure is one function there, a new
+study one folder. ``python -m warpmb.report STORE... --export results/NAME`` writes a
 store's records into a new folder, with a study.json to edit; ``--published`` then draws its figures
 and appends its section to docs/results.md.
 
@@ -101,14 +102,32 @@ def write_records(folder: Path, records: Sequence[dict]) -> Path:
     return path
 
 
+def level_row(level_meta: dict, dataset: str) -> dict:
+    """A dataset level's metadata (a level file's, or meta.json's ``levels[k]``) as a published row of
+    kind "level": its returns and, where recorded, its coverage (warpmb.coverage)."""
+    m = level_meta
+    row = dict(kind="level", dataset=dataset, task=m["task"], level=int(m["level"]), n_episodes=m["n_episodes"],
+               n_steps=m["max_steps"], backend=m.get("backend"), return_min=m["return_min"],
+               return_mean=m["return_mean"], return_max=m["return_max"], returns=m.get("returns"),
+               coverage=m.get("coverage"), wall_time_s=m.get("wall_time_s"), device_name=m.get("device_name"),
+               date=m.get("date"))
+    return _round({k: v for k, v in row.items() if v is not None})
+
+
 def export(roots: Sequence[Path], folder: Path) -> Path:
     """The records of the stores ``roots`` (merged as the report merges them) compacted into
-    ``folder/records.jsonl``; a ``study.json`` naming the experiments' figures is written beside them
-    where there is none. Returns the records file."""
-    by_experiment, _, _ = report.merged_records(report._distinct_stores(roots))
+    ``folder/records.jsonl``, followed by the levels of the datasets the stores collected (``data/*/``,
+    rows of kind "level"); a ``study.json`` naming the experiments' figures is written beside them where
+    there is none. Returns the records file."""
+    roots = report._distinct_stores(roots)
+    by_experiment, _, _ = report.merged_records(roots)
     records = [compact(r) for recs in by_experiment.values() for r in recs]
     if not records:
         raise PublishError(f"no records in {', '.join(map(str, roots))}")
+    for root in roots:
+        for meta in sorted(Path(root).glob("data/*/meta.json")):
+            levels = json.loads(meta.read_text()).get("levels", {})
+            records += [level_row(m, meta.parent.name) for _, m in sorted(levels.items(), key=lambda kv: int(kv[0]))]
     folder = Path(folder)
     path = write_records(folder, records)
     if not (folder / STUDY_FILE).exists():
@@ -289,14 +308,24 @@ def table_levels(records: list[dict], study: Study) -> str:
     made_on = len({r.get("device_name") for r in rows}) > 1
     head = ["task", "episodes x steps"] + [f"level {lv}" for lv in levels] + (["collected on"] if made_on else [])
     lines = [_row(head), "|---|---|" + "---|" * (len(levels) + made_on)]
-    for task, device in dict.fromkeys((r["task"], r.get("device_name")) for r in rows):
-        rs = [r for r in rows if r["task"] == task and r.get("device_name") == device]
+    for key, rs in _datasets(rows):
         by = {r["level"]: r for r in rs}
         cells = [f"{by[lv]['return_min']:.1f} / {by[lv]['return_mean']:.1f} / {by[lv]['return_max']:.1f}"
                  if lv in by else "-" for lv in levels]
         cells += [report.provenance(rs)] if made_on else []
-        lines.append(_row([task, f"{rs[0]['n_episodes']} x {rs[0]['n_steps']}", *cells]))
+        lines.append(_row([key, f"{rs[0]['n_episodes']} x {rs[0]['n_steps']}", *cells]))
     return "\n".join(lines) + "\n"
+
+
+def _datasets(rows: list[dict]) -> list[tuple[str, list[dict]]]:
+    """Level rows by dataset (task, dataset folder, collecting device), each named by its task, with the
+    dataset's folder name where a task has several (the device shows in the 'collected on' column)."""
+    groups = defaultdict(list)
+    for r in rows:
+        groups[(r["task"], r.get("dataset"), r.get("device_name"))].append(r)
+    names = {task: {k[1] for k in groups if k[0] == task} for task, _, _ in groups}
+    return [(task + (f" ({dataset})" if len(names[task]) > 1 else ""), rs)
+            for (task, dataset, _), rs in groups.items()]
 
 
 def _experiment(records: list[dict]) -> str:
@@ -329,14 +358,53 @@ CAPTIONS = {
 
 
 # ---------------------------------------------------------------------------------------- figures
+def figure_level_returns(records: list[dict], study: Study, path: Path) -> None:
+    """A dataset's levels (rows of kind "level"): each episode's normalized return per level, a panel
+    per dataset."""
+    plt = report._plt()
+    rows = [r for r in records if r.get("kind") == "level" and r.get("returns")]
+    panels = _datasets(rows)
+    several_devices = len({r.get("device_name") for r in rows}) > 1
+    n_cols = min(4, max(1, len(panels)))
+    fig, axes = report._axes(plt, -(-len(panels) // n_cols) or 1, n_cols)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    for ax, (name, rs) in zip(axes.flat, panels):
+        rs = sorted(rs, key=lambda r: r["level"])
+        ax.boxplot([r["returns"] for r in rs], positions=[r["level"] for r in rs], widths=0.5)
+        for r in rs:
+            ax.plot([r["level"]] * len(r["returns"]), r["returns"], ".", color="gray", ms=3, alpha=0.6)
+        ax.set_title(f"{name}\n{rs[0].get('device_name')}" if several_devices else name, fontsize=9)
+        ax.set_xlabel("competence level")
+        ax.set_ylabel("normalized return (episode)")
+        ax.set_ylim(*report.REWARD_YLIM)
+    report._title(fig, "dataset levels: each episode's normalized return", rows)
+    report._save(fig, path)
+
+
+FIGURES: dict[str, Callable[[list[dict], Study, Path], None]] = {
+    "level_returns": figure_level_returns,
+}
+"""Figures of a whole study (drawn once from its selected records, ``<kind>.png``), beside the report's
+per-experiment plots (``warpmb.report.PLOTS``, one per experiment and scale)."""
+
+
 def draw_figures(study: Study, draw: bool = True) -> list[Path]:
-    """Draws every figure of ``study`` into its folder (with ``draw`` False: only names them); one per
-    figure entry and (experiment, scale) of its records, named ``<experiment>-<scale>-<kind>.png``."""
+    """Draws every figure of ``study`` into its folder (with ``draw`` False: only names them): a report
+    plot once per (experiment, scale) of its records, ``<experiment>-<scale>-<kind>.png``; a study
+    figure (FIGURES) once, ``<kind>.png``."""
     paths = []
     for part in study.spec.get("figures", []):
         kind = part["kind"]
+        if kind in FIGURES:
+            path = study.path / f"{kind}.png"
+            if draw:
+                FIGURES[kind](study.select(part), study, path)
+            paths.append(path)
+            continue
         if kind not in report.PLOTS:
-            raise PublishError(f"{study.path / STUDY_FILE}: figure kind {kind!r}; known: {', '.join(report.PLOTS)}")
+            raise PublishError(f"{study.path / STUDY_FILE}: figure kind {kind!r}; known: "
+                               f"{', '.join([*report.PLOTS, *FIGURES])}")
         recs = [r for r in study.select(part) if "experiment" in r]
         for exp, scale in dict.fromkeys((r["experiment"], r.get("scale")) for r in recs):
             rs = [r for r in recs if r["experiment"] == exp and r.get("scale") == scale]
