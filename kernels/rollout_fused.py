@@ -64,7 +64,7 @@ def _fused_kernel(
     illegal memory access of the TF32 rollout on the H100; the CPU's scalar GEMM hid it).
     tests/test_aot.py checks the CUDA source for one GEMM per shape.
 
-    Warp's kernel cache and the ahead-of-time cubins (tools/aot_compile.py) are keyed by the kernel's
+    Warp's kernel cache and the ahead-of-time cubins (python -m warpmb.warmup --aot) are keyed by the kernel's
     source, comments included (its "(STAGE_ROWS)" notes name what is now TileConfig.stage_rows), and
     by the names ``_fused_kernel`` and ``_fused_rollout``, which make its key: edit them knowing that
     every cached variant then compiles again.
@@ -307,7 +307,7 @@ def compile_rollout_aot(params: EnsembleMLPParams, task_name: str, tiling: TileC
                         use_ptx: bool = False) -> list[Path]:
     """Compile the tiled rollout of this network, task and tiling for CUDA architecture ``arch``
     without a GPU (NVRTC), into Warp's kernel cache, under the entry a launch with
-    ``tiling.block_dim`` on such a GPU looks up; returns the files written (tools/aot_compile.py)."""
+    ``tiling.block_dim`` on such a GPU looks up; returns the files written (python -m warpmb.warmup --aot)."""
     init_warp()
     check_rollout_tiled(params, tiling, limit_bytes=1 << 30)  # the GPU's limit is checked at launch there
     module = _fused_kernel_for(params, task_name, tiling)[0].module

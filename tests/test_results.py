@@ -132,9 +132,9 @@ def test_plan_and_estimate(tmp_path):
     assert estimate(jobs)["models_trained"] == 0
     (mp.parent / f"{mp.name}.u00012000.pt").touch()
     assert estimate(jobs)["models_trained"] == 1
-    # final model only: one evaluation per job, 2 episodes of 1000 steps each
+    # final model only: one evaluation per job, 2 full episodes each (cartpole 1000 steps, finger 2000)
     assert est["eval_episodes"] == 48 * 2
-    steps = 2 * 12 * 2 * (1000 + 1000)
+    steps = 2 * 12 * 2 * (1000 + 2000)
     assert est["eval_env_steps"] == steps
     dl = plan_jobs(get_experiment("dataset-level"), ("cartpole-swingup",), 1, SCALES["smoke"], tmp_path, "cpu")
     assert sorted(j.setting.label for j in dl) == ["det level 0", "det level 1", "stoch level 0", "stoch level 1"]
