@@ -191,7 +191,7 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
                "at equal transitions: det and stoch ensembles, the true model for reference (beyond the paper)",
                (Setting("true", "true", x="true"),)
                + tuple(Setting(f"{m} {src}", m, x=src, data_source=src) for src in DATA_SOURCES for m in ("det", "stoch")),
-               default_tasks=BEYOND_TASKS, curves=False, plots=("sweep",), x_label="data source"),
+               default_tasks=BEYOND_TASKS, curves=False, plots=("sources",), x_label="data source"),
     Experiment("fixed-compute", "ensemble size against network width at the FLOPs of 5 members per planning "
                "step (the paper's open question)",
                tuple(Setting(f"{m} E={e}", m, {"ensemble_size": e}, flop_members=5, x=e)

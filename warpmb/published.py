@@ -317,6 +317,32 @@ def table_levels(records: list[dict], study: Study) -> str:
     return "\n".join(lines) + "\n"
 
 
+def table_coverage(records: list[dict], study: Study | None) -> str:
+    """One row per dataset level (records of kind "level"): episodes, return min / mean / max and what the
+    level covers (warpmb.coverage: lying share and get-ups for walker and humanoid, spinner contact for
+    finger); levels whose mean returns lie within 5% of another's are marked 'flat'."""
+    from .coverage import flat_levels
+    rows = [r for r in records if r.get("kind") == "level"]
+    lines = [_row(["dataset", "level", "episodes x steps", "return min / mean / max", "torso below 0.8 m",
+                   "get-ups", "falls", "tip on the spinner", "spread"]), "|---|---|---|---|---|---|---|---|---|"]
+    pct = lambda c, k: f"{100 * c[k]:.1f}%" if k in c else "-"  # noqa: E731
+    for key, rs in _datasets(rows):
+        rs = sorted(rs, key=lambda r: r["level"])
+        flat = {lv for pair in flat_levels({r["level"]: r["return_mean"] for r in rs}) for lv in pair}
+        for r in rs:
+            c = r.get("coverage") or {}
+            lines.append(_row([key, str(r["level"]), f"{r['n_episodes']} x {r['n_steps']}",
+                               f"{r['return_min']:.1f} / {r['return_mean']:.1f} / {r['return_max']:.1f}",
+                               pct(c, "lying_share"), str(c.get("getups", "-")), str(c.get("falls", "-")),
+                               pct(c, "contact_share"), "flat" if r["level"] in flat else ""]))
+    return "\n".join(lines) + "\n"
+
+
+def figure_level_coverage(records: list[dict], study: Study, path: Path) -> None:
+    """The levels' return spread and coverage (warpmb.report.plot_coverage)."""
+    report.plot_coverage([r for r in records if r.get("kind") == "level"], path)
+
+
 def _datasets(rows: list[dict]) -> list[tuple[str, list[dict]]]:
     """Level rows by dataset (task, dataset folder, collecting device), each named by its task, with the
     dataset's folder name where a task has several (the device shows in the 'collected on' column)."""
@@ -338,6 +364,7 @@ TABLES: dict[str, Callable[[list[dict], Study], str]] = {
     "tasks": table_tasks,
     "by_updates": table_by_updates,
     "levels": table_levels,
+    "coverage": table_coverage,
     "final": lambda recs, st: report.final_table(_experiment(recs), recs),
     "mse_fields": lambda recs, st: report.mse_field_table(_experiment(recs), recs),
     "transfer": lambda recs, st: report.transfer_table(recs),
@@ -350,6 +377,9 @@ CAPTIONS = {
     "tasks": "Normalized reward (1000 = the task's maximum) and dm_control's own return of the same episodes.",
     "by_updates": "Normalized reward at each evaluated snapshot, mean over seeds and episodes.",
     "levels": "Normalized return of each level's episodes (1000 x the mean per-step reward): min / mean / max.",
+    "coverage": "What each level covers: return spread, the share of steps with the torso below 0.8 m and the "
+                "get-ups and falls (walker, humanoid), the share of steps with the fingertip on the spinner "
+                "(finger); 'flat': the level's mean return lies within 5% of another level's.",
     "final": "Final models: normalized reward mean (20th / 80th percentile over seeds and episodes).",
     "mse_fields": "Final models' 0.5 s multi-step MSE by observation field (mean over the field's dimensions "
                   "and the seeds).",
@@ -384,6 +414,7 @@ def figure_level_returns(records: list[dict], study: Study, path: Path) -> None:
 
 FIGURES: dict[str, Callable[[list[dict], Study, Path], None]] = {
     "level_returns": figure_level_returns,
+    "level_coverage": figure_level_coverage,
 }
 """Figures of a whole study (drawn once from its selected records, ``<kind>.png``), beside the report's
 per-experiment plots (``warpmb.report.PLOTS``, one per experiment and scale)."""

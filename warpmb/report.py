@@ -27,6 +27,7 @@ draws every published figure into ``RESULTS/<study>/`` and rewrites the tables a
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections import defaultdict
 from collections.abc import Sequence
@@ -346,7 +347,99 @@ def mse_field_table(experiment: str, records: list[dict]) -> str:
     return "\n".join(["| task | setting | MSE | by field (dims) | seeds with it |", "|---|---|---:|---|---:|"] + rows) + "\n"
 
 
-PLOTS = {"curves": plot_curves, "sweep": plot_sweep, "hist": plot_hist, "bars": plot_bars}
+def plot_sources(experiment: str, records: list[dict], path: Path) -> None:
+    """The data-source ablation: per task (columns) the final models' reward (top) and 0.5 s multi-step test
+    MSE (bottom) per data source, det and stoch side by side (mean over seeds, each seed a dot); for walker
+    and humanoid the MSE from lying start states (torso below 0.8 m) hatched beside it. The true model's
+    reward is the dashed line. Each source's MSE is on its own test split."""
+    plt = _plt()
+    final = _final(records)
+    tasks = _tasks(final)
+    fig, axes = _axes(plt, 2, max(1, len(tasks)))
+    for col, task in enumerate(tasks):
+        rec_t = [r for r in final if r["task"] == task]
+        sources = list(dict.fromkeys(r.get("data_source", "mpc") for r in rec_t if r["model"] != "true"))
+        models = [m for m in ("det", "stoch") if any(r["model"] == m for r in rec_t)]
+        width = 0.8 / max(1, len(models))
+        top, bottom = axes[0, col], axes[1, col]
+        for r in (r for r in rec_t if r["model"] == "true"):
+            top.axhline(np.mean(r["episode_rewards"]), color="black", ls="--", lw=1,
+                        label="true" if r is rec_t[0] or col == 0 else None)
+        for j, model in enumerate(models):
+            for i, src in enumerate(sources):
+                rs = [r for r in rec_t if r["model"] == model and r.get("data_source", "mpc") == src]
+                if not rs:
+                    continue
+                x = i + (j - (len(models) - 1) / 2) * width
+                color = plt.cm.tab10(j)
+                rew = [np.mean(r["episode_rewards"]) for r in rs]
+                top.bar(x, np.mean(rew), width, color=color, alpha=0.8, label=model if i == 0 else None)
+                top.plot([x] * len(rew), rew, "o", color="black", ms=3)
+                mse = [r["mse"] for r in rs if r.get("mse") is not None]
+                lying = [r["mse_lying"] for r in rs if r.get("mse_lying") is not None]
+                if mse:
+                    bottom.bar(x - width / 4 if lying else x, np.mean(mse), width / 2 if lying else width, color=color,
+                               alpha=0.8, label=model if i == 0 else None)
+                if lying:
+                    bottom.bar(x + width / 4, np.mean(lying), width / 2, color=color, alpha=0.4, hatch="//",
+                               label=f"{model}, lying starts" if i == 0 else None)
+        for ax in (top, bottom):
+            ax.set_xticks(range(len(sources)), sources, fontsize=8)
+        top.set_title(task)
+        top.set_ylabel("normalized reward (final model)")
+        top.set_ylim(*REWARD_YLIM)
+        bottom.set_ylabel("0.5 s multi-step test MSE")
+        bottom.set_xlabel("data source")
+        if bottom.has_data() and all(b.get_height() > 0 for b in bottom.patches):
+            bottom.set_yscale("log")
+    if tasks:
+        axes[0, -1].legend(fontsize=7)
+        axes[1, -1].legend(fontsize=7)
+    _title(fig, f"{experiment}: reward and test MSE per data source (equal transitions)", records)
+    _save(fig, path)
+
+
+def plot_coverage(rows: list[dict], path: Path) -> None:
+    """What each dataset level covers (rows of kind "level", warpmb.published.level_row, with their
+    ``coverage``): per dataset (columns) the levels' normalized return min / mean / max (top) and, below,
+    the share of steps lying (walker, humanoid; the get-ups written over each bar) or touching the spinner
+    (finger)."""
+    plt = _plt()
+    groups: dict[str, list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[r.get("dataset") or r["task"]].append(r)
+    fig, axes = _axes(plt, 2, max(1, len(groups)))
+    for col, (name, rs) in enumerate(groups.items()):
+        rs = sorted(rs, key=lambda r: r["level"])
+        lv = [r["level"] for r in rs]
+        cov = [r.get("coverage") or {} for r in rs]
+        mean = np.array([r["return_mean"] for r in rs])
+        err = [mean - [r["return_min"] for r in rs], np.array([r["return_max"] for r in rs]) - mean]
+        top, bottom = axes[0, col], axes[1, col]
+        top.errorbar(lv, mean, yerr=err, marker="o", capsize=4)
+        top.set_title(name, fontsize=9)
+        top.set_ylabel("normalized return (min / mean / max)")
+        top.set_ylim(*REWARD_YLIM)
+        if any("lying_share" in c for c in cov):
+            share = [100 * c.get("lying_share", np.nan) for c in cov]
+            bottom.bar(lv, share, color="tab:brown", alpha=0.8)
+            for x, y, c in zip(lv, share, cov):
+                bottom.annotate(f"{c.get('getups', 0)} up", (x, y), ha="center", va="bottom", fontsize=7)
+            bottom.set_ylabel("steps with the torso below 0.8 m [%]")
+        elif any("contact_share" in c for c in cov):
+            bottom.bar(lv, [100 * c.get("contact_share", np.nan) for c in cov], color="tab:green", alpha=0.8)
+            bottom.set_ylabel("steps touching the spinner [%]")
+        else:
+            bottom.set_visible(False)
+        bottom.set_ylim(0, 105)
+        for ax in (top, bottom):
+            ax.set_xticks(lv)
+        bottom.set_xlabel("level")
+    _title(fig, "dataset levels: return spread and coverage", rows)
+    _save(fig, path)
+
+
+PLOTS = {"curves": plot_curves, "sweep": plot_sweep, "hist": plot_hist, "bars": plot_bars, "sources": plot_sources}
 
 
 def merged_records(roots: Sequence[Path]) -> tuple[dict[str, list[dict]], dict[Path, tuple[int, int]], list[str]]:
@@ -436,9 +529,25 @@ def report(roots: Path | Sequence[Path], out: Path | None = None) -> Path:
             if fields:
                 index += ["Final models' 0.5 s multi-step MSE by observation field (mean over the field's "
                           "dimensions and the seeds; the MSE is the mean over all dimensions).", "", fields]
+    index += _dataset_section(roots, out)
     path = out / "index.md"
     storage.write_text(path, "\n".join(index) + "\n")
     return path
+
+
+def _dataset_section(roots: Sequence[Path], out: Path) -> list[str]:
+    """The report's datasets: every level of the stores' ``data/*`` with its coverage, a figure and a table."""
+    from .published import level_row, table_coverage
+    rows = []
+    for root in roots:
+        for meta in sorted(Path(root).glob("data/*/meta.json")):
+            levels = json.loads(meta.read_text()).get("levels", {})
+            rows += [level_row(m, meta.parent.name) for _, m in sorted(levels.items(), key=lambda kv: int(kv[0]))]
+    if not rows:
+        return []
+    plot_coverage(rows, out / "datasets-coverage.png")
+    return ["## Datasets", "", "What each level covers (warpmb.coverage).", "",
+            "![datasets-coverage](datasets-coverage.png)", "", table_coverage(rows, None)]
 
 
 def main(argv: list[str] | None = None) -> int:
