@@ -8,9 +8,8 @@
 #
 #   bash scripts/learner-study.sh OUT_DIR [TASK ...]      # default: walker-walk finger-spin
 #
-# Needs one CUDA GPU. Walker's dataset is 5 x 100 episodes of 5 s (250k control steps; the paper's
-# budget is 500 episodes of 25 s). Finger's rounds plan with 200 particles (the paper's 500 in the
-# evaluation). Every learned model plans with the torch CUDA-graph planner (--backend torch-graph: at
+# Needs one CUDA GPU. Each dataset is 5 x 50 episodes of 5 s (125k control steps; the paper's budget
+# is 500 episodes of 25 s). Finger's rounds plan with 200 particles (the paper's 500 in the evaluation). Every learned model plans with the torch CUDA-graph planner (--backend torch-graph: at
 # the rounds' 100 environments the faster one for walker, docs/performance.md). Every command resumes
 # where it stopped when run again.
 set -euo pipefail
@@ -22,7 +21,7 @@ for task in "${tasks[@]}"; do
   d="$out/$task"
   case "$task" in
     finger-spin) budget=(--episodes 250 --learner-particles 200) ;;
-    *) budget=(--episodes 500) ;;
+    *) budget=(--episodes 250) ;;
   esac
   python -m warpmb.collect --task "$task" --source learner --out "$d/data" --max-steps 500 "${budget[@]}" \
     --learner-backend torch-graph --no-progress
