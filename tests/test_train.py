@@ -1,4 +1,5 @@
-"""Training (warpmb.train): losses, input noise, schedule, checkpoints, resume, divergence, CLI.
+"""Training (warpmb.train, warpmb.losses, warpmb.checkpoints): losses, input noise, schedule, checkpoints,
+resume, divergence, CLI.
 
 Everything runs on a synthetic 5-dimensional linear system with one action (two coupled damped
 oscillators and a first-order lag), written through the Dataset API as a "cartpole-swingup" dataset
@@ -17,8 +18,11 @@ import pytest
 import scipy.linalg
 import torch
 
+from warpmb import checkpoints as C
+from warpmb import losses as L
 from warpmb import metrics
 from warpmb import train as T
+from warpmb.config import TrainConfig, paper_train_config
 from warpmb.data import Dataset, Episodes
 from warpmb.ensemble import EnsembleMLP
 
@@ -63,11 +67,11 @@ def synthetic_dataset(path, task: str = TASK, **kw) -> Dataset:
     return Dataset.load(path, task=task)
 
 
-def tiny(**overrides) -> T.TrainConfig:
+def tiny(**overrides) -> TrainConfig:
     kw = dict(hidden_layers=2, hidden_units=16, ensemble_size=2, horizon=3, updates=60, dt=0.02, batch_size=32,
               learning_rate=3e-3, log_every=10, checkpoint_every=20, input_noise=0.0)
     kw.update(overrides)
-    return T.paper_train_config(TASK, kw.pop("model_type", "det"), **kw)
+    return paper_train_config(TASK, kw.pop("model_type", "det"), **kw)
 
 
 def _cli(data, tmp_path, *extra):
@@ -94,7 +98,7 @@ def test_input_noise_has_the_data_covariance_shape():
     sigma = a @ a.T + 0.2 * torch.eye(5, dtype=torch.float64)
     chol = torch.linalg.cholesky(sigma)
     lam, n = 0.05, 400_000
-    x = T.sample_input_noise(chol, lam, (4, n // 4), g).reshape(n, 5)
+    x = L.sample_input_noise(chol, lam, (4, n // 4), g).reshape(n, 5)
     emp = torch.cov(x.T)
     want = lam ** 2 * sigma
     d = torch.diag(sigma)
@@ -134,7 +138,7 @@ def test_multistep_loss_feeds_predictions_back_and_normalises_by_the_weights():
     obs_w, act_w = torch.randn(2, 7, 4, 5, generator=g), torch.randn(2, 7, 3, 1, generator=g)
     w = torch.rand(5, generator=g) + 0.1
     noise = 0.1 * torch.randn(2, 7, 5, generator=g)
-    got = T.multistep_loss(model, obs_w, act_w, state_weight=w, noise=noise)
+    got = L.multistep_loss(model, obs_w, act_w, state_weight=w, noise=noise)
     x, errs = obs_w[:, :, 0], []
     for i in range(3):  # by hand: x^_{i+1} = x^_i + dt f(x^_i [+ noise at i = 0], u_i)
         f, _ = model(x + noise if i == 0 else x, act_w[:, :, i])
@@ -143,7 +147,7 @@ def test_multistep_loss_feeds_predictions_back_and_normalises_by_the_weights():
     torch.testing.assert_close(got, torch.stack(errs).mean(0), rtol=1e-6, atol=0)
     # H = 1 with the standardised weight is the MSE of standardised derivative targets
     std = torch.rand(5, generator=g) + 0.5
-    one = T.multistep_loss(model, obs_w[:, :, :2], act_w[:, :, :1], state_weight=1 / (0.02 * std) ** 2)
+    one = L.multistep_loss(model, obs_w[:, :, :2], act_w[:, :, :1], state_weight=1 / (0.02 * std) ** 2)
     f, _ = model(obs_w[:, :, 0], act_w[:, :, 0])
     delta = (obs_w[:, :, 1] - obs_w[:, :, 0]) / 0.02
     torch.testing.assert_close(one, (((delta - f) / std) ** 2).mean(dim=(1, 2)), rtol=1e-5, atol=0)
@@ -153,7 +157,7 @@ def test_gaussian_loss_is_the_one_step_nll_in_normalised_units():
     model = _model("gaussian")
     g = torch.Generator().manual_seed(2)
     obs_w, act_w = torch.randn(2, 9, 2, 5, generator=g), torch.randn(2, 9, 1, 1, generator=g)
-    got = T.multistep_loss(model, obs_w, act_w)
+    got = L.multistep_loss(model, obs_w, act_w)
     mean, std = model(obs_w[:, :, 0], act_w[:, :, 0])
     delta = (obs_w[:, :, 1] - obs_w[:, :, 0]) / 0.02
     nll = -torch.distributions.Normal(mean, std).log_prob(delta) - torch.log(model.out_std)
@@ -166,7 +170,7 @@ def test_gaussian_loss_is_the_one_step_nll_in_normalised_units():
     l0 = -torch.distributions.Normal(m0, s0).log_prob((obs3[:, :, 1] - obs3[:, :, 0]) / 0.02)
     l1 = -torch.distributions.Normal(m1, s1).log_prob((obs3[:, :, 2] - x1) / 0.02)
     want = ((l0 + l1) / 2 - torch.log(model.out_std)).mean(dim=(1, 2))
-    torch.testing.assert_close(T.multistep_loss(model, obs3, act3), want, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(L.multistep_loss(model, obs3, act3), want, rtol=1e-5, atol=1e-6)
 
 
 def test_beta_nll_weights_each_term_by_the_detached_variance():
@@ -180,7 +184,7 @@ def test_beta_nll_weights_each_term_by_the_detached_variance():
     delta = (obs_w[:, :, 1] - obs_w[:, :, 0]) / 0.02
     nll = -torch.distributions.Normal(mean, std).log_prob(delta) - torch.log(model.out_std)
     w = (std / model.out_std).detach()
-    torch.testing.assert_close(T.multistep_loss(model, obs_w, act_w, nll_beta=0.5), (nll * w).mean(dim=(1, 2)),
+    torch.testing.assert_close(L.multistep_loss(model, obs_w, act_w, nll_beta=0.5), (nll * w).mean(dim=(1, 2)),
                                rtol=1e-5, atol=1e-6)
     mean_w = model.weights[-1]  # its first obs_dim columns produce the mean alone
 
@@ -189,34 +193,34 @@ def test_beta_nll_weights_each_term_by_the_detached_variance():
         return grad[..., :5]
     mse = 0.5 * (((delta - mean) / model.out_std) ** 2).mean(dim=(1, 2))
     want = mean_grad(mse)
-    torch.testing.assert_close(mean_grad(T.multistep_loss(model, obs_w, act_w, nll_beta=1.0)), want,
+    torch.testing.assert_close(mean_grad(L.multistep_loss(model, obs_w, act_w, nll_beta=1.0)), want,
                                rtol=1e-4, atol=1e-7)
-    assert not torch.allclose(mean_grad(T.multistep_loss(model, obs_w, act_w)), want, rtol=1e-2)
+    assert not torch.allclose(mean_grad(L.multistep_loss(model, obs_w, act_w)), want, rtol=1e-2)
     # the option is checked, and a zero beta leaves the settings (and so the hashes) as they were
-    assert "nll_beta" not in T.paper_train_config(TASK, "stoch").to_dict()
-    assert T.paper_train_config(TASK, "stoch", nll_beta=0.5).to_dict()["nll_beta"] == 0.5
+    assert "nll_beta" not in paper_train_config(TASK, "stoch").to_dict()
+    assert paper_train_config(TASK, "stoch", nll_beta=0.5).to_dict()["nll_beta"] == 0.5
     with pytest.raises(ValueError, match="--nll-beta 0.5 applies to --model stoch only"):
-        T.paper_train_config(TASK, "det", nll_beta=0.5)
+        paper_train_config(TASK, "det", nll_beta=0.5)
 
 
 def test_horizon_schedule_grows_linearly_from_one_to_h():
-    hs = [T.horizon_at(u, 5, 100, True) for u in range(100)]
+    hs = [L.horizon_at(u, 5, 100, True) for u in range(100)]
     assert hs[0] == 1 and hs[-1] == 5 and all(b - a in (0, 1) for a, b in zip(hs, hs[1:]))
     assert [hs.count(h) for h in range(1, 6)] == [20] * 5
-    assert {T.horizon_at(u, 5, 100, False) for u in range(100)} == {5}
+    assert {L.horizon_at(u, 5, 100, False) for u in range(100)} == {5}
 
 
 def test_members_draw_their_own_minibatches():
     g = torch.Generator().manual_seed(0)
-    ep, t = T.sample_windows(400, 500, 5, 3, 256, g)
+    ep, t = L.sample_windows(400, 500, 5, 3, 256, g)
     assert ep.shape == t.shape == (3, 256) and int(ep.max()) < 400 and int(t.min()) >= 0 and int(t.max()) <= 495
     pairs = [set(zip(ep[e].tolist(), t[e].tolist())) for e in range(3)]
     # independent draws: 256 of 198,400 windows each, ~0.3 shared between two members on average
     assert all(len(pairs[a] & pairs[b]) < 5 for a in range(3) for b in range(a))
-    ep, t = T.sample_windows(40, 50, 5, 3, 256, g)
+    ep, t = L.sample_windows(40, 50, 5, 3, 256, g)
     assert int(t.max()) <= 45
     obs, act = torch.randn(40, 51, 5), torch.randn(40, 50, 1)
-    ow, aw = T.gather_windows(obs, act, ep, t, 5)
+    ow, aw = L.gather_windows(obs, act, ep, t, 5)
     assert ow.shape == (3, 256, 6, 5) and aw.shape == (3, 256, 5, 1)
     torch.testing.assert_close(ow[2, 7], obs[ep[2, 7], t[2, 7]:t[2, 7] + 6])
     torch.testing.assert_close(aw[1, 3], act[ep[1, 3], t[1, 3]:t[1, 3] + 5])
@@ -255,7 +259,7 @@ def test_reloaded_checkpoint_predicts_identically(data_dir, tmp_path, model_type
     ds = Dataset.load(data_dir)
     cfg = tiny(model_type=model_type, updates=20, horizon=1 if model_type == "stoch" else 3, input_noise=0.01)
     model, info = T.train(cfg, ds, tmp_path / "m.pt", progress=False, dataset_path=str(data_dir))
-    loaded, info2 = T.load_checkpoint(tmp_path / "m.pt", "cpu")
+    loaded, info2 = C.load_checkpoint(tmp_path / "m.pt", "cpu")
     g = torch.Generator().manual_seed(3)
     obs, act = torch.randn(2, 50, 5, generator=g), torch.randn(2, 50, 1, generator=g)
     with torch.no_grad():
@@ -273,7 +277,7 @@ def test_reloaded_checkpoint_predicts_identically(data_dir, tmp_path, model_type
     np.testing.assert_allclose(info2["obs_var"], st.obs_std.astype(np.float64) ** 2, rtol=1e-6)
     torch.testing.assert_close(loaded.out_std, torch.tensor(st.delta_std))
     torch.testing.assert_close(loaded.in_mean, torch.tensor(np.concatenate([st.obs_mean, st.act_mean])))
-    side = json.loads(T.losses_path(tmp_path / "m.pt").read_text())
+    side = json.loads(C.losses_path(tmp_path / "m.pt").read_text())
     assert side["history"] == info2["history"] and [r["update"] for r in side["history"]] == [10, 20]
 
 
@@ -282,9 +286,9 @@ def test_a_truncated_checkpoint_is_refused(tmp_path, data_dir):
     raw = (tmp_path / "m.pt").read_bytes()
     (tmp_path / "cut.pt").write_bytes(raw[: len(raw) // 2])
     with pytest.raises(ValueError, match="not a readable warpmb checkpoint"):
-        T.load_checkpoint(tmp_path / "cut.pt")
+        C.load_checkpoint(tmp_path / "cut.pt")
     with pytest.raises(FileNotFoundError):
-        T.load_checkpoint(tmp_path / "missing.pt")
+        C.load_checkpoint(tmp_path / "missing.pt")
 
 
 def test_resume_continues_exactly_like_an_uninterrupted_run(data_dir, tmp_path, capsys):
@@ -294,7 +298,7 @@ def test_resume_continues_exactly_like_an_uninterrupted_run(data_dir, tmp_path, 
     cfg = tiny(updates=80, schedule=True, horizon=4, input_noise=0.05)
     straight, info_a = T.train(cfg, ds, tmp_path / "a.pt", progress=False)
     T.train(cfg, ds, tmp_path / "b.pt", progress=False, stop_after=40)
-    half = T.load_checkpoint(tmp_path / "b.pt")[1]
+    half = C.load_checkpoint(tmp_path / "b.pt")[1]
     assert half["updates_done"] == 40 and not half["finished"]
     capsys.readouterr()
     resumed, info_b = T.train(cfg, ds, tmp_path / "b.pt", progress=False)
@@ -311,9 +315,9 @@ def test_cli_resume_extends_the_budget_and_a_finished_run_is_not_redone(data_dir
     argv = _cli(data_dir, tmp_path)
     half = [*argv, "--updates", "20"]  # argparse keeps the last --updates
     assert T.main(half) == 0
-    assert T.load_checkpoint(tmp_path / "m.pt")[1]["updates_done"] == 20
+    assert C.load_checkpoint(tmp_path / "m.pt")[1]["updates_done"] == 20
     assert T.main(argv) == 0
-    info = T.load_checkpoint(tmp_path / "m.pt")[1]
+    info = C.load_checkpoint(tmp_path / "m.pt")[1]
     assert info["updates_done"] == 40 and [r["update"] for r in info["history"]] == [10, 20, 30, 40]
     assert all(math.isfinite(r["loss"]) for r in info["history"])
     mtime = (tmp_path / "m.pt").stat().st_mtime_ns
@@ -325,6 +329,13 @@ def test_cli_resume_extends_the_budget_and_a_finished_run_is_not_redone(data_dir
         T.main([*argv, "--horizon", "3", "--updates", "60"])
     assert e.value.code == 2
     assert "horizon: checkpoint 2, this command 3" in capsys.readouterr().err
+
+
+def test_the_trainers_old_names_still_import():
+    from warpmb.train import DEFAULT_UPDATES, TrainConfig as TC, TrainingDiverged, load_checkpoint, paper_train_config as p
+    assert TC is TrainConfig and p is paper_train_config and load_checkpoint is C.load_checkpoint
+    assert DEFAULT_UPDATES == 100_000 and issubclass(TrainingDiverged, RuntimeError)
+    assert T.multistep_loss is L.multistep_loss and T.list_snapshots is C.list_snapshots
 
 
 # ------------------------------------------------------------------------------------- divergence
@@ -342,9 +353,9 @@ def test_nan_loss_stops_with_the_update_and_keeps_the_last_good_checkpoint(data_
     monkeypatch.setattr(T, "multistep_loss", poisoned)
     with pytest.raises(T.TrainingDiverged, match=r"non-finite loss at update 75 .*\(update 60\) is kept"):
         T.train(tiny(updates=100), ds, tmp_path / "m.pt", progress=False)
-    model, info = T.load_checkpoint(tmp_path / "m.pt")
+    model, info = C.load_checkpoint(tmp_path / "m.pt")
     assert info["updates_done"] == 60 and all(torch.isfinite(p).all() for p in model.parameters())
-    assert json.loads(T.losses_path(tmp_path / "m.pt").read_text())["updates_done"] == 60
+    assert json.loads(C.losses_path(tmp_path / "m.pt").read_text())["updates_done"] == 60
     monkeypatch.setattr(T, "multistep_loss", real)  # the same command continues from the good checkpoint
     assert T.train(tiny(updates=100), ds, tmp_path / "m.pt", progress=False)[1]["updates_done"] == 100
 
@@ -366,17 +377,17 @@ def test_cli_smoke_in_a_subprocess(data_dir, tmp_path):
     assert r.returncode == 0, r.stderr
     summary = json.loads(r.stdout)
     assert summary["updates_done"] == 40 and math.isfinite(summary["final_loss"]) and summary["device"] == "cpu"
-    info = T.load_checkpoint(tmp_path / "m.pt")[1]
+    info = C.load_checkpoint(tmp_path / "m.pt")[1]
     assert info["train"]["standardize"] and info["train"]["horizon"] == 2
-    assert T.losses_path(tmp_path / "m.pt").exists()
+    assert C.losses_path(tmp_path / "m.pt").exists()
 
 
 def test_cli_defaults_come_from_the_paper_table():
-    cfg = T.paper_train_config("walker-walk", "det")
-    assert (cfg.dt, cfg.hidden_layers, cfg.hidden_units, cfg.activation, cfg.learning_rate, cfg.batch_size,
-            cfg.horizon, cfg.ensemble_size, cfg.input_noise) == (0.01, 3, 256, "swish", 5e-4, 512, 5, 5, 0.0)
-    s = T.paper_train_config("ball_in_cup-catch", "stoch")
-    assert (s.head, s.dt, s.horizon, s.input_noise, s.batch_size) == ("gaussian", 0.04, 1, 5e-2, 128)
+    m = paper_train_config("walker-walk", "det").model
+    assert (m.dt, m.hidden_layers, m.hidden_units, m.activation, m.learning_rate, m.batch_size,
+            m.multistep_horizon, m.ensemble_size, m.input_noise) == (0.01, 3, 256, "swish", 5e-4, 512, 5, 5, 0.0)
+    s = paper_train_config("ball_in_cup-catch", "stoch")
+    assert (s.head, s.dt, s.horizon, s.model.input_noise, s.model.batch_size) == ("gaussian", 0.04, 1, 5e-2, 128)
 
 
 @pytest.mark.parametrize("extra,message", [
@@ -433,7 +444,7 @@ def test_undone_updates_leave_no_trace():
 
     fresh_model = copy.deepcopy(model)
     opt = torch.optim.Adam(model.parameters(), lr=1e-2)
-    with T.undone_updates(model, opt):
+    with L.undone_updates(model, opt):
         for _ in range(3):
             update(model, opt)
     update(model, opt)  # must equal the first update of a fresh model and optimizer
@@ -444,7 +455,7 @@ def test_undone_updates_leave_no_trace():
     before = [p.detach().clone() for p in model.parameters()]
     moments = [opt.state[p]["exp_avg"].clone() for p in model.parameters()]
     ids = [id(p) for p in model.parameters()]
-    with T.undone_updates(model, opt):
+    with L.undone_updates(model, opt):
         update(model, opt)
         assert any(not torch.equal(p, q) for p, q in zip(model.parameters(), before))
     assert [id(p) for p in model.parameters()] == ids

@@ -1,12 +1,22 @@
-"""Planner configuration and the paper's per-task MPC settings (appendix table), in one place."""
+"""The configurations of the experiment and the paper's settings per task (appendix tables), in one place.
+
+- ``PlannerConfig``: the CEM-MPC planner; ``paper_planner(domain)`` the paper's MPC table.
+- ``ModelConfig``: a learned model's network and fitting hyperparameters; ``paper_model(domain, kind)``
+  the paper's hyperparameter table.
+- ``TrainConfig``: one training run (a task, a ModelConfig, and what only the run decides: updates,
+  loss variant, seed, data selection, bookkeeping); ``paper_train_config(task, kind, **overrides)``.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any
 
+from .ensemble import ACTIVATIONS, HEADS, HIDDEN_LAYERS_RANGE, HIDDEN_UNITS_RANGE
 from .storage import settings_dict
+from .tasks import TASK_NAMES, get_task
 
 EXECUTE_MODES = ("argmax", "mean")
 
@@ -122,27 +132,70 @@ def paper_planner(domain: str) -> PlannerConfig:
 
 
 MODEL_TYPES = ("det", "stoch")
+"""Model types of the command lines: 'det' (deterministic head, MSE) and 'stoch' (Gaussian head, NLL)."""
+
+_HEAD_OF_TYPE = {"det": "deterministic", "stoch": "gaussian"}
 
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """A learned dynamics model and how the paper trained it (appendix hyperparameter table)."""
+    """A learned dynamics model and how it is fitted (one row of the paper's appendix hyperparameter
+    table); validated on construction with a ValueError that names the command-line flag."""
 
     head: str
     """'deterministic' or 'gaussian'."""
     hidden_layers: int
+    """Hidden layers of every member (warpmb.ensemble.HIDDEN_LAYERS_RANGE)."""
     hidden_units: int
+    """Width of every hidden layer (warpmb.ensemble.HIDDEN_UNITS_RANGE)."""
     activation: str
     """'swish', 'relu' or 'elu'."""
     dt: float
-    """Model time step [s]."""
+    """Model time step [s] (a multiple of the dataset's base step)."""
     learning_rate: float
+    """Adam's learning rate."""
     batch_size: int
+    """Windows per member per update."""
     multistep_horizon: int
     """Steps of the multi-step loss (1 = the 1-step loss)."""
     ensemble_size: int = 5
+    """Members, each with its own initialisation and minibatches."""
     input_noise: float = 0.0
     """lambda of the input noise lambda * L_D * omega."""
+    s_min: float = 1e-3
+    """Lower std bound of the Gaussian head (normalised output units)."""
+    s_max: float = 1.0
+    """Upper std bound of the Gaussian head (normalised output units)."""
+
+    def __post_init__(self) -> None:
+        if self.head not in HEADS:
+            raise ValueError(f"head {self.head!r} is not known; allowed: {', '.join(HEADS)}")
+        for name in ("multistep_horizon", "ensemble_size", "batch_size", "hidden_layers", "hidden_units"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"--{_flag(name)} {v!r} is not allowed; it must be an integer >= 1")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"--activation {self.activation!r} is not known; allowed: {', '.join(ACTIVATIONS)}")
+        for name in ("dt", "learning_rate"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"--{_flag(name)} {v!r} is not allowed; it must be a finite number > 0")
+        if not (isinstance(self.input_noise, (int, float)) and math.isfinite(self.input_noise)
+                and self.input_noise >= 0):
+            raise ValueError(f"--noise {self.input_noise!r} is not allowed; it must be a finite number >= 0")
+        for name, (lo, hi) in (("hidden_layers", HIDDEN_LAYERS_RANGE), ("hidden_units", HIDDEN_UNITS_RANGE)):
+            v = getattr(self, name)
+            if not lo <= v <= hi:
+                raise ValueError(f"--{_flag(name)} {v} is not allowed; it must be in [{lo}, {hi}]")
+        if not (math.isfinite(self.s_min) and self.s_min > 0 and math.isfinite(self.s_max)
+                and self.s_max > self.s_min):
+            raise ValueError(f"--s-min {self.s_min} / --s-max {self.s_max} are not allowed; they must be "
+                             "finite with 0 < s_min < s_max")
+
+    @property
+    def model_type(self) -> str:
+        """'det' or 'stoch' (MODEL_TYPES), the head's name on the command lines."""
+        return "det" if self.head == "deterministic" else "stoch"
 
     def replace(self, **changes) -> "ModelConfig":
         return dataclasses.replace(self, **changes)
@@ -152,6 +205,12 @@ class ModelConfig:
         out = obs_dim * (2 if self.head == "gaussian" else 1)
         widths = [obs_dim + act_dim] + [self.hidden_units] * self.hidden_layers + [out]
         return 2 * sum(a * b for a, b in zip(widths[:-1], widths[1:]))
+
+
+def _flag(name: str) -> str:
+    """The command-line flag of a field (python -m warpmb.train), without the dashes."""
+    return {"ensemble_size": "ensemble", "learning_rate": "lr", "input_noise": "noise",
+            "multistep_horizon": "horizon"}.get(name, name).replace("_", "-")
 
 
 def _m(head, layers, units, act, dt, lr, batch, horizon, noise) -> ModelConfig:
@@ -180,3 +239,162 @@ def paper_model(domain: str, kind: str = "det") -> ModelConfig:
     if (domain, kind) not in _PAPER_MODEL:
         raise ValueError(f"no paper model settings for domain {domain!r}; known: {', '.join(_PAPER_MPC)}")
     return _PAPER_MODEL[(domain, kind)]
+
+
+# --------------------------------------------------------------------------------------------------
+# Training runs
+
+DEFAULT_UPDATES = 100_000
+"""Gradient updates when ``--updates`` is not given (the paper does not state its number)."""
+DEFAULT_CHECKPOINT_EVERY = 1000
+DEFAULT_LOG_EVERY = 100
+
+MODEL_KEYS: dict[str, str] = {
+    "hidden_layers": "hidden_layers", "hidden_units": "hidden_units", "activation": "activation", "dt": "dt",
+    "learning_rate": "learning_rate", "batch_size": "batch_size", "horizon": "multistep_horizon",
+    "ensemble_size": "ensemble_size", "input_noise": "input_noise", "s_min": "s_min", "s_max": "s_max",
+}
+"""A training run's settings are named flat: the keys of ``TrainConfig.to_dict`` (stored in checkpoints,
+hashed into job ids), the overrides of ``paper_train_config`` and ``TrainConfig.replace``, the
+experiments' ``train`` dicts and the command line. These flat names are ModelConfig fields (flat name ->
+field); every other flat name is a TrainConfig field of the same name."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run: the task, the model (network and fitting hyperparameters) and what only the run
+    decides; validated on construction (ValueError naming the command-line flag).
+
+    Its settings are read and written flat (``to_dict``, ``replace``, ``paper_train_config``) under the
+    names the command line and the stored settings hashes use (MODEL_KEYS maps the model's)."""
+
+    task: str
+    """Task name, one of warpmb.tasks.TASK_NAMES."""
+    model: ModelConfig
+    """The network, its time step and how it is fitted (learning rate, batch, loss horizon, noise)."""
+    updates: int = DEFAULT_UPDATES
+    """Total gradient updates."""
+    schedule: bool = False
+    """Grow the horizon linearly from 1 to H over the updates."""
+    standardize: bool = False
+    """det only: standardised derivative targets instead of the variance-normalised MSE."""
+    seed: int = 0
+    """Seeds the initialisation (seed) and the minibatch / noise stream (seed + a fixed offset)."""
+    levels: tuple[int, ...] | None = None
+    """Dataset levels trained on (None: all)."""
+    nll_beta: float = 0.0
+    """stoch only: beta of the beta-NLL, in [0, 1] (0: the paper's NLL)."""
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
+    """Updates between checkpoints."""
+    log_every: int = DEFAULT_LOG_EVERY
+    """Updates per loss-history record (a divisor of checkpoint_every)."""
+
+    def __post_init__(self) -> None:
+        if self.task not in TASK_NAMES:
+            raise ValueError(f"unknown task {self.task!r}; known tasks: {', '.join(TASK_NAMES)}")
+        if not isinstance(self.model, ModelConfig):
+            raise ValueError(f"model must be a ModelConfig, not {type(self.model).__name__}")
+        for name in ("updates", "checkpoint_every", "log_every"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"--{_flag(name)} {v!r} is not allowed; it must be an integer >= 1")
+        if not (isinstance(self.nll_beta, (int, float)) and not isinstance(self.nll_beta, bool)
+                and 0 <= self.nll_beta <= 1):
+            raise ValueError(f"--nll-beta {self.nll_beta!r} is not allowed; it must be a number in [0, 1]")
+        if self.nll_beta and self.model_type != "stoch":
+            raise ValueError(f"--nll-beta {self.nll_beta:g} applies to --model stoch only (the deterministic "
+                             "head has no NLL)")
+        if self.standardize and self.model_type != "det":
+            raise ValueError("--standardize applies to --model det only (the Gaussian NLL is already in "
+                             "standardised units)")
+        if self.seed < 0:
+            raise ValueError(f"--seed {self.seed} is not allowed; it must be >= 0")
+        if self.checkpoint_every % self.log_every:
+            raise ValueError(f"--checkpoint-every {self.checkpoint_every} must be a multiple of "
+                             f"--log-every {self.log_every}")
+        if self.levels is not None and (len(self.levels) == 0 or len(set(self.levels)) != len(self.levels)):
+            raise ValueError(f"--levels {self.levels!r}: give distinct levels, e.g. 0,1,2")
+
+    @property
+    def model_type(self) -> str:
+        """'det' or 'stoch'."""
+        return self.model.model_type
+
+    @property
+    def head(self) -> str:
+        return self.model.head
+
+    # The model's fields the trainer and warpmb.jobs read most, by their flat names (the others: cfg.model.X).
+    @property
+    def dt(self) -> float:
+        return self.model.dt
+
+    @property
+    def horizon(self) -> int:
+        return self.model.multistep_horizon
+
+    @property
+    def ensemble_size(self) -> int:
+        return self.model.ensemble_size
+
+    @property
+    def hidden_layers(self) -> int:
+        return self.model.hidden_layers
+
+    @property
+    def hidden_units(self) -> int:
+        return self.model.hidden_units
+
+    def replace(self, **changes: Any) -> "TrainConfig":
+        """A copy with ``changes`` by flat name (MODEL_KEYS for the model's fields), validated again."""
+        model_changes, own = _split_flat(changes)
+        model = own.pop("model", self.model)
+        return dataclasses.replace(self, model=model.replace(**model_changes) if model_changes else model, **own)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The settings as flat JSON values, as stored in checkpoints and hashed into settings hashes.
+
+        Options added after results were stored are left out where they keep their old meaning, so those
+        results' hashes and checkpoints stay valid: a zero nll_beta (the paper's NLL).
+        """
+        m = self.model
+        d: dict[str, Any] = dict(
+            task=self.task, model_type=self.model_type, hidden_layers=m.hidden_layers, hidden_units=m.hidden_units,
+            activation=m.activation, dt=m.dt, learning_rate=m.learning_rate, batch_size=m.batch_size,
+            horizon=m.multistep_horizon, ensemble_size=m.ensemble_size, input_noise=m.input_noise,
+            updates=self.updates, schedule=self.schedule, standardize=self.standardize, seed=self.seed,
+            levels=None if self.levels is None else list(self.levels), s_min=m.s_min, s_max=m.s_max)
+        if self.nll_beta != 0:
+            d["nll_beta"] = self.nll_beta
+        d.update(checkpoint_every=self.checkpoint_every, log_every=self.log_every)
+        return d
+
+    def resume_settings(self) -> dict[str, Any]:
+        """The settings a checkpoint must share with the command that continues it."""
+        d = self.to_dict()
+        for k in ("updates", "checkpoint_every"):
+            d.pop(k)
+        return d
+
+
+def paper_train_config(task: str, model_type: str = "det", **overrides: Any) -> TrainConfig:
+    """The paper's settings for ``task``'s domain and ``model_type`` ('det' or 'stoch'), with ``overrides``
+    by flat name (as ``TrainConfig.replace``; None = keep the paper's)."""
+    if task not in TASK_NAMES:
+        raise ValueError(f"unknown task {task!r}; known tasks: {', '.join(TASK_NAMES)}")
+    if model_type not in MODEL_TYPES:
+        raise ValueError(f"--model {model_type!r} is not known; allowed: {', '.join(MODEL_TYPES)}")
+    model_changes, own = _split_flat({k: v for k, v in overrides.items() if v is not None})
+    return TrainConfig(task=task, model=paper_model(get_task(task).domain, model_type).replace(**model_changes),
+                       **own)
+
+
+def _split_flat(changes: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Flat settings -> (ModelConfig field changes, TrainConfig field changes); ValueError naming an unknown one."""
+    own_fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(changes) - own_fields - set(MODEL_KEYS))
+    if unknown:
+        known = sorted((own_fields - {"task", "model"}) | set(MODEL_KEYS))
+        raise ValueError(f"unknown training setting(s) {', '.join(unknown)}; known: {', '.join(known)}")
+    model = {MODEL_KEYS[k]: v for k, v in changes.items() if k in MODEL_KEYS}
+    return model, {k: v for k, v in changes.items() if k not in MODEL_KEYS}

@@ -4,50 +4,16 @@
     python -m warpmb.train --task walker-walk --data data/walker-walk --out runs/walker-stoch.pt --model stoch
 
 Defaults come from the paper's hyperparameter table (``warpmb.config.paper_model``) for the task's
-domain and the model type; every flag overrides one entry.
+domain and the model type; every flag overrides one entry (``warpmb.config.TrainConfig``).
 
-The model (``warpmb.ensemble.EnsembleMLP``) predicts the derivative f(x, u) and steps
-x' = x + dt * f(x, u). Training draws, for every member independently, a minibatch of B windows
-(episode n, start t) uniformly with replacement from the train split at the model time step
-(``--dt``, a multiple of the dataset's base step): x_t ... x_{t+H} and u_t ... u_{t+H-1}. So every
-member sees its own minibatch order and composition; the members' different initialisations come from
-``EnsembleMLP``. Per member e the loss of one minibatch is (b the window, d the dimension, D dims):
-
-  rollout      x^_0 = x_0,  x^_{i+1} = x^_i + dt * f(x^_i + n_i, u_i),  n_0 = lambda * L_D * omega,
-               n_i = 0 for i > 0, omega ~ N(0, I) per window and member, L_D the Cholesky factor of the
-               train split's observation covariance (the noise enters the network input of the first
-               step only, the Euler step starts from the clean x_0, as the paper's equation writes it).
-
-  det (default, the paper's variance-normalised MSE of the predicted next observation):
-      L_e = 1/(H B D) sum_{i=1..H} sum_b sum_d (x_{i,d} - x^_{i,d})^2 / var_D[d]
-      with var_D the per-dimension variance of the observations (train split). H = 1 is the 1-step
-      loss (x^_1 - x_1 = dt * (f - Delta) with Delta = (x_1 - x_0) / dt).
-
-  det --standardize (standardised derivative targets):
-      L_e = 1/(H B D) sum_{i,b,d} (x_{i,d} - x^_{i,d})^2 / (dt * std_Delta[d])^2
-      with std_Delta the per-dimension std of the derivative targets Delta. For H = 1 this is exactly
-      the MSE of the standardised derivative, ((Delta - mu_Delta) - (f - mu_Delta))^2 / std_Delta^2;
-      for H > 1 it measures the fed-back state error in the same units.
-
-  stoch (Gaussian head, the 1-step negative log-likelihood with the softplus-bounded std):
-      L_e = 1/(H B D) sum_{i,b,d} [ 0.5 z^2 + log(sigma / std_Delta) + 0.5 log(2 pi) ],
-      z = (Delta^_i - mu) / sigma,  Delta^_i = (x_{i+1} - x^_i) / dt,  mu, sigma = model(x^_i + n_i, u_i),
-      x^_{i+1} = x^_i + dt * mu (the mean is fed back). With H = 1 (the paper) this is the ordinary
-      1-step NLL of Delta = (x_1 - x_0) / dt in the model's normalised output units (sigma / std_Delta
-      is the bounded std of EnsembleMLP before de-normalisation); H > 1 is the NLL of each observed
-      next observation given the fed-back mean.
-
-  stoch --nll-beta BETA (beta-NLL, Seitzer et al., ICLR 2022; beyond the paper): each term of the NLL
-      above weighted by sg[(sigma / std_Delta)^(2 beta)] (sg: no gradient through the weight). beta = 0
-      is the NLL; at beta = 1 the mean's gradient is that of 0.5 ((Delta^_i - mu) / std_Delta)^2, as if
-      the std were not there, so a dimension the head calls noise (std at its bound) is still fitted.
-
-  The optimised quantity is sum_e L_e (each member's gradient is its own loss's); the history
-  records the mean over members. With ``--schedule`` the horizon of update u (0-based) of U is
-  h(u) = min(H, 1 + floor(H * u / U)): every horizon 1 ... H is trained for U / H updates, in order.
+Training draws, for every member independently, a minibatch of B windows (episode n, start t)
+uniformly with replacement from the train split at the model time step (``--dt``, a multiple of the
+dataset's base step; ``warpmb.data.subsample``): x_t ... x_{t+H} and u_t ... u_{t+H-1}. The losses
+(variance-normalised multi-step MSE, standardised targets, Gaussian NLL, beta-NLL), the input noise
+and the horizon schedule are written out in ``warpmb.losses``.
 
 Adam with the paper's learning rate and batch size. The loss history (mean per ``--log-every``
-updates), the checkpoint and ``CKPT.losses.json`` are written atomically every
+updates), the checkpoint (``warpmb.checkpoints``) and ``CKPT.losses.json`` are written atomically every
 ``--checkpoint-every`` updates and at the end; running the same command again continues from the
 checkpoint (model, Adam state, random stream, history) and a finished run is not redone. A non-finite
 loss stops training (exit code 1) naming the update; the last good checkpoint stays on disk. Usage
@@ -57,436 +23,41 @@ errors exit with code 2.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import dataclasses
 import hashlib
 import json
-import math
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
 from . import storage
-from .config import MODEL_TYPES, paper_model
-from .data import ACTION_LABEL
+from .checkpoints import (CHECKPOINT_FORMAT, build_model, list_snapshots, load_checkpoint, losses_path,
+                          read_checkpoint, snapshot_path)
+from .config import DEFAULT_CHECKPOINT_EVERY, DEFAULT_LOG_EVERY, DEFAULT_UPDATES, TrainConfig, paper_train_config
+from .data import ACTION_LABEL, subsample
 from .devices import device_name, resolve_device
-from .ensemble import ACTIVATIONS, HIDDEN_LAYERS_RANGE, HIDDEN_UNITS_RANGE, EnsembleMLP
+from .ensemble import ACTIVATIONS, EnsembleMLP
+from .losses import (GraphedUpdate, gather_windows, gradient_update, horizon_at, multistep_loss, sample_input_noise,
+                     sample_windows, undone_updates)
 from .metrics import STD_FLOOR
 from .tasks import TASK_NAMES, get_task
 
-CHECKPOINT_FORMAT = "warpmb.train/1"
-DEFAULT_UPDATES = 100_000
-"""Gradient updates when ``--updates`` is not given (the paper does not state its number)."""
-DEFAULT_CHECKPOINT_EVERY = 1000
-DEFAULT_LOG_EVERY = 100
+__all__ = [  # the trainer, and what callers imported from here before losses, checkpoints and config had their own modules
+    "train", "main", "TrainingDiverged", "TrainConfig", "paper_train_config", "DEFAULT_UPDATES",
+    "DEFAULT_CHECKPOINT_EVERY", "DEFAULT_LOG_EVERY", "CHECKPOINT_FORMAT", "load_checkpoint", "read_checkpoint",
+    "build_model", "losses_path", "snapshot_path", "list_snapshots", "model_step_multiple", "sample_input_noise",
+    "horizon_at", "sample_windows", "gather_windows", "multistep_loss", "gradient_update", "undone_updates",
+    "GraphedUpdate",
+]
 
 _RNG_OFFSET = 0x5EED_0B5  # the batch/noise stream is seeded with seed + this, the init with seed
 
 
 class TrainingDiverged(RuntimeError):
     """A non-finite loss: training stopped, the last good checkpoint is kept."""
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """What is trained and how; validated on construction (ValueError naming the value)."""
-
-    task: str
-    """Task name, one of warpmb.tasks.TASK_NAMES."""
-    model_type: str
-    """'det' (deterministic head, MSE) or 'stoch' (Gaussian head, NLL)."""
-    hidden_layers: int
-    hidden_units: int
-    activation: str
-    dt: float
-    """Model time step [s], a multiple of the dataset's base step."""
-    learning_rate: float
-    batch_size: int
-    """Windows per member per update."""
-    horizon: int
-    """H of the multi-step loss (1 = 1-step loss)."""
-    ensemble_size: int
-    input_noise: float
-    """lambda of the input noise lambda * L_D * omega."""
-    updates: int
-    """Total gradient updates."""
-    schedule: bool = False
-    """Grow the horizon linearly from 1 to H over the updates."""
-    standardize: bool = False
-    """det only: standardised derivative targets instead of the variance-normalised MSE."""
-    seed: int = 0
-    levels: tuple[int, ...] | None = None
-    """Dataset levels trained on (None: all)."""
-    s_min: float = 1e-3
-    """Lower std bound of the Gaussian head (normalised output units)."""
-    s_max: float = 1.0
-    """Upper std bound of the Gaussian head (normalised output units)."""
-    nll_beta: float = 0.0
-    """stoch only: beta of the beta-NLL, in [0, 1] (0: the paper's NLL)."""
-    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
-    log_every: int = DEFAULT_LOG_EVERY
-    """Updates per loss-history record (a divisor of checkpoint_every)."""
-
-    def __post_init__(self) -> None:
-        if self.task not in TASK_NAMES:
-            raise ValueError(f"unknown task {self.task!r}; known tasks: {', '.join(TASK_NAMES)}")
-        if self.model_type not in MODEL_TYPES:
-            raise ValueError(f"--model {self.model_type!r} is not known; allowed: {', '.join(MODEL_TYPES)}")
-        for name in ("horizon", "ensemble_size", "updates", "batch_size", "hidden_layers", "hidden_units",
-                     "checkpoint_every", "log_every"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"--{_flag(name)} {v!r} is not allowed; it must be an integer >= 1")
-        if self.activation not in ACTIVATIONS:
-            raise ValueError(f"--activation {self.activation!r} is not known; allowed: {', '.join(ACTIVATIONS)}")
-        for name in ("dt", "learning_rate"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"--{_flag(name)} {v!r} is not allowed; it must be a finite number > 0")
-        if not (isinstance(self.input_noise, (int, float)) and math.isfinite(self.input_noise)
-                and self.input_noise >= 0):
-            raise ValueError(f"--noise {self.input_noise!r} is not allowed; it must be a finite number >= 0")
-        if not (isinstance(self.nll_beta, (int, float)) and not isinstance(self.nll_beta, bool)
-                and 0 <= self.nll_beta <= 1):
-            raise ValueError(f"--nll-beta {self.nll_beta!r} is not allowed; it must be a number in [0, 1]")
-        if self.nll_beta and self.model_type != "stoch":
-            raise ValueError(f"--nll-beta {self.nll_beta:g} applies to --model stoch only (the deterministic "
-                             "head has no NLL)")
-        if self.standardize and self.model_type != "det":
-            raise ValueError("--standardize applies to --model det only (the Gaussian NLL is already in "
-                             "standardised units)")
-        if self.seed < 0:
-            raise ValueError(f"--seed {self.seed} is not allowed; it must be >= 0")
-        if self.checkpoint_every % self.log_every:
-            raise ValueError(f"--checkpoint-every {self.checkpoint_every} must be a multiple of "
-                             f"--log-every {self.log_every}")
-        if self.levels is not None and (len(self.levels) == 0 or len(set(self.levels)) != len(self.levels)):
-            raise ValueError(f"--levels {self.levels!r}: give distinct levels, e.g. 0,1,2")
-        lo, hi = HIDDEN_LAYERS_RANGE
-        if not lo <= self.hidden_layers <= hi:
-            raise ValueError(f"--hidden-layers {self.hidden_layers} is not allowed; it must be in [{lo}, {hi}]")
-        lo, hi = HIDDEN_UNITS_RANGE
-        if not lo <= self.hidden_units <= hi:
-            raise ValueError(f"--hidden-units {self.hidden_units} is not allowed; it must be in [{lo}, {hi}]")
-        if not (math.isfinite(self.s_min) and self.s_min > 0 and math.isfinite(self.s_max)
-                and self.s_max > self.s_min):
-            raise ValueError(f"--s-min {self.s_min} / --s-max {self.s_max} are not allowed; they must be "
-                             "finite with 0 < s_min < s_max")
-
-    @property
-    def head(self) -> str:
-        return "deterministic" if self.model_type == "det" else "gaussian"
-
-    def replace(self, **changes) -> "TrainConfig":
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict[str, Any]:
-        """The fields as JSON values; a zero nll_beta (the paper's NLL) is left out, so the settings hashes
-        and checkpoints of runs from before the option stay valid."""
-        d = storage.settings_dict(self, added_later=("nll_beta",))
-        d["levels"] = None if self.levels is None else list(self.levels)
-        return d
-
-    def resume_settings(self) -> dict[str, Any]:
-        """The settings a checkpoint must share with the command that continues it."""
-        d = self.to_dict()
-        for k in ("updates", "checkpoint_every"):
-            d.pop(k)
-        return d
-
-
-def _flag(name: str) -> str:
-    return {"ensemble_size": "ensemble", "learning_rate": "lr", "input_noise": "noise"}.get(name, name).replace("_", "-")
-
-
-def paper_train_config(task: str, model_type: str = "det", **overrides: Any) -> TrainConfig:
-    """The paper's settings for ``task``'s domain and ``model_type``, with ``overrides`` (None = keep)."""
-    if task not in TASK_NAMES:
-        raise ValueError(f"unknown task {task!r}; known tasks: {', '.join(TASK_NAMES)}")
-    if model_type not in MODEL_TYPES:
-        raise ValueError(f"--model {model_type!r} is not known; allowed: {', '.join(MODEL_TYPES)}")
-    m = paper_model(get_task(task).domain, model_type)
-    base = dict(task=task, model_type=model_type, hidden_layers=m.hidden_layers, hidden_units=m.hidden_units,
-                activation=m.activation, dt=m.dt, learning_rate=m.learning_rate, batch_size=m.batch_size,
-                horizon=m.multistep_horizon, ensemble_size=m.ensemble_size, input_noise=m.input_noise,
-                updates=DEFAULT_UPDATES)
-    base.update({k: v for k, v in overrides.items() if v is not None})
-    return TrainConfig(**base)
-
-
-# --------------------------------------------------------------------------------------------------
-# The pieces of one update (public so that tests can check them one by one)
-
-
-def sample_input_noise(chol: torch.Tensor, lam: float, shape: tuple[int, ...],
-                       generator: torch.Generator | None = None) -> torch.Tensor:
-    """lambda * L_D * omega with omega ~ N(0, I): noise of covariance lambda^2 * L_D L_D^T = lambda^2 Sigma_D.
-
-    Args:
-      chol: (D, D) lower-triangular Cholesky factor L_D of the observation covariance.
-      lam: noise amplitude lambda >= 0.
-      shape: leading shape, e.g. (E, B).
-      generator: torch generator on chol's device (or None for the global one).
-
-    Returns:
-      (*shape, D) noise, same dtype and device as chol.
-    """
-    d = chol.shape[-1]
-    omega = torch.randn((*shape, d), generator=generator, dtype=chol.dtype, device=chol.device)
-    return lam * omega @ chol.T
-
-
-def horizon_at(update: int, horizon: int, updates: int, schedule: bool) -> int:
-    """The multi-step horizon of update ``update`` (0-based) of ``updates``.
-
-    Without schedule it is ``horizon``; with it h = min(H, 1 + floor(H * update / updates)), so the
-    horizons 1, 2, ..., H each last updates / H updates, in order (linear growth from 1 to H).
-    """
-    if not schedule:
-        return horizon
-    return min(horizon, 1 + (horizon * update) // updates)
-
-
-def sample_windows(n_episodes: int, n_steps: int, horizon: int, ensemble: int, batch: int,
-                   generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Independent uniform draws (with replacement) of windows per member.
-
-    Args:
-      n_episodes: N episodes; n_steps: K model steps per episode (K + 1 observations).
-      horizon: H steps per window (start t in [0, K - H]).
-
-    Returns:
-      episode (E, B) and start (E, B) int64 indices (CPU); member e trains on row e.
-    """
-    if n_steps < horizon:
-        raise ValueError(f"windows of {horizon} steps need episodes of >= {horizon} model steps, got {n_steps}")
-    ep = torch.randint(n_episodes, (ensemble, batch), generator=generator)
-    t = torch.randint(n_steps - horizon + 1, (ensemble, batch), generator=generator)
-    return ep, t
-
-
-def gather_windows(obs: torch.Tensor, act: torch.Tensor, episode: torch.Tensor, start: torch.Tensor,
-                   horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """obs (N, K+1, D), act (N, K, A), indices (E, B) -> windows (E, B, H+1, D) and (E, B, H, A)."""
-    steps = torch.arange(horizon + 1, device=obs.device)
-    t = start[..., None] + steps
-    return obs[episode[..., None], t], act[episode[..., None], t[..., :-1]]
-
-
-def multistep_loss(model: EnsembleMLP, obs_w: torch.Tensor, act_w: torch.Tensor, *,
-                   state_weight: torch.Tensor | None = None, noise: torch.Tensor | None = None,
-                   nll_beta: float = 0.0) -> torch.Tensor:
-    """Per-member loss over H fed-back steps (the module docstring gives the formulas).
-
-    Args:
-      model: the ensemble (E members, time step model.dt).
-      obs_w: (E, B, H+1, D) observed windows; act_w: (E, B, H, A) their actions.
-      state_weight: (D,) per-dimension weight of the squared state error for the deterministic head:
-        1 / var_D (variance-normalised MSE) or 1 / (dt * std_Delta)^2 (standardised). Ignored by
-        the Gaussian head (its NLL is in the model's normalised units).
-      noise: (E, B, D) input noise added to the network input of the first step, or None.
-      nll_beta: the Gaussian head's beta-NLL weight exponent (0: the NLL).
-
-    Returns:
-      (E,) mean over steps, windows and dimensions of each member's loss.
-    """
-    dt = model.dt
-    h = act_w.shape[2]
-    x = obs_w[:, :, 0]
-    per_step = []
-    for i in range(h):
-        x_in = x + noise if (i == 0 and noise is not None) else x
-        mean, std = model(x_in, act_w[:, :, i])
-        target = obs_w[:, :, i + 1]
-        if std is None:
-            x = x + dt * mean
-            err = (target - x).square()
-            if state_weight is not None:
-                err = err * state_weight
-            per_step.append(err.mean(dim=(1, 2)))
-        else:
-            z = ((target - x) / dt - mean) / std
-            std_n = std / model.out_std
-            nll = 0.5 * z.square() + torch.log(std_n) + 0.5 * math.log(2 * math.pi)
-            if nll_beta:
-                nll = nll * std_n.detach().pow(2 * nll_beta)
-            per_step.append(nll.mean(dim=(1, 2)))
-            x = x + dt * mean
-    return torch.stack(per_step).mean(0)
-
-
-def gradient_update(model: EnsembleMLP, opt: torch.optim.Optimizer, obs: torch.Tensor, act: torch.Tensor,
-                    episode: torch.Tensor, start: torch.Tensor, h: int, *, state_weight: torch.Tensor | None = None,
-                    noise: torch.Tensor | None = None, nll_beta: float = 0.0) -> torch.Tensor:
-    """One update on the windows (episode, start) (E, B) of h steps of obs (N, K+1, D) / act (N, K, A):
-    the multi-step loss, backward, an optimizer step. Returns the (E,) per-member losses (detached)."""
-    opt.zero_grad(set_to_none=True)
-    obs_w, act_w = gather_windows(obs, act, episode, start, h)
-    loss_e = multistep_loss(model, obs_w, act_w, state_weight=state_weight, noise=noise, nll_beta=nll_beta)
-    loss_e.sum().backward()
-    opt.step()
-    return loss_e.detach()
-
-
-@contextlib.contextmanager
-def undone_updates(model: torch.nn.Module, opt: torch.optim.Optimizer):
-    """Puts the parameters and the optimizer's state back in place on exit, so updates made inside
-    leave no trace (state created inside is reset to a fresh Adam state: step 0, zero moments). The
-    tensors keep their identity, as a captured CUDA graph needs."""
-    params = [p.detach().clone() for p in model.parameters()]
-    state = {id(p): {k: v.clone() for k, v in opt.state[p].items()} if p in opt.state else None
-             for p in model.parameters()}
-    try:
-        yield
-    finally:
-        with torch.no_grad():
-            for p, saved in zip(model.parameters(), params):
-                p.copy_(saved)
-            for p in model.parameters():
-                old = state[id(p)]
-                for k, v in opt.state[p].items():
-                    if not torch.is_tensor(v):
-                        continue
-                    if old is None:
-                        v.zero_()
-                    else:
-                        v.copy_(old[k])
-
-
-class GraphedUpdate:
-    """One update (gather the windows, multi-step loss, backward, Adam step) replayed from a CUDA graph.
-
-    The host then only draws the indices and noise (the same CPU random stream as the eager loop) and
-    copies them into static device tensors, instead of launching ~10^3 small kernels per update. One
-    graph for the current horizon (the schedule grows it; a new horizon replaces the graph). Capturing needs warm-up updates; they run on the
-    current batch and are undone afterwards (parameters and Adam state restored in place), so the
-    sequence of updates is the eager loop's. The optimizer must be Adam(capturable=True).
-
-    Args:
-      obs: (N, K+1, D) and act: (N, K, A) training episodes on the CUDA device; e, b: members, batch.
-    """
-
-    def __init__(self, model: EnsembleMLP, opt: torch.optim.Optimizer, obs: torch.Tensor, act: torch.Tensor,
-                 state_weight: torch.Tensor | None, e: int, b: int, with_noise: bool, nll_beta: float = 0.0):
-        if obs.device.type != "cuda":
-            raise ValueError(f"CUDA-graph training needs CUDA; the data is on {obs.device}")
-        self.model, self.opt, self.obs, self.act, self.state_weight = model, opt, obs, act, state_weight
-        self.nll_beta = nll_beta
-        self.episode = torch.zeros((e, b), dtype=torch.long, device=obs.device)
-        self.start = torch.zeros((e, b), dtype=torch.long, device=obs.device)
-        self.noise = torch.zeros((e, b, obs.shape[-1]), device=obs.device) if with_noise else None
-        self._graphs: dict[int, tuple[torch.cuda.CUDAGraph, torch.Tensor]] = {}
-
-    def _update(self, h: int) -> torch.Tensor:
-        return gradient_update(self.model, self.opt, self.obs, self.act, self.episode, self.start, h,
-                               state_weight=self.state_weight, noise=self.noise, nll_beta=self.nll_beta)
-
-    def _capture(self, h: int) -> tuple[torch.cuda.CUDAGraph, torch.Tensor]:
-        with undone_updates(self.model, self.opt):  # the warm-up updates leave no trace; capturing runs nothing
-            side = torch.cuda.Stream(self.obs.device)
-            side.wait_stream(torch.cuda.current_stream(self.obs.device))
-            with torch.cuda.stream(side):
-                for _ in range(3):
-                    self._update(h)
-            torch.cuda.current_stream(self.obs.device).wait_stream(side)
-            graph = torch.cuda.CUDAGraph()
-            self.opt.zero_grad(set_to_none=True)  # backward in the capture then writes graph-owned grads
-            with torch.cuda.graph(graph):
-                loss = self._update(h)
-        return graph, loss
-
-    def __call__(self, h: int, episode: torch.Tensor, start: torch.Tensor,
-                 noise: torch.Tensor | None) -> torch.Tensor:
-        """Runs one update on windows (episode, start) (E, B) of h steps; returns the (E,) losses."""
-        self.episode.copy_(episode, non_blocking=True)
-        self.start.copy_(start, non_blocking=True)
-        if self.noise is not None:
-            self.noise.copy_(noise, non_blocking=True)
-        if h not in self._graphs:
-            self._graphs.clear()  # the horizon only grows (schedule): free the old graph's memory pool
-            self._graphs[h] = self._capture(h)
-        graph, loss = self._graphs[h]
-        graph.replay()
-        return loss.clone()
-
-
-# --------------------------------------------------------------------------------------------------
-# Checkpoints
-
-
-def losses_path(ckpt: Path) -> Path:
-    """The loss-curve file next to a checkpoint: CKPT.losses.json."""
-    ckpt = Path(ckpt)
-    return ckpt.with_name(ckpt.name + ".losses.json")
-
-
-def snapshot_path(ckpt: Path, updates: int) -> Path:
-    """The snapshot of checkpoint ``ckpt`` after ``updates`` updates: CKPT.u<updates>.pt."""
-    ckpt = Path(ckpt)
-    return ckpt.with_name(f"{ckpt.name}.u{updates:08d}.pt")
-
-
-def list_snapshots(ckpt: Path) -> dict[int, Path]:
-    """The snapshots of ``ckpt`` on disk, by update count (ascending)."""
-    ckpt = Path(ckpt)
-    found = {}
-    for p in ckpt.parent.glob(f"{ckpt.name}.u*.pt"):
-        tail = p.name[len(ckpt.name) + 2:-3]
-        if tail.isdigit():
-            found[int(tail)] = p
-    return dict(sorted(found.items()))
-
-
-def _read_checkpoint(path: Path, device: torch.device | str) -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}")
-    try:
-        ck = torch.load(path, map_location=device, weights_only=True)
-    except Exception as e:  # a truncated or foreign file: say which and why
-        raise ValueError(f"{path} is not a readable warpmb checkpoint ({type(e).__name__}: {e})") from e
-    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a warpmb training checkpoint (format {CHECKPOINT_FORMAT!r} expected)")
-    return ck
-
-
-def _build_model(spec: dict) -> EnsembleMLP:
-    return EnsembleMLP(spec["obs_dim"], spec["act_dim"], ensemble_size=spec["ensemble_size"],
-                       hidden_layers=spec["hidden_layers"], hidden_units=spec["hidden_units"],
-                       activation=spec["activation"], head=spec["head"], dt=spec["dt"],
-                       s_min=spec["s_min"], s_max=spec["s_max"])
-
-
-def load_checkpoint(path: Path | str, device: torch.device | str = "cpu") -> tuple[EnsembleMLP, dict]:
-    """The trained model of a checkpoint, on ``device``, and what is known about it.
-
-    Returns:
-      model: the EnsembleMLP with its weights and normalisation buffers.
-      info: task, dt, model (constructor arguments), normalization (numpy arrays: obs_mean, obs_std,
-        act_mean, act_std, delta_mean, delta_std, obs_chol), obs_var (= obs_std^2, for
-        warpmb.metrics.multistep_mse), train (TrainConfig as a dict), updates_done, finished, history,
-        dataset, versions, device, device_name, train_time_s.
-
-    Raises:
-      FileNotFoundError: no file; ValueError: not a (complete) warpmb checkpoint.
-    """
-    ck = _read_checkpoint(path, device)
-    model = _build_model(ck["model"]).to(device)
-    model.load_state_dict(ck["state_dict"])
-    info = {k: v for k, v in ck.items() if k not in ("state_dict", "optimizer", "rng", "format")}
-    info["normalization"] = {k: v.cpu().numpy() for k, v in ck["normalization"].items()}
-    info["obs_var"] = info["normalization"]["obs_std"].astype(np.float64) ** 2
-    return model, info
-
-
-# --------------------------------------------------------------------------------------------------
-# Training
 
 
 def _dataset_fingerprint(obs: np.ndarray, act: np.ndarray, base_dt: float, task: str) -> str:
@@ -547,8 +118,6 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
         shorter than the horizon, non-finite data, or a checkpoint at ``out`` with other settings.
       TrainingDiverged: a non-finite loss (the last good checkpoint stays).
     """
-    from .data import subsample
-
     out = Path(out)
     device = torch.device(device)
     task = get_task(cfg.task)
@@ -590,25 +159,26 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
     }
     norm_t = {k: torch.tensor(v, dtype=torch.float32) for k, v in norm.items()}
 
-    spec = dict(obs_dim=d_obs, act_dim=d_act, ensemble_size=cfg.ensemble_size, hidden_layers=cfg.hidden_layers,
-                hidden_units=cfg.hidden_units, activation=cfg.activation, head=cfg.head, dt=float(cfg.dt),
-                s_min=float(cfg.s_min), s_max=float(cfg.s_max))
+    mc = cfg.model
+    spec = dict(obs_dim=d_obs, act_dim=d_act, ensemble_size=mc.ensemble_size, hidden_layers=mc.hidden_layers,
+                hidden_units=mc.hidden_units, activation=mc.activation, head=mc.head, dt=float(mc.dt),
+                s_min=float(mc.s_min), s_max=float(mc.s_max))
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
-        model = _build_model(spec)  # on the CPU: the same init on every device
+        model = build_model(spec)  # on the CPU: the same init on every device
     model.set_normalization(torch.cat([norm_t["obs_mean"], norm_t["act_mean"]]),
                             torch.cat([norm_t["obs_std"], norm_t["act_std"]]),
                             norm_t["delta_mean"], norm_t["delta_std"])
     model.to(device)
     if cuda_graph and device.type != "cuda":
         raise ValueError(f"--cuda-graph needs a CUDA device, not {device}")
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.learning_rate, capturable=cuda_graph)
+    opt = torch.optim.Adam(model.parameters(), lr=mc.learning_rate, capturable=cuda_graph)
     gen = torch.Generator().manual_seed(cfg.seed + _RNG_OFFSET)
     history: list[dict] = []
     done, train_time = 0, 0.0
 
     if out.exists():
-        ck = _read_checkpoint(out, device)
+        ck = read_checkpoint(out, device)
         old = dict(ck["train"])
         mine = cfg.resume_settings()
         diff = {k: (old.get(k), v) for k, v in mine.items() if old.get(k) != v}
@@ -645,9 +215,11 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
         state_weight = torch.tensor(w, dtype=torch.float32, device=device)
     else:
         state_weight = None
-    e, b = cfg.ensemble_size, cfg.batch_size
-    graphed = (GraphedUpdate(model, opt, obs_t, act_t, state_weight, e, b, cfg.input_noise > 0, cfg.nll_beta)
-               if cuda_graph else None)
+    e, b, lam = mc.ensemble_size, mc.batch_size, mc.input_noise
+    # The loss is passed by its name here, so that replacing warpmb.train.multistep_loss (as tests do to
+    # poison or kill a run) reaches the update.
+    graphed = (GraphedUpdate(model, opt, obs_t, act_t, state_weight, e, b, lam > 0, cfg.nll_beta,
+                             loss_fn=multistep_loss) if cuda_graph else None)
     end = cfg.updates if stop_after is None else min(cfg.updates, max(stop_after, done))
 
     def state(n_done: int) -> dict:
@@ -680,13 +252,14 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
         for uu in range(u, chunk_end):
             h = horizon_at(uu, cfg.horizon, cfg.updates, cfg.schedule)
             ep, st_idx = sample_windows(n_ep, k_steps, h, e, b, gen)
-            noise = sample_input_noise(chol, cfg.input_noise, (e, b), gen) if cfg.input_noise > 0 else None
+            noise = sample_input_noise(chol, lam, (e, b), gen) if lam > 0 else None
             if graphed is not None:
                 losses.append(graphed(h, ep, st_idx, noise))
             else:
                 losses.append(gradient_update(model, opt, obs_t, act_t, ep.to(device), st_idx.to(device), h,
                                               state_weight=state_weight, nll_beta=cfg.nll_beta,
-                                              noise=None if noise is None else noise.to(device)))
+                                              noise=None if noise is None else noise.to(device),
+                                              loss_fn=multistep_loss))
             horizons.append(h)
         lc = torch.stack(losses).cpu().double()  # (n, E): one synchronisation per record
         train_time += time.perf_counter() - t0
@@ -721,7 +294,7 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
 
 def _last_good(out: Path) -> int | None:
     try:
-        return int(_read_checkpoint(out, "cpu")["updates_done"])
+        return int(read_checkpoint(out, "cpu")["updates_done"])
     except (FileNotFoundError, ValueError):
         return None
 
