@@ -1,47 +1,31 @@
 #!/usr/bin/env bash
-# The learning agent as the data source (docs/results.md, "Datasets from a learning agent"):
-# for each task, five learner rounds (round 0 smooth random actions, rounds 1-4 the CEM agent planning
-# on an ensemble trained on the rounds before), then the paper's deterministic and stochastic
-# ensembles trained on that dataset (3 seeds, 12k updates, as the small scale) and planned on 2 full
-# episodes each (walker 25 s, finger 20 s), and the deterministic ones once more with the first 3 s
-# planned by the true model (--true-prefix 300: getting up separated from walking).
+# The learning agent as the data source (docs/results.md, "Datasets from a learning agent"): the
+# data-source ablation's learner settings at the small scale (five learner rounds of 20 episodes of
+# 500 steps: round 0 smooth random actions, rounds 1-4 the CEM agent planning on an ensemble trained on
+# the rounds before), the paper's det and stoch ensembles trained on that dataset (3 seeds, 12k updates)
+# and planned on 2 full episodes each; then each det model once more with the first 3 s planned by the
+# true model (--true-prefix 300: getting up separated from walking), on seed 0's start states.
 #
-#   bash scripts/learner-study.sh OUT_DIR [TASK ...]      # default: walker-walk finger-spin
+#   bash scripts/learner-study.sh OUT_DIR [TASK ...]      # default: walker-walk
 #
-# Needs one CUDA GPU. Each dataset is 5 x 50 episodes of 5 s (125k control steps; the paper's budget
-# is 500 episodes of 25 s). Finger's rounds plan with 200 particles (the paper's 500 in the evaluation). Every learned model plans with the torch CUDA-graph planner (--backend torch-graph: at
-# the rounds' 100 environments the faster one for walker, docs/performance.md). Every command resumes
-# where it stopped when run again.
+# Needs one CUDA GPU. The learned models plan with the torch CUDA-graph planner (--learned-backend
+# torch-graph; the faster one for walker at the rounds' 20 environments, docs/performance.md). Every
+# command resumes where it stopped when run again.
 set -euo pipefail
 out=${1:?usage: bash scripts/learner-study.sh OUT_DIR [TASK ...]}
 shift
 tasks=("$@")
-[ ${#tasks[@]} -gt 0 ] || tasks=(walker-walk finger-spin)
+[ ${#tasks[@]} -gt 0 ] || tasks=(walker-walk)
+python -m warpmb.ablate data-source --tasks "${tasks[@]}" --seeds 3 --scale small --settings "det learner" \
+  "stoch learner" --device cuda --workers 6 --train-cuda-graph --learned-backend torch-graph --no-progress \
+  --out "$out"
 for task in "${tasks[@]}"; do
-  d="$out/$task"
-  case "$task" in
-    finger-spin) budget=(--episodes 250 --learner-particles 200) ;;
-    *) budget=(--episodes 250) ;;
-  esac
-  python -m warpmb.collect --task "$task" --source learner --out "$d/data" --max-steps 500 "${budget[@]}" \
-    --learner-backend torch-graph --no-progress
-  pids=()
-  for model in det stoch; do
-    for seed in 0 1 2; do
-      (
-        python -m warpmb.train --task "$task" --data "$d/data" --model "$model" --seed "$seed" --updates 12000 \
-          --cuda-graph --out "$d/models/$model-seed$seed.pt" --no-progress
-        python -m warpmb.evaluate --task "$task" --model "$d/models/$model-seed$seed.pt" --episodes 2 \
-          --seed "$seed" --backend torch-graph --out "$d/eval/$model-seed$seed" --no-progress
-        if [ "$model" = det ]; then
-          python -m warpmb.evaluate --task "$task" --model "$d/models/$model-seed$seed.pt" --episodes 2 \
-            --seed "$seed" --backend torch-graph --true-prefix 300 --true-backend mujoco-c --out "$d/eval/$model-seed$seed-true300" \
-            --no-progress
-        fi
-      ) > "$d/$model-seed$seed.log" 2>&1 &
-      pids+=($!)
-    done
+  i=0
+  for ckpt in "$out"/models/"$task"-det-*/model.pt.u00012000.pt; do
+    python -m warpmb.evaluate --task "$task" --model "$ckpt" --episodes 2 --backend torch-graph \
+      --true-prefix 300 --true-backend mujoco-c --out "$out/true-prefix/$task-det-$i" --no-progress &
+    i=$((i + 1))
   done
-  for p in "${pids[@]}"; do wait "$p" || { echo "a $task job failed (see $d/*.log)" >&2; failed=1; }; done
+  wait
 done
-exit "${failed:-0}"
+python -m warpmb.report "$out"

@@ -63,12 +63,13 @@ def dataset_name(task: str, scale: Scale, source: str = "mpc") -> str:
     return f"{task}-{scale.name}-seed{DATA_SEED}" + ("" if source == "mpc" else f"-{source}")
 
 
-def scale_learner(scale: Scale):
-    """The learning agent's rounds at ``scale``: its networks and updates, its planner overrides."""
+def scale_learner(scale: Scale, backend: str | None = None):
+    """The learning agent's rounds at ``scale``: its networks and updates, its planner overrides; they plan
+    with the learned-model ``backend`` (None: evaluate's default; not part of any hash)."""
     from .learner import LearnerConfig
     planner = dict(scale.planner)
     return LearnerConfig(updates=scale.updates, particles=planner.pop("n_particles", None), train=dict(scale.train),
-                         planner=planner)
+                         planner=planner, backend=backend)
 
 
 def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[int, ...],
@@ -126,9 +127,10 @@ def collected_dataset_identity(task: str, scale: Scale, source: str = "mpc") -> 
     return ident
 
 
-def ensure_dataset(store: Store, task: str, scale: Scale, device: str, source: str = "mpc") -> float:
-    """Collects the scale's dataset of ``task`` from ``source`` into the store unless it is there; returns
-    the seconds spent."""
+def ensure_dataset(store: Store, task: str, scale: Scale, device: str, source: str = "mpc",
+                   learned_backend: str | None = None) -> float:
+    """Collects the scale's dataset of ``task`` from ``source`` into the store unless it is there (the
+    learner's rounds plan with ``learned_backend``); returns the seconds spent."""
     from .collect import collect_dataset
     path = store.root / "data" / dataset_name(task, scale, source)
     t0 = time.perf_counter()
@@ -136,7 +138,7 @@ def ensure_dataset(store: Store, task: str, scale: Scale, device: str, source: s
         collect_dataset(get_task(task), path, levels=list(scale.levels), episodes_per_level=scale.episodes_per_level,
                         source=source, max_steps=scale.max_steps, seed=DATA_SEED, device=resolve_device(device),
                         n_envs=min(scale.episodes_per_level, 100), progress=False,
-                        learner=scale_learner(scale) if source == "learner" else None)
+                        learner=scale_learner(scale, learned_backend) if source == "learner" else None)
     return time.perf_counter() - t0
 
 
@@ -378,7 +380,8 @@ def _train(job: Job, store: Store, timings: dict, progress: bool) -> str | None:
     """Collects (if the job does) and trains the job's model with its snapshots, under the model's
     lock (a finished model returns at once). Returns the divergence message, or None."""
     if job.collect:
-        timings["collect_s"] = ensure_dataset(store, job.train_task, job.scale, job.device, job.setting.data_source)
+        timings["collect_s"] = ensure_dataset(store, job.train_task, job.scale, job.device, job.setting.data_source,
+                                              job.learned_backend)
     dataset = Dataset.load(job.data_path, task=job.train_task)
     ckpt = job.model_path()
     device = resolve_device(job.device, announce=False)
