@@ -5,8 +5,12 @@ import json
 import numpy as np
 import pytest
 
+import torch
+
 from warpmb import collect
-from warpmb.data import Dataset, Episodes, split_indices, subsample
+from warpmb.data import (ACTION_LABEL, Dataset, Episodes, sliding_mean_actions, split_indices, step_windows,
+                         subsample, window_label)
+from warpmb.losses import gather_windows, sample_windows
 
 
 @pytest.fixture(scope="module")
@@ -56,15 +60,115 @@ def test_split_is_disjoint_by_episode_and_deterministic():
 
 def test_stats_and_subsample(dataset_dir):
     ds = Dataset.load(dataset_dir)
-    st = ds.stats(0.01)
+    st = ds.stats(0.01, offsets="first")
     train = subsample(ds.split("train"), ds.base_dt, 0.01)
     assert train.obs.shape[1] == 5  # 8 base steps of 0.005 s -> 4 model steps of 0.01 s
     obs = train.obs.reshape(-1, 25).astype(np.float64)
     np.testing.assert_allclose(st.obs_mean, obs.mean(0), rtol=1e-5, atol=1e-6)
     cov = st.obs_chol.astype(np.float64) @ st.obs_chol.T
     np.testing.assert_allclose(cov, np.cov(obs, rowvar=False), atol=1e-4)
+    # over all offsets (the default): every base observation, every model step from every base step
+    base = ds.split("train")
+    every = ds.stats(0.01)
+    np.testing.assert_allclose(every.obs_mean, base.obs.reshape(-1, 25).astype(np.float64).mean(0), rtol=1e-5, atol=1e-6)
+    delta = ((base.obs[:, 2:] - base.obs[:, :-2]) / 0.01).reshape(-1, 25).astype(np.float64)
+    np.testing.assert_allclose(every.delta_mean, delta.mean(0), rtol=1e-5, atol=1e-5)
     with pytest.raises(ValueError, match="multiple of the dataset's base step 0.005"):
         ds.stats(0.0075)
+
+
+# ---------------------------------------------------------------------------- windows at every offset
+
+def _integer_episodes(n: int, k: int) -> Episodes:
+    """Observations that name their episode and base step (obs[e, s] = (1000 e + s, -(1000 e + s))) and
+    small integer actions, so every window is distinct and every mean of actions is exact."""
+    idx = 1000.0 * np.arange(n)[:, None] + np.arange(k + 1)[None, :]
+    obs = np.stack([idx, -idx], -1).astype(np.float32)
+    act = np.stack([(np.arange(n * k) * 7 % 5).reshape(n, k), (np.arange(n * k) % 4).reshape(n, k) - 1.0], -1)
+    return Episodes(obs, act.astype(np.float32), np.zeros((n, k), np.float32), np.zeros((n, k + 1, 1)),
+                    np.zeros((n, k + 1, 1)))
+
+
+def _distinct(win, horizon: int) -> set:
+    return {(win.window(e, s, horizon)[0].tobytes(), win.window(e, s, horizon)[1].tobytes())
+            for e in range(win.n_episodes) for s in range(win.n_starts(horizon))}
+
+
+@pytest.mark.parametrize("n,k,m,h", [(2, 13, 3, 2), (3, 20, 5, 1), (1, 12, 4, 3), (2, 9, 1, 4)])
+def test_windows_start_at_every_base_step_and_are_counted_exactly(n, k, m, h):
+    """N (K - H m + 1) distinct windows of H model steps with all offsets, N (floor(K / m) - H + 1) with the
+    first offset only; sampling (uniform with replacement) reaches every one of them and nothing else."""
+    ep = _integer_episodes(n, k)
+    windows = {o: step_windows(ep, 0.01, 0.01 * m, o) for o in ("all", "first")}
+    assert len(_distinct(windows["all"], h)) == windows["all"].n_episodes * windows["all"].n_starts(h) == n * (k - h * m + 1)
+    assert len(_distinct(windows["first"], h)) == n * windows["first"].n_starts(h) == n * (k // m - h + 1)
+    assert _distinct(windows["first"], h) <= _distinct(windows["all"], h)  # offset 0 is one of the offsets
+    assert windows["all"].model_steps == windows["first"].model_steps == k // m
+    for o, win in windows.items():
+        g = torch.Generator().manual_seed(0)
+        ep_i, start = sample_windows(win.n_episodes, win.n_rows - 1, h, 4, 2000, g, stride=win.stride)
+        ow, aw = gather_windows(torch.tensor(win.obs), torch.tensor(win.actions), ep_i, start, h, win.stride)
+        drawn = {(a.numpy().tobytes(), b.numpy().tobytes()) for a, b in zip(ow.reshape(-1, h + 1, 2),
+                                                                          aw.reshape(-1, h, 2))}
+        assert drawn == _distinct(win, h), o
+    if m == 1:  # both layouts are the same arrays
+        for name in ("obs", "actions"):
+            np.testing.assert_array_equal(getattr(windows["all"], name), getattr(windows["first"], name))
+
+
+def test_a_window_at_an_odd_offset_is_the_hand_computed_one():
+    n, k, m, h = 2, 13, 3, 3
+    ep = _integer_episodes(n, k)
+    win = step_windows(ep, 0.005, 0.015, "all")
+    assert win.stride == 3 and win.obs is ep.obs  # the observations stay at the base step, not copied
+    assert win.actions.shape == (n, k - m + 1, 2)
+    s = 3 + 2  # base step 5: not a multiple of m
+    want_obs = ep.obs[1, [5, 8, 11]]
+    o, a = win.window(1, s, 2)
+    np.testing.assert_array_equal(o, want_obs)
+    want_act = np.array([ep.actions[1, 5:8].astype(np.float64).mean(0), ep.actions[1, 8:11].astype(np.float64).mean(0)],
+                        np.float32)
+    np.testing.assert_array_equal(a, want_act)
+    assert o[0, 0] == 1005 and o[2, 0] == 1011
+    # the last valid start, s = K - H m = 4, ends at base step 13 = K; one further does not fit
+    o, a = win.window(0, k - h * m, h)
+    np.testing.assert_array_equal(o[:, 0], [4, 7, 10, 13])
+    with pytest.raises(ValueError, match="outside"):
+        win.window(0, k - h * m + 1, h)
+    # the same window through the trainer's gather (one indexing op on the device tensors)
+    ow, aw = gather_windows(torch.tensor(win.obs), torch.tensor(win.actions), torch.tensor([[1]]), torch.tensor([[s]]),
+                            2, win.stride)
+    np.testing.assert_array_equal(ow[0, 0].numpy(), want_obs)
+    np.testing.assert_array_equal(aw[0, 0].numpy(), want_act)
+    # offset 0 of 'all' is 'first': subsample's labels
+    np.testing.assert_array_equal(sliding_mean_actions(ep.actions, m)[:, ::m][:, :k // m],
+                                  subsample(ep, 0.005, 0.015).actions)
+
+
+def test_normalisation_statistics_cover_every_offset():
+    n, k, m = 2, 13, 3
+    ep = _integer_episodes(n, k)
+    st = step_windows(ep, 0.005, 0.015, "all").stats(0.015)
+    obs = ep.obs.reshape(-1, 2).astype(np.float64)  # every base observation once
+    act = np.array([ep.actions[e, s:s + m].astype(np.float64).mean(0) for e in range(n) for s in range(k - m + 1)])
+    delta = np.array([(ep.obs[e, s + m] - ep.obs[e, s]) / 0.015 for e in range(n) for s in range(k - m + 1)], np.float64)
+    np.testing.assert_allclose(st.obs_mean, obs.mean(0), rtol=1e-6)
+    np.testing.assert_allclose(st.obs_std, obs.std(0), rtol=1e-6)
+    np.testing.assert_allclose(st.act_mean, act.mean(0), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(st.act_std, act.std(0), rtol=1e-6)
+    np.testing.assert_allclose(st.delta_mean, delta.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(st.delta_std, np.maximum(delta.std(0), 1e-6), rtol=1e-5, atol=1e-6)
+    first = step_windows(ep, 0.005, 0.015, "first").stats(0.015)
+    sub = subsample(ep, 0.005, 0.015)
+    np.testing.assert_allclose(first.obs_mean, sub.obs.reshape(-1, 2).astype(np.float64).mean(0), rtol=1e-6)
+    assert not np.allclose(first.obs_mean, st.obs_mean)
+
+
+def test_window_label_changes_only_where_the_windows_change():
+    assert window_label("first", 5) == window_label("all", 1) == window_label("first", 1) == ACTION_LABEL
+    assert window_label("all", 5) != ACTION_LABEL and window_label("all", 2) == window_label("all", 5)
+    with pytest.raises(ValueError, match="offsets='some' must be one of all, first"):
+        step_windows(_integer_episodes(1, 4), 0.01, 0.02, "some")
 
 
 def test_subsample_labels_a_model_step_with_the_mean_of_its_actions():

@@ -1,5 +1,5 @@
-"""Training (warpmb.train, warpmb.losses, warpmb.checkpoints): losses, input noise, schedule, checkpoints,
-resume, divergence, CLI.
+"""Training (warpmb.train, warpmb.losses, warpmb.checkpoints): losses, input noise, schedule, windows at
+every base-step offset, checkpoints, resume, divergence, CLI.
 
 Everything runs on a synthetic 5-dimensional linear system with one action (two coupled damped
 oscillators and a first-order lag), written through the Dataset API as a "cartpole-swingup" dataset
@@ -331,6 +331,84 @@ def test_cli_resume_extends_the_budget_and_a_finished_run_is_not_redone(data_dir
     assert "horizon: checkpoint 2, this command 3" in capsys.readouterr().err
 
 
+# ------------------------------------------------------------------- windows at every base-step offset
+
+# Losses of the first 30 updates (records every 10) on data_dir's data, captured with warpmb.train
+# before windows could start at every base-step offset (2026-12-22, CPU, torch 2.13): at m = 1 the
+# default 'all' must train exactly as before, and 'first' must at m = 2. Bitwise equal on the machine
+# they were captured on; rel 1e-6 leaves room for another CPU's float kernels.
+BEFORE = {
+    "m1_det": [0.07938663475215435, 0.07348802592605352, 0.06989869680255652],
+    "m1_stoch": [1.5697514176368714, 1.4655573844909668, 1.3306592881679535],
+    "m2_det_first": [0.161958434432745, 0.14881774298846723, 0.1319702509790659],
+}
+
+
+def _before_cfg(name: str, **kw) -> TrainConfig:
+    common = dict(updates=30, checkpoint_every=30)
+    return {"m1_det": lambda: tiny(dt=0.01, input_noise=0.05, horizon=3, **common, **kw),
+            "m1_stoch": lambda: tiny(model_type="stoch", dt=0.01, horizon=2, input_noise=0.01, nll_beta=0.5,
+                                     **common, **kw),
+            "m2_det_first": lambda: tiny(dt=0.02, input_noise=0.05, horizon=3, window_offsets="first", **common,
+                                         **kw)}[name]()
+
+
+@pytest.mark.parametrize("name", list(BEFORE))
+def test_training_is_as_before_where_the_windows_are(data_dir, tmp_path, name):
+    ds = Dataset.load(data_dir)
+    _, info = T.train(_before_cfg(name), ds, tmp_path / "m.pt", progress=False)
+    assert [r["loss"] for r in info["history"]] == pytest.approx(BEFORE[name], rel=1e-6, abs=0)
+    if name.startswith("m1"):  # at m = 1 'all' and 'first' are the same training, bit for bit
+        first, info_f = T.train(_before_cfg(name, window_offsets="first"), ds, tmp_path / "f.pt", progress=False)
+        assert info_f["history"] == info["history"]
+        assert info_f["dataset"]["fingerprint"] == info["dataset"]["fingerprint"]
+        assert info_f["train"] == info["train"] and "window_offsets" not in info["train"]
+        loaded = C.load_checkpoint(tmp_path / "m.pt")[0]
+        for (k, a), b in zip(first.state_dict().items(), loaded.state_dict().values()):
+            assert torch.equal(a, b), k
+
+
+def test_windows_start_at_every_base_step_at_m_2(data_dir, tmp_path, monkeypatch):
+    """dt = 0.02 s on 0.01 s data: the trainer draws starts at odd base steps too, over all 100 - 2 H + 1
+    of them, gathers every second row, and normalises over every offset."""
+    ds = Dataset.load(data_dir)
+    seen = []
+    real = T.sample_windows
+
+    def spy(n_ep, n_steps, h, e, b, generator=None, *, stride=1):
+        seen.append((n_ep, n_steps, h, stride))
+        out = real(n_ep, n_steps, h, e, b, generator, stride=stride)
+        seen.append(out[1])
+        return out
+
+    monkeypatch.setattr(T, "sample_windows", spy)
+    _, info = T.train(tiny(updates=20, checkpoint_every=20, batch_size=64), ds, tmp_path / "m.pt", progress=False)
+    n_train = ds.split("train").n_episodes
+    assert seen[0] == (n_train, 100, 3, 2)  # K = 100 base steps, windows of H = 3 model steps of 2 rows
+    starts = torch.cat([t.flatten() for t in seen[1::2]])
+    assert int(starts.min()) >= 0 and int(starts.max()) <= 100 - 3 * 2 and bool((starts % 2 == 1).any())
+    assert info["train"]["window_offsets"] == "all" and info["dataset"]["steps_per_episode"] == 50
+    st_all, st_first = ds.stats(0.02, offsets="all"), ds.stats(0.02, offsets="first")
+    np.testing.assert_array_equal(info["normalization"]["obs_std"], np.maximum(st_all.obs_std, metrics.STD_FLOOR))
+    assert not np.array_equal(st_all.obs_std, st_first.obs_std)
+
+
+def test_a_checkpoint_of_first_offsets_is_not_continued_with_all(data_dir, tmp_path, capsys):
+    """A checkpoint written before the option (offset 0 only, no window_offsets in its settings) resumes
+    under --window-offsets first and is refused under the default: the settings differ, and so does the
+    dataset fingerprint (the windows are made differently)."""
+    ds = Dataset.load(data_dir)
+    first = tiny(updates=20, checkpoint_every=10, window_offsets="first")
+    T.train(first, ds, tmp_path / "m.pt", progress=False, stop_after=10)
+    with pytest.raises(ValueError, match="window_offsets: checkpoint None, this command 'all'"):
+        T.train(first.replace(window_offsets="all"), ds, tmp_path / "m.pt", progress=False)
+    assert T.train(first, ds, tmp_path / "m.pt", progress=False)[1]["updates_done"] == 20
+    _, every = T.train(tiny(updates=10, checkpoint_every=10), ds, tmp_path / "a.pt", progress=False)
+    assert every["dataset"]["fingerprint"] != C.load_checkpoint(tmp_path / "m.pt")[1]["dataset"]["fingerprint"]
+    assert T.main([*_cli(data_dir, tmp_path, "--window-offsets", "first"), "--out", str(tmp_path / "c.pt")]) == 0
+    assert "window_offsets" not in C.load_checkpoint(tmp_path / "c.pt")[1]["train"]
+
+
 def test_the_trainers_old_names_still_import():
     from warpmb.train import DEFAULT_UPDATES, TrainConfig as TC, TrainingDiverged, load_checkpoint, paper_train_config as p
     assert TC is TrainConfig and p is paper_train_config and load_checkpoint is C.load_checkpoint
@@ -388,6 +466,7 @@ def test_cli_defaults_come_from_the_paper_table():
             m.multistep_horizon, m.ensemble_size, m.input_noise) == (0.01, 3, 256, "swish", 5e-4, 512, 5, 5, 0.0)
     s = paper_train_config("ball_in_cup-catch", "stoch")
     assert (s.head, s.dt, s.horizon, s.model.input_noise, s.model.batch_size) == ("gaussian", 0.04, 1, 5e-2, 128)
+    assert s.window_offsets == "all"
 
 
 @pytest.mark.parametrize("extra,message", [
@@ -405,6 +484,7 @@ def test_cli_defaults_come_from_the_paper_table():
     (["--horizon", "51"], "--horizon 51 needs episodes of >= 51 steps of 0.02 s; the dataset's have 50"),
     (["--device", "tpu"], "--device 'tpu' is not valid"),
     (["--cuda-graph"], "--cuda-graph needs CUDA; this run is on cpu"),
+    (["--window-offsets", "some"], "argument --window-offsets: invalid choice: 'some'"),
 ])
 def test_cli_bad_input_exits_2_naming_the_value(data_dir, tmp_path, capsys, extra, message):
     argv = _cli(data_dir, tmp_path, *extra)

@@ -33,14 +33,31 @@ def test_the_paper_det_cartpole_config_keeps_its_dict_and_hash():
 
 
 @pytest.mark.parametrize("task,kind,overrides,digest", [
-    ("walker-walk", "stoch", dict(SMALL, seed=1), "2d8ee6a0de951702"),
+    ("walker-walk", "stoch", dict(SMALL, seed=1, window_offsets="first"), "2d8ee6a0de951702"),
     ("walker-walk", "det", dict(updates=30, log_every=5, checkpoint_every=15, seed=2, hidden_layers=2, hidden_units=32,
-                                batch_size=32, levels=(0, 1)), "16d2d8d1b4d79ae7"),
+                                batch_size=32, levels=(0, 1), window_offsets="first"), "16d2d8d1b4d79ae7"),
     ("finger-spin", "stoch", dict(nll_beta=0.5, updates=100), "9cb028f1865595f7"),
-    ("walker-walk", "det", dict(dt=0.025, horizon=2), "87a0ed640655e522"),
+    ("walker-walk", "det", dict(dt=0.025, horizon=2, window_offsets="first"), "87a0ed640655e522"),
 ])
 def test_other_configs_keep_their_hashes(task, kind, overrides, digest):
     assert storage.settings_hash(paper_train_config(task, kind, **overrides).to_dict()) == digest
+
+
+def test_window_offsets_enter_the_settings_only_where_they_change_the_windows():
+    # m = 1 (cartpole: 0.01 s model step on 0.01 s data): both choices are the same training, the old hash
+    for offsets in ("all", "first"):
+        d = paper_train_config("cartpole-swingup", "det", seed=0, window_offsets=offsets, **SMALL).to_dict()
+        assert "window_offsets" not in d and storage.settings_hash(d) == "c955467e04e31899"
+    # m = 5 (walker stoch: 0.025 s on 0.005 s data): 'first' is what stored runs did, 'all' is new
+    first = paper_train_config("walker-walk", "stoch", seed=1, window_offsets="first", **SMALL)
+    every = paper_train_config("walker-walk", "stoch", seed=1, **SMALL)
+    assert every.window_offsets == "all"  # the default
+    assert "window_offsets" not in first.to_dict() and every.to_dict()["window_offsets"] == "all"
+    assert {k: v for k, v in every.to_dict().items() if k != "window_offsets"} == first.to_dict()
+    assert storage.settings_hash(every.to_dict()) != "2d8ee6a0de951702"
+    assert every.resume_settings()["window_offsets"] == "all"  # a 'first' checkpoint is not continued as 'all'
+    with pytest.raises(ValueError, match="--window-offsets 'some' is not known; allowed: all, first"):
+        first.replace(window_offsets="some")
 
 
 def test_each_model_field_is_declared_once_and_named_flat():

@@ -14,6 +14,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from .data import WINDOW_OFFSETS
 from .ensemble import ACTIVATIONS, HEADS, HIDDEN_LAYERS_RANGE, HIDDEN_UNITS_RANGE
 from .storage import settings_dict
 from .tasks import TASK_NAMES, get_task
@@ -284,6 +285,10 @@ class TrainConfig:
     """Dataset levels trained on (None: all)."""
     nll_beta: float = 0.0
     """stoch only: beta of the beta-NLL, in [0, 1] (0: the paper's NLL)."""
+    window_offsets: str = "all"
+    """Where a training window may start when a model step spans m > 1 base steps of the data: 'all'
+    (at every base step, the model step's action the mean of its m base actions) or 'first' (at
+    multiples of m only: the data subsampled from offset 0, as runs before the option). Equal at m = 1."""
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
     """Updates between checkpoints."""
     log_every: int = DEFAULT_LOG_EVERY
@@ -307,6 +312,9 @@ class TrainConfig:
         if self.standardize and self.model_type != "det":
             raise ValueError("--standardize applies to --model det only (the Gaussian NLL is already in "
                              "standardised units)")
+        if self.window_offsets not in WINDOW_OFFSETS:
+            raise ValueError(f"--window-offsets {self.window_offsets!r} is not known; allowed: "
+                             f"{', '.join(WINDOW_OFFSETS)}")
         if self.seed < 0:
             raise ValueError(f"--seed {self.seed} is not allowed; it must be >= 0")
         if self.checkpoint_every % self.log_every:
@@ -355,7 +363,9 @@ class TrainConfig:
         """The settings as flat JSON values, as stored in checkpoints and hashed into settings hashes.
 
         Options added after results were stored are left out where they keep their old meaning, so those
-        results' hashes and checkpoints stay valid: a zero nll_beta (the paper's NLL).
+        results' hashes and checkpoints stay valid: a zero nll_beta (the paper's NLL), and window_offsets
+        unless it is 'all' at a model step of m > 1 base steps of the task (at m = 1 both choices train on
+        the same windows; 'first' is what every earlier run did).
         """
         m = self.model
         d: dict[str, Any] = dict(
@@ -366,6 +376,8 @@ class TrainConfig:
             levels=None if self.levels is None else list(self.levels), s_min=m.s_min, s_max=m.s_max)
         if self.nll_beta != 0:
             d["nll_beta"] = self.nll_beta
+        if self.window_offsets == "all" and round(m.dt / get_task(self.task).base_dt) > 1:
+            d["window_offsets"] = self.window_offsets
         d.update(checkpoint_every=self.checkpoint_every, log_every=self.log_every)
         return d
 

@@ -85,6 +85,20 @@ def split_indices(n: int, level: int, split: str) -> np.ndarray:
 ACTION_LABEL = "mean-over-model-step"
 """How ``subsample`` labels a model step's action (part of a checkpoint's dataset fingerprint)."""
 
+WINDOW_OFFSETS = ("all", "first")
+"""Where training windows of model steps may start in data recorded at a finer base step: 'all' at every
+base step, 'first' at multiples of m only (the data subsampled from offset 0)."""
+
+
+def model_step_multiple(dt: float, base_dt: float) -> int:
+    """m with dt = m * base_dt; ValueError naming both when dt is not a positive multiple of base_dt."""
+    m = round(dt / base_dt)
+    if m < 1 or abs(m * base_dt - dt) > 1e-9 * max(1.0, dt):
+        k = [round(base_dt * i, 10) for i in range(1, 6)]
+        raise ValueError(f"--dt {dt} s is not a multiple of the dataset's base step {base_dt} s; "
+                         f"allowed: {', '.join(map(str, k))}, ... s")
+    return m
+
 
 def subsample(ep: Episodes, base_dt: float, dt: float) -> Episodes:
     """Every m-th observation, m = dt / base_dt, with the model step's action the mean of its m base actions.
@@ -95,14 +109,101 @@ def subsample(ep: Episodes, base_dt: float, dt: float) -> Episodes:
     change that (obs, action) explain (ball_in_cup at 0.04 s on random C MuJoCo episodes,
     tests/test_data.py: R^2 0.87 -> 0.56).
     """
-    m = round(dt / base_dt)
-    if m < 1 or abs(m * base_dt - dt) > 1e-9:
-        raise ValueError(f"dt={dt} s must be a positive multiple of the dataset's base step {base_dt} s")
+    m = model_step_multiple(dt, base_dt)
     k = (ep.n_steps // m) * m
     n = ep.n_episodes
     r = ep.rewards[:, :k].reshape(n, -1, m)[..., -1]  # reward after each model step
     a = ep.actions[:, :k].reshape(n, -1, m, ep.actions.shape[-1]).mean(2, dtype=np.float64).astype(ep.actions.dtype)
     return Episodes(ep.obs[:, :k + 1:m], a, r, ep.qpos[:, :k + 1:m], ep.qvel[:, :k + 1:m])
+
+
+def sliding_mean_actions(actions: np.ndarray, m: int) -> np.ndarray:
+    """The mean of the m base actions from every base step: (N, K, A) -> (N, K - m + 1, A), entry s the
+    mean of actions[:, s:s + m] (the label ``subsample`` gives the model step starting at s)."""
+    win = np.lib.stride_tricks.sliding_window_view(actions, m, axis=1)  # (N, K - m + 1, A, m), a view
+    return win.mean(-1, dtype=np.float64).astype(actions.dtype)
+
+
+@dataclass
+class StepWindows:
+    """Episodes laid out for training windows of model steps, each model step ``stride`` rows long.
+
+    A window of H model steps starting at row s (0 <= s <= n_rows - 1 - H * stride) holds the
+    observations obs[n, s + i * stride] for i = 0 .. H and the actions actions[n, s + i * stride] for
+    i = 0 .. H - 1. Shapes: obs (N, R, D); actions (N, R - stride, A), actions[n, r] the action of the
+    model step from row r to row r + stride.
+    """
+
+    obs: np.ndarray
+    """(N, R, D) observation rows (the base step's for 'all', the model step's for 'first')."""
+    actions: np.ndarray
+    """(N, R - stride, A) the action of the model step that starts at each row."""
+    stride: int
+    """Rows per model step: m for 'all', 1 for 'first'."""
+    offsets: str
+    """'all' or 'first' (WINDOW_OFFSETS): how the windows were laid out."""
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.obs.shape[0])
+
+    @property
+    def n_rows(self) -> int:
+        return int(self.obs.shape[1])
+
+    @property
+    def model_steps(self) -> int:
+        """Model steps of an episode (the longest window)."""
+        return (self.n_rows - 1) // self.stride
+
+    def n_starts(self, horizon: int) -> int:
+        """Start rows of a window of ``horizon`` model steps per episode (0 when none fits)."""
+        return max(0, self.n_rows - horizon * self.stride)
+
+    def window(self, episode: int, start: int, horizon: int) -> tuple[np.ndarray, np.ndarray]:
+        """One window: observations (H + 1, D) and actions (H, A)."""
+        if not 0 <= start < self.n_starts(horizon):
+            raise ValueError(f"start {start} is outside [0, {self.n_starts(horizon) - 1}] for windows of "
+                             f"{horizon} steps")
+        rows = start + self.stride * np.arange(horizon + 1)
+        return self.obs[episode, rows], self.actions[episode, rows[:-1]]
+
+    def stats(self, dt: float) -> NormStats:
+        """Normalisation statistics over every model step the windows hold: the observations, the model
+        steps' actions, (x' - x) / dt over every model step, and the observations' covariance."""
+        d = self.obs.shape[-1]
+        obs = self.obs.reshape(-1, d).astype(np.float64)
+        act = self.actions.reshape(-1, self.actions.shape[-1]).astype(np.float64)
+        delta = ((self.obs[:, self.stride:] - self.obs[:, :-self.stride]) / dt).reshape(-1, d).astype(np.float64)
+        cov = np.cov(obs, rowvar=False) + 1e-9 * np.eye(d)  # constant dims stay factorable
+        std = lambda x: np.maximum(x.std(0), 1e-6)  # noqa: E731
+        f = np.float32
+        return NormStats(obs.mean(0).astype(f), std(obs).astype(f), act.mean(0).astype(f), std(act).astype(f),
+                         delta.mean(0).astype(f), std(delta).astype(f), np.linalg.cholesky(cov).astype(f))
+
+
+def step_windows(ep: Episodes, base_dt: float, dt: float, offsets: str = "all") -> StepWindows:
+    """The training windows of model step ``dt`` over episodes recorded at ``base_dt`` (m = dt / base_dt).
+
+    'all': the observations stay at the base step (stride m, no copy), a window may start at every base
+    step s in [0, K - H m] (K base steps), and the action of a model step is the mean of its m base
+    actions (``sliding_mean_actions``, the same label ``subsample`` gives); N (K - H m + 1) windows of H
+    steps. 'first': the episodes subsampled from offset 0 (``subsample``, stride 1); N (floor(K / m) - H + 1)
+    windows. The two are equal at m = 1.
+    """
+    if offsets not in WINDOW_OFFSETS:
+        raise ValueError(f"offsets={offsets!r} must be one of {', '.join(WINDOW_OFFSETS)}")
+    m = model_step_multiple(dt, base_dt)
+    if offsets == "first":
+        sub = subsample(ep, base_dt, dt)
+        return StepWindows(sub.obs, sub.actions, 1, offsets)
+    return StepWindows(ep.obs, sliding_mean_actions(ep.actions, m), m, offsets)
+
+
+def window_label(offsets: str, m: int) -> str:
+    """How a model step's windows and actions are made from the data, for a checkpoint's dataset
+    fingerprint: ACTION_LABEL, with the offsets where they change the windows ('all' at m > 1)."""
+    return ACTION_LABEL if offsets == "first" or m == 1 else f"{ACTION_LABEL}|windows-at-every-base-step"
 
 
 @dataclass
@@ -123,17 +224,10 @@ class Dataset:
         return Episodes.concat([self.levels[lv].select(split_indices(self.levels[lv].n_episodes, lv, split))
                                 for lv in levels])
 
-    def stats(self, dt: float, levels: list[int] | None = None) -> NormStats:
-        """Statistics of the train split at model step ``dt``: obs, actions, (x' - x) / dt, obs covariance."""
-        ep = subsample(self.split("train", levels), self.base_dt, dt)
-        obs = ep.obs.reshape(-1, ep.obs.shape[-1]).astype(np.float64)
-        act = ep.actions.reshape(-1, ep.actions.shape[-1]).astype(np.float64)
-        delta = ((ep.obs[:, 1:] - ep.obs[:, :-1]) / dt).reshape(-1, ep.obs.shape[-1]).astype(np.float64)
-        cov = np.cov(obs, rowvar=False) + 1e-9 * np.eye(obs.shape[1])  # constant dims stay factorable
-        std = lambda x: np.maximum(x.std(0), 1e-6)  # noqa: E731
-        f = np.float32
-        return NormStats(obs.mean(0).astype(f), std(obs).astype(f), act.mean(0).astype(f), std(act).astype(f),
-                         delta.mean(0).astype(f), std(delta).astype(f), np.linalg.cholesky(cov).astype(f))
+    def stats(self, dt: float, levels: list[int] | None = None, offsets: str = "all") -> NormStats:
+        """Statistics of the train split at model step ``dt`` over the windows of ``offsets``
+        (``step_windows``): obs, actions, (x' - x) / dt, obs covariance."""
+        return step_windows(self.split("train", levels), self.base_dt, dt, offsets).stats(dt)
 
     # ------------------------------------------------------------------------------------- files
     def level_meta(self, level: int) -> dict:

@@ -3,8 +3,8 @@
 The model (``warpmb.ensemble.EnsembleMLP``) predicts the derivative f(x, u) and steps
 x' = x + dt * f(x, u). Every member draws its own minibatch of windows (``sample_windows``, uniform with
 replacement), so every member sees its own minibatch order and composition; the members' different
-initialisations come from ``EnsembleMLP``. The windows are cut from the train split at the model time
-step (``warpmb.data.subsample``) by ``gather_windows``, in one indexing op.
+initialisations come from ``EnsembleMLP``. The windows come from ``warpmb.data.step_windows`` (rows of
+observations, a model step ``stride`` rows long); ``gather_windows`` cuts them out in one indexing op.
 
 Per member e the loss of one minibatch of B windows of H model steps (x_0 ... x_H, u_0 ... u_{H-1}) is
 (b the window, d the dimension, D dims):
@@ -83,27 +83,30 @@ def horizon_at(update: int, horizon: int, updates: int, schedule: bool) -> int:
 
 
 def sample_windows(n_episodes: int, n_steps: int, horizon: int, ensemble: int, batch: int,
-                   generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Independent uniform draws (with replacement) of windows per member.
+                   generator: torch.Generator | None = None, *, stride: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    """Independent uniform draws (with replacement) of windows per member, over every valid (episode, start).
 
     Args:
-      n_episodes: N episodes; n_steps: K model steps per episode (K + 1 observations).
-      horizon: H steps per window (start t in [0, K - H]).
+      n_episodes: N episodes; n_steps: K row steps per episode (K + 1 observation rows).
+      horizon: H model steps per window, each ``stride`` rows (start t in [0, K - H * stride]).
+      stride: rows per model step (warpmb.data.StepWindows.stride; 1 for episodes at the model step).
 
     Returns:
       episode (E, B) and start (E, B) int64 indices (CPU); member e trains on row e.
     """
-    if n_steps < horizon:
-        raise ValueError(f"windows of {horizon} steps need episodes of >= {horizon} model steps, got {n_steps}")
+    if n_steps < horizon * stride:
+        raise ValueError(f"windows of {horizon} steps need episodes of >= {horizon} model steps, got "
+                         f"{n_steps // stride}")
     ep = torch.randint(n_episodes, (ensemble, batch), generator=generator)
-    t = torch.randint(n_steps - horizon + 1, (ensemble, batch), generator=generator)
+    t = torch.randint(n_steps - horizon * stride + 1, (ensemble, batch), generator=generator)
     return ep, t
 
 
 def gather_windows(obs: torch.Tensor, act: torch.Tensor, episode: torch.Tensor, start: torch.Tensor,
-                   horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """obs (N, K+1, D), act (N, K, A), indices (E, B) -> windows (E, B, H+1, D) and (E, B, H, A)."""
-    steps = torch.arange(horizon + 1, device=obs.device)
+                   horizon: int, stride: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    """obs (N, R, D), act (N, R - stride, A), indices (E, B) -> windows (E, B, H+1, D) and (E, B, H, A):
+    observation rows start + i * stride (i = 0 .. H) and the actions at rows start + i * stride (i < H)."""
+    steps = torch.arange(horizon + 1, device=obs.device) * stride
     t = start[..., None] + steps
     return obs[episode[..., None], t], act[episode[..., None], t[..., :-1]]
 
@@ -152,12 +155,13 @@ def multistep_loss(model: EnsembleMLP, obs_w: torch.Tensor, act_w: torch.Tensor,
 
 def gradient_update(model: EnsembleMLP, opt: torch.optim.Optimizer, obs: torch.Tensor, act: torch.Tensor,
                     episode: torch.Tensor, start: torch.Tensor, h: int, *, state_weight: torch.Tensor | None = None,
-                    noise: torch.Tensor | None = None, nll_beta: float = 0.0, loss_fn=None) -> torch.Tensor:
-    """One update on the windows (episode, start) (E, B) of h steps of obs (N, K+1, D) / act (N, K, A):
-    the multi-step loss (``loss_fn``, default multistep_loss), backward, an optimizer step. Returns the
-    (E,) per-member losses (detached)."""
+                    noise: torch.Tensor | None = None, nll_beta: float = 0.0, stride: int = 1,
+                    loss_fn=None) -> torch.Tensor:
+    """One update on the windows (episode, start) (E, B) of h model steps of obs (N, R, D) / act
+    (N, R - stride, A) (gather_windows): the multi-step loss (``loss_fn``, default multistep_loss),
+    backward, an optimizer step. Returns the (E,) per-member losses (detached)."""
     opt.zero_grad(set_to_none=True)
-    obs_w, act_w = gather_windows(obs, act, episode, start, h)
+    obs_w, act_w = gather_windows(obs, act, episode, start, h, stride)
     loss_e = (loss_fn or multistep_loss)(model, obs_w, act_w, state_weight=state_weight, noise=noise,
                                          nll_beta=nll_beta)
     loss_e.sum().backward()
@@ -200,17 +204,17 @@ class GraphedUpdate:
     sequence of updates is the eager loop's. The optimizer must be Adam(capturable=True).
 
     Args:
-      obs: (N, K+1, D) and act: (N, K, A) training episodes on the CUDA device; e, b: members, batch;
-      loss_fn: as gradient_update's.
+      obs: (N, R, D) and act: (N, R - stride, A) training windows' rows on the CUDA device (gather_windows);
+      e, b: members, batch; stride: rows per model step; loss_fn: as gradient_update's.
     """
 
     def __init__(self, model: EnsembleMLP, opt: torch.optim.Optimizer, obs: torch.Tensor, act: torch.Tensor,
                  state_weight: torch.Tensor | None, e: int, b: int, with_noise: bool, nll_beta: float = 0.0,
-                 loss_fn=None):
+                 stride: int = 1, loss_fn=None):
         if obs.device.type != "cuda":
             raise ValueError(f"CUDA-graph training needs CUDA; the data is on {obs.device}")
         self.model, self.opt, self.obs, self.act, self.state_weight = model, opt, obs, act, state_weight
-        self.nll_beta, self.loss_fn = nll_beta, loss_fn
+        self.nll_beta, self.stride, self.loss_fn = nll_beta, stride, loss_fn
         self.episode = torch.zeros((e, b), dtype=torch.long, device=obs.device)
         self.start = torch.zeros((e, b), dtype=torch.long, device=obs.device)
         self.noise = torch.zeros((e, b, obs.shape[-1]), device=obs.device) if with_noise else None
@@ -219,7 +223,7 @@ class GraphedUpdate:
     def _update(self, h: int) -> torch.Tensor:
         return gradient_update(self.model, self.opt, self.obs, self.act, self.episode, self.start, h,
                                state_weight=self.state_weight, noise=self.noise, nll_beta=self.nll_beta,
-                               loss_fn=self.loss_fn)
+                               stride=self.stride, loss_fn=self.loss_fn)
 
     def _capture(self, h: int) -> tuple[torch.cuda.CUDAGraph, torch.Tensor]:
         with undone_updates(self.model, self.opt):  # the warm-up updates leave no trace; capturing runs nothing

@@ -6,11 +6,15 @@
 Defaults come from the paper's hyperparameter table (``warpmb.config.paper_model``) for the task's
 domain and the model type; every flag overrides one entry (``warpmb.config.TrainConfig``).
 
-Training draws, for every member independently, a minibatch of B windows (episode n, start t)
-uniformly with replacement from the train split at the model time step (``--dt``, a multiple of the
-dataset's base step; ``warpmb.data.subsample``): x_t ... x_{t+H} and u_t ... u_{t+H-1}. The losses
-(variance-normalised multi-step MSE, standardised targets, Gaussian NLL, beta-NLL), the input noise
-and the horizon schedule are written out in ``warpmb.losses``.
+Training draws, for every member independently, a minibatch of B windows (episode n, start s)
+uniformly with replacement from every valid window of the train split at the model time step ``--dt``,
+a multiple m of the dataset's base step: H + 1 observations a model step apart and the H model steps'
+actions, each the mean of the m base actions the step spans. With ``--window-offsets all`` (the
+default) a window may start at every base step, s in [0, K - H m] of an episode of K base steps; with
+``first`` only at multiples of m (the data subsampled from offset 0, as before the option; the same at
+m = 1). Normalisation statistics are taken over the same model steps. The losses (variance-normalised
+multi-step MSE, standardised targets, Gaussian NLL, beta-NLL), the input noise and the horizon
+schedule are written out in ``warpmb.losses``.
 
 Adam with the paper's learning rate and batch size. The loss history (mean per ``--log-every``
 updates), the checkpoint (``warpmb.checkpoints``) and ``CKPT.losses.json`` are written atomically every
@@ -37,7 +41,7 @@ from . import storage
 from .checkpoints import (CHECKPOINT_FORMAT, build_model, list_snapshots, load_checkpoint, losses_path,
                           read_checkpoint, snapshot_path)
 from .config import DEFAULT_CHECKPOINT_EVERY, DEFAULT_LOG_EVERY, DEFAULT_UPDATES, TrainConfig, paper_train_config
-from .data import ACTION_LABEL, subsample
+from .data import WINDOW_OFFSETS, model_step_multiple, step_windows, window_label
 from .devices import device_name, resolve_device
 from .ensemble import ACTIVATIONS, EnsembleMLP
 from .losses import (GraphedUpdate, gather_windows, gradient_update, horizon_at, multistep_loss, sample_input_noise,
@@ -60,9 +64,11 @@ class TrainingDiverged(RuntimeError):
     """A non-finite loss: training stopped, the last good checkpoint is kept."""
 
 
-def _dataset_fingerprint(obs: np.ndarray, act: np.ndarray, base_dt: float, task: str) -> str:
+def _dataset_fingerprint(obs: np.ndarray, act: np.ndarray, base_dt: float, task: str, label: str) -> str:
+    """The train split's identity in a checkpoint: its base-step arrays and how windows are made of them
+    (``label``, warpmb.data.window_label)."""
     h = hashlib.sha256()
-    h.update(f"{task}|{base_dt!r}|{obs.shape}|{act.shape}|{ACTION_LABEL}".encode())
+    h.update(f"{task}|{base_dt!r}|{obs.shape}|{act.shape}|{label}".encode())
     h.update(np.ascontiguousarray(obs, dtype=np.float32).tobytes())
     h.update(np.ascontiguousarray(act, dtype=np.float32).tobytes())
     return h.hexdigest()[:16]
@@ -75,16 +81,6 @@ def _floor_std(name: str, std: np.ndarray) -> np.ndarray:
         print(f"warpmb.train: {name} has {int(low.sum())} dimension(s) with std <= {STD_FLOOR:g} "
               f"(indices {np.flatnonzero(low).tolist()}); using {STD_FLOOR:g} there", file=sys.stderr)
     return np.maximum(std, STD_FLOOR)
-
-
-def model_step_multiple(dt: float, base_dt: float) -> int:
-    """m with dt = m * base_dt; ValueError naming both when dt is not a positive multiple of base_dt."""
-    m = round(dt / base_dt)
-    if m < 1 or abs(m * base_dt - dt) > 1e-9 * max(1.0, dt):
-        k = [round(base_dt * i, 10) for i in range(1, 6)]
-        raise ValueError(f"--dt {dt} s is not a multiple of the dataset's base step {base_dt} s; "
-                         f"allowed: {', '.join(map(str, k))}, ... s")
-    return m
 
 
 def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | str = "cpu",
@@ -131,7 +127,7 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
         if unknown:
             raise ValueError(f"--levels {unknown} not in the dataset; it has levels {sorted(dataset.levels)}")
     levels = None if cfg.levels is None else list(cfg.levels)
-    model_step_multiple(cfg.dt, dataset.base_dt)
+    m = model_step_multiple(cfg.dt, dataset.base_dt)
 
     base = dataset.split("train", levels)
     for name, arr in (("observations", base.obs), ("actions", base.actions)):
@@ -139,18 +135,19 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
         if bad.any():
             raise ValueError(f"the dataset's train split has non-finite {name} in {int(bad.sum())} episode(s) "
                              f"(first: {int(np.flatnonzero(bad)[0])})")
-    eps = subsample(base, dataset.base_dt, cfg.dt)
-    n_ep, k_steps = eps.actions.shape[:2]
-    d_obs, d_act = eps.obs.shape[-1], eps.actions.shape[-1]
+    win = step_windows(base, dataset.base_dt, cfg.dt, cfg.window_offsets)
+    n_ep, k_steps = win.n_episodes, win.model_steps
+    d_obs, d_act = win.obs.shape[-1], win.actions.shape[-1]
     if (d_obs, d_act) != (task.obs_dim, task.act_dim):
         raise ValueError(f"the dataset has obs {d_obs} / act {d_act} dims, task {cfg.task} has obs "
                          f"{task.obs_dim} / act {task.act_dim}")
     if k_steps < cfg.horizon:
         raise ValueError(f"--horizon {cfg.horizon} needs episodes of >= {cfg.horizon} steps of {cfg.dt} s; "
                          f"the dataset's have {k_steps}")
-    fingerprint = _dataset_fingerprint(base.obs, base.actions, dataset.base_dt, cfg.task)
+    fingerprint = _dataset_fingerprint(base.obs, base.actions, dataset.base_dt, cfg.task,
+                                       window_label(cfg.window_offsets, m))
 
-    st = dataset.stats(cfg.dt, levels)
+    st = win.stats(cfg.dt)
     norm = {
         "obs_mean": np.asarray(st.obs_mean, np.float64), "obs_std": _floor_std("obs_std", st.obs_std),
         "act_mean": np.asarray(st.act_mean, np.float64), "act_std": _floor_std("act_std", st.act_std),
@@ -207,8 +204,8 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
         history, done, train_time = list(ck["history"]), int(ck["updates_done"]), float(ck["train_time_s"])
         print(f"warpmb.train: resuming {out} at update {done} of {cfg.updates}", file=sys.stderr)
 
-    obs_t = torch.tensor(eps.obs, dtype=torch.float32, device=device)
-    act_t = torch.tensor(eps.actions, dtype=torch.float32, device=device)
+    obs_t = torch.tensor(win.obs, dtype=torch.float32, device=device)  # the rows (at the base step for 'all')
+    act_t = torch.tensor(win.actions, dtype=torch.float32, device=device)
     chol = norm_t["obs_chol"]  # noise is drawn on the CPU from ``gen`` (the same stream on every device)
     if cfg.model_type == "det":
         w = 1.0 / (norm["obs_std"] ** 2) if not cfg.standardize else 1.0 / (cfg.dt * norm["delta_std"]) ** 2
@@ -218,7 +215,7 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
     e, b, lam = mc.ensemble_size, mc.batch_size, mc.input_noise
     # The loss is passed by its name here, so that replacing warpmb.train.multistep_loss (as tests do to
     # poison or kill a run) reaches the update.
-    graphed = (GraphedUpdate(model, opt, obs_t, act_t, state_weight, e, b, lam > 0, cfg.nll_beta,
+    graphed = (GraphedUpdate(model, opt, obs_t, act_t, state_weight, e, b, lam > 0, cfg.nll_beta, win.stride,
                              loss_fn=multistep_loss) if cuda_graph else None)
     end = cfg.updates if stop_after is None else min(cfg.updates, max(stop_after, done))
 
@@ -231,7 +228,8 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
             "rng": gen.get_state(), "train_time_s": train_time,
             "dataset": {"path": dataset_path, "fingerprint": fingerprint, "base_dt": float(dataset.base_dt),
                         "levels": sorted(dataset.levels) if levels is None else levels,
-                        "n_train_episodes": int(n_ep), "steps_per_episode": int(k_steps)},
+                        "n_train_episodes": int(n_ep), "steps_per_episode": int(k_steps),
+                        "window_offsets": cfg.window_offsets},
             "versions": storage.versions(), "device": str(device), "device_name": device_name(device),
         }
 
@@ -251,14 +249,14 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
         losses, horizons = [], []
         for uu in range(u, chunk_end):
             h = horizon_at(uu, cfg.horizon, cfg.updates, cfg.schedule)
-            ep, st_idx = sample_windows(n_ep, k_steps, h, e, b, gen)
+            ep, st_idx = sample_windows(n_ep, win.n_rows - 1, h, e, b, gen, stride=win.stride)
             noise = sample_input_noise(chol, lam, (e, b), gen) if lam > 0 else None
             if graphed is not None:
                 losses.append(graphed(h, ep, st_idx, noise))
             else:
                 losses.append(gradient_update(model, opt, obs_t, act_t, ep.to(device), st_idx.to(device), h,
                                               state_weight=state_weight, nll_beta=cfg.nll_beta,
-                                              noise=None if noise is None else noise.to(device),
+                                              noise=None if noise is None else noise.to(device), stride=win.stride,
                                               loss_fn=multistep_loss))
             horizons.append(h)
         lc = torch.stack(losses).cpu().double()  # (n, E): one synchronisation per record
@@ -354,6 +352,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--nll-beta", type=float, default=None,
                    help="stoch: beta of the beta-NLL in [0, 1] (default 0, the paper's NLL)")
     p.add_argument("--levels", type=_levels, default=None, help="dataset levels, e.g. 0,1,2 (default all)")
+    p.add_argument("--window-offsets", default=None, choices=WINDOW_OFFSETS,
+                   help="where windows start when a model step spans m > 1 base steps: all (every base step, "
+                        "the default) or first (multiples of m only, as runs before the option)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default=None, help="cpu, cuda or cuda:N (default: the GPU if present)")
     p.add_argument("--checkpoint-every", type=int, default=None,
@@ -377,7 +378,7 @@ def main(argv: list[str] | None = None) -> int:
             learning_rate=args.lr, hidden_layers=args.hidden_layers, hidden_units=args.hidden_units,
             activation=args.activation, standardize=args.standardize, s_min=args.s_min, s_max=args.s_max,
             nll_beta=args.nll_beta, levels=None if args.levels is None else tuple(args.levels), seed=args.seed,
-            checkpoint_every=ckpt_every, log_every=log_every)
+            window_offsets=args.window_offsets, checkpoint_every=ckpt_every, log_every=log_every)
         device = resolve_device(args.device)
         if args.cuda_graph and device.type != "cuda":
             raise ValueError(f"--cuda-graph needs CUDA; this run is on {device}")
