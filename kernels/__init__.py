@@ -5,7 +5,10 @@ Warp: init_warp() does both, where a device is first needed (params_from_torch, 
 and ahead-of-time compile, the Warp planner and mujoco-warp backends call it).
 """
 
+import contextlib
 import os
+import sys
+import tempfile
 
 import warp as wp
 
@@ -39,7 +42,41 @@ def init_warp() -> None:
         value = cuda_output_from_env()
         wp.config.cuda_output = None if value == "auto" else value
         _cuda_output = value
-    wp.init()
+        with _without_driver_warning():
+            wp.init()
+    else:
+        wp.init()
+
+
+CUDA_DRIVER_WARNING = "Could not find or load the NVIDIA CUDA driver"
+"""What Warp's native library prints at initialisation on a machine without a GPU driver."""
+
+
+@contextlib.contextmanager
+def _without_driver_warning():
+    """Drops Warp's missing-driver warning (written by its native library to file descriptor 2) where torch
+    sees no CUDA device either: the run says once that it uses the CPU (warpmb.devices); everything else
+    Warp prints at initialisation passes through. With a CUDA device the warning would mean something
+    and is left alone."""
+    import torch
+    if torch.cuda.is_available():
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text = tmp.read().decode(errors="replace")
+            kept = "".join(line for line in text.splitlines(True) if CUDA_DRIVER_WARNING not in line)
+            if kept:
+                sys.stderr.write(kept)
+                sys.stderr.flush()
 
 
 def __getattr__(name: str):

@@ -35,6 +35,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from .experiments import EXPERIMENTS, SCALES, get_experiment, get_scale
+from .progress import progress_bar
 from .tasks import TASK_NAMES
 
 BACKENDS = ("local", "ray")
@@ -215,8 +216,8 @@ def main(argv: list[str] | None = None) -> int:
               f"({time.perf_counter() - t0:.1f} s) in {args.out / 'models'}; the same command without --train-only "
               "evaluates them", file=sys.stderr)
         return 1 if n_failed else 0
-    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), unit="job", desc=exp.name, file=sys.stderr,
-               disable=args.no_progress, dynamic_ncols=True)
+    bar = progress_bar(total=len(jobs), initial=len(jobs) - len(todo), unit="job", desc=exp.name,
+                       enabled=not args.no_progress, dynamic_ncols=True)
     failed: list[tuple[str, str]] = []
 
     def finished(job, result=None, error=None) -> None:
@@ -269,8 +270,8 @@ def _train_first(trainings, args) -> int:
     """The first phase of a pool or Ray run (and all of a --train-only run): every model trained (and its
     dataset collected). Returns how many trainings failed."""
     from .jobs import train_job
-    bar = tqdm(total=len(trainings), unit="model", desc="training", file=sys.stderr, disable=args.no_progress,
-               dynamic_ncols=True)
+    bar = progress_bar(total=len(trainings), unit="model", desc="training", enabled=not args.no_progress,
+                       dynamic_ncols=True)
     failed = []
 
     def trained(job, result=None, error=None) -> None:

@@ -40,8 +40,9 @@ from .backends.learned import TorchEnsembleDynamics
 from .config import paper_model, paper_planner
 from .ensemble import paper_ensemble
 from .devices import device_name, resolve_device
-from .evaluate import episode_seed
+from .evaluate import default_elites, episode_seed
 from .kernels.rollout import PRECISIONS, TileConfig
+from .progress import progress_bar
 from .tasks import TASK_NAMES, get_task
 
 QUICK_TASKS = ("cartpole-swingup", "walker-walk")
@@ -76,21 +77,46 @@ def torch_matmul_precision(precision: str):
         torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32 = prev
 
 
-def matmul_peak_flops(device: torch.device, n: int | None = None, repeats: int = 10, precision: str = "fp32") -> float:
+PEAK_SAMPLES = 7
+PEAK_SAMPLE_S = 0.1
+"""The matmul peak is the best of PEAK_SAMPLES timings, each of enough products to last PEAK_SAMPLE_S
+seconds: one short timing on a busy CPU read half the peak, and a learned model then showed 217% of it."""
+
+
+def matmul_peak_flops(device: torch.device, n: int | None = None, repeats: int | None = None,
+                      precision: str = "fp32", samples: int = PEAK_SAMPLES) -> float:
     """Measured matmul throughput [FLOP/s] of an n x n fp32 product on ``device``, with TF32 off
-    (``precision`` "fp32") or on ("tf32")."""
+    (``precision`` "fp32") or on ("tf32"): the best of ``samples`` timings of ``repeats`` products each
+    (default: as many as last PEAK_SAMPLE_S seconds)."""
     n = n or (8192 if device.type == "cuda" else 1024)
     with torch_matmul_precision(precision):
         a = torch.randn(n, n, device=device)
         b = torch.randn(n, n, device=device)
-        for _ in range(2):
-            a @ b
-        _sync(device)
-        t0 = time.perf_counter()
-        for _ in range(repeats):
-            a @ b
-        _sync(device)
-        return 2 * n**3 * repeats / (time.perf_counter() - t0)
+
+        def timed(k: int) -> float:
+            _sync(device)
+            t0 = time.perf_counter()
+            for _ in range(k):
+                a @ b
+            _sync(device)
+            return time.perf_counter() - t0
+        timed(2)  # warm-up
+        if repeats is None:
+            repeats, dt = 1, timed(1)
+            while dt < PEAK_SAMPLE_S:
+                repeats = max(repeats * 2, int(repeats * PEAK_SAMPLE_S / max(dt, 1e-9)))
+                dt = timed(repeats)
+        best = min(timed(repeats) for _ in range(samples))
+        return 2 * n**3 * repeats / best
+
+
+def share_of_peak(flop_per_s: float, peak_tflops: float) -> str:
+    """"TFLOP/s (% of peak)" of a measurement, both to 3 significant digits; above the measured peak the
+    share is not printed but flagged: it can only be an error of one of the two measurements."""
+    tf = flop_per_s / 1e12
+    if tf > peak_tflops:
+        return f"{tf:.3g} (above the measured peak {peak_tflops:.3g}: a measurement error)"
+    return f"{tf:.3g} ({100 * tf / peak_tflops:.3g}%)"
 
 
 def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,
@@ -142,7 +168,7 @@ def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, partic
     if learned:  # plan at the learned model's time step, over the same horizon
         cfg = cfg.replace(plan_dt=paper_model(task.domain, "det").dt)
     if particles:
-        cfg = cfg.replace(n_particles=particles, n_elites=max(2, min(cfg.n_elites, particles // 10)))
+        cfg = cfg.replace(n_particles=particles, n_elites=default_elites(particles, cfg.n_elites))
     warp = impl in WARP_IMPLS
     dynamics, dyn_device = make_impl(impl, task_name, cfg.plan_dt, device, tiling if warp else None, precision)
     if warp:  # compiles the network's kernels (minutes on a fresh GPU machine), outside the timing
@@ -169,7 +195,7 @@ def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, partic
         extra = dict(flop_per_s=None, physics_steps_per_s=rows * task.substeps(cfg.plan_dt) / lat,
                      precision="fp32" if impl == "true/mujoco-warp" else "fp64")
     return dict(task=task_name, impl=impl, device=str(dyn_device), device_name=device_name(dyn_device),
-                n_envs=n_envs, n_particles=cfg.n_particles,
+                n_envs=n_envs, n_particles=cfg.n_particles, n_elites=cfg.n_elites,
                 tiling=(str(dynamics.tiling) if tiling else f"auto:{dynamics.tiling_for(n_envs, cfg.n_particles)}")
                 if warp else None,
                 tiled=dynamics.tiled if warp else None,  # False: the network did not fit, the fallback ran
@@ -188,6 +214,7 @@ def _warp_cuda_build() -> dict:
 
     from . import kernels
     from .kernels import rollout
+    kernels.init_warp()  # (before Warp's own lazy init would print its missing-driver warning on a CPU machine)
     fmt = lambda v: None if v is None else ".".join(map(str, v))  # noqa: E731
     return dict(warp_cuda_output=kernels.CUDA_OUTPUT, cuda_driver=fmt(wp.get_cuda_driver_version()),
                 warp_cuda_toolkit=fmt(wp.get_cuda_toolkit_version()), stage_rows=rollout.STAGE_ROWS,
@@ -207,9 +234,10 @@ def _gemm_text(rollout) -> str:
 def to_markdown(records: list[dict], header: dict) -> str:
     peaks = {"fp32": header["matmul_peak_tflops"], "tf32": header.get("matmul_peak_tf32_tflops")}
     lines = [f"# warpmb bench: {header['device_name']} ({header['date']})", "",
-             f"fp32 matmul peak (measured, TF32 off): {peaks['fp32']:.1f} TFLOP/s  "]
+             f"fp32 matmul peak (measured, TF32 off, best of {header.get('peak_samples', 1)} timings): "
+             f"{peaks['fp32']:.3g} TFLOP/s  "]
     if peaks["tf32"]:
-        lines.append(f"TF32 matmul peak (measured, torch with TF32 on): {peaks['tf32']:.1f} TFLOP/s; a learned "
+        lines.append(f"TF32 matmul peak (measured, torch with TF32 on): {peaks['tf32']:.3g} TFLOP/s; a learned "
                      "model's % is of the peak at its precision  ")
     lines += ["versions: " + ", ".join(f"{k} {v}" for k, v in header["versions"].items())
               + f"; Warp CUDA output: {header.get('warp_cuda_output', 'auto')} (WARPMB_CUDA_OUTPUT), CUDA driver "
@@ -222,7 +250,7 @@ def to_markdown(records: list[dict], header: dict) -> str:
     for r in records:
         phys = f"{r['physics_steps_per_s']:.3g}" if r["physics_steps_per_s"] else "-"
         peak = peaks.get(r.get("precision")) or peaks["fp32"]
-        fl = f"{r['flop_per_s'] / 1e12:.3g} ({100 * r['flop_per_s'] / 1e12 / peak:.0f}%)" if r["flop_per_s"] else "-"
+        fl = share_of_peak(r["flop_per_s"], peak) if r["flop_per_s"] else "-"
         tiling = (r.get("tiling") or "-") + (" (fallback)" if r.get("tiled") is False else "")
         lines.append(f"| {r['task']} | {r['impl']} | {r.get('precision', '-')} | {tiling} | {r['device_name']} | "
                      f"{r['n_envs']} | {r['n_particles']} | "
@@ -278,19 +306,24 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         p.error(str(e))
     precisions = list(dict.fromkeys(args.precision))
+    if particles:
+        counts = {default_elites(particles, paper_planner(get_task(t).domain).n_elites) for t in tasks}
+        print(f"warpmb bench: --particles {particles}: {', '.join(map(str, sorted(counts)))} elites (the paper's, one "
+              "per 10 particles at most, at least 2, at most the particles)", file=sys.stderr)
+    build = _warp_cuda_build()
     header = dict(device=str(device), device_name=device_name(device), date=time.strftime("%Y-%m-%d"),
                   versions=storage.versions(), matmul_peak_tflops=matmul_peak_flops(device) / 1e12,
-                  **_warp_cuda_build())
+                  peak_samples=PEAK_SAMPLES, **build)
     if "tf32" in precisions:
         header["matmul_peak_tf32_tflops"] = matmul_peak_flops(device, precision="tf32") / 1e12
-    print(f"warpmb bench on {header['device_name']}: fp32 matmul peak {header['matmul_peak_tflops']:.1f} TFLOP/s"
-          + (f", TF32 {header['matmul_peak_tf32_tflops']:.1f}" if "matmul_peak_tf32_tflops" in header else ""),
+    print(f"warpmb bench on {header['device_name']}: fp32 matmul peak {header['matmul_peak_tflops']:.3g} TFLOP/s"
+          + (f", TF32 {header['matmul_peak_tf32_tflops']:.3g}" if "matmul_peak_tf32_tflops" in header else ""),
           file=sys.stderr)
     records = []
     jobs = [(t, i, b, tl, pr) for t in tasks for pr in precisions for i in impls for b in envs
             for tl in (tilings if i in WARP_IMPLS else [None])
             if i.startswith("learned/") or pr == precisions[0]]
-    for t, impl, b, tl, pr in tqdm(jobs, desc="bench", unit="config", file=sys.stderr):
+    for t, impl, b, tl, pr in progress_bar(jobs, desc="bench", unit="config"):
         r = time_planning_step(t, impl, b, device, repeats, particles=particles, tiling=tl, precision=pr)
         records.append(r)
         tqdm.write(f"{t:18s} {r['impl']:20s} {r['tiling'] or '':11s} B={b:3d}  {r['latency_ms']:9.2f} ms  "
@@ -298,7 +331,8 @@ def main(argv: list[str] | None = None) -> int:
         storage.write_json(args.out / "bench.json", dict(header, records=records))  # partial results survive
     md = to_markdown(records, header)
     storage.write_text(args.out / "bench.md", md)
-    print(md)
+    print(md, flush=True)
+    print(f"warpmb bench: wrote {args.out / 'bench.json'} and {args.out / 'bench.md'}", file=sys.stderr)
     return 0
 
 

@@ -7,14 +7,12 @@ is recorded every ``record_substeps`` physics steps (the whole control step by d
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import torch
-from tqdm import tqdm
-
+from .progress import progress_bar
 from .tasks import Task
 
 
@@ -64,8 +62,7 @@ def run_episodes(task: Task, envs: Sequence, policy: Callable[[Sequence], np.nda
     obs, qpos, qvel = (list(x) for x in zip(snap()))
     acts, rews, dmc = [], [], np.zeros((len(envs), n_steps))
     steps = [0] * len(envs)
-    bar = tqdm(range(n_steps), desc=desc or task.name, disable=not progress, unit="step", mininterval=2.0,
-               file=sys.stderr)
+    bar = progress_bar(range(n_steps), enabled=progress, desc=desc or task.name, unit="step", mininterval=2.0)
     for k in bar:
         a = np.asarray(policy(envs), dtype=np.float64)
         for _ in range(n_sub // rec):

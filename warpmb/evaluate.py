@@ -157,18 +157,92 @@ def _episode_path(out: Path, i: int) -> Path:
     return out / f"episode_{i}.npz"
 
 
-def _load_episode(path: Path, expect_hash: str) -> Episode | None:
-    """A finished episode written by a run with the same settings, else None."""
-    try:
-        with np.load(path) as z:
-            if str(z["settings_hash"]) != expect_hash:
-                return None
-            return Episode(int(z["index"]), z["qpos0"], z["qvel0"], z["actions"], z["observations"],
-                           z["rewards"], z["dmc_rewards"], float(z["control_dt"]), z["reward_discrepancy"],
-                           int(z["n_diverged"]), z["horizon_reward_discrepancy"],
-                           z["torso_height"] if "torso_height" in z.files else np.zeros(0))
-    except (OSError, KeyError, ValueError):
+def batches(episodes: int, n_envs: int) -> list[list[int]]:
+    """The batches of a run: episodes 0 .. episodes-1 in consecutive groups of ``n_envs``. Fixed by the two
+    numbers alone, so an episode is the same whether it ran in one go or was resumed (the agent's random
+    stream is seeded per batch, its first index)."""
+    return [list(range(s, min(s + n_envs, episodes))) for s in range(0, episodes, n_envs)]
+
+
+@dataclass
+class StoredEpisode:
+    """An episode file's contents: the episode, the batch it ran in, that batch's seconds and its run."""
+
+    episode: Episode
+    settings_hash: str
+    batch: list[int] | None
+    """None in files written before batches were recorded."""
+    wall_s: float
+    run_id: str | None
+    n_envs: int | None = None
+    """The run's --envs (None in older files)."""
+
+
+def _read_episode(path: Path) -> StoredEpisode:
+    with np.load(path) as z:
+        ep = Episode(int(z["index"]), z["qpos0"], z["qvel0"], z["actions"], z["observations"],
+                     z["rewards"], z["dmc_rewards"], float(z["control_dt"]), z["reward_discrepancy"],
+                     int(z["n_diverged"]), z["horizon_reward_discrepancy"],
+                     z["torso_height"] if "torso_height" in z.files else np.zeros(0))
+        return StoredEpisode(ep, str(z["settings_hash"]),
+                             [int(i) for i in z["batch"]] if "batch" in z.files else None,
+                             float(z["wall_s"]) if "wall_s" in z.files else 0.0,
+                             str(z["run_id"]) if "run_id" in z.files else None,
+                             int(z["n_envs"]) if "n_envs" in z.files else None)
+
+
+def _load_episode(path: Path, expect_hash: str, batch: list[int] | None = None) -> StoredEpisode | None:
+    """A finished episode written by a run with the same settings (and, where the file records it, in the
+    same ``batch``), else None. A damaged file is moved aside (storage.set_aside): it is run again."""
+    st = storage.read_or_set_aside(path, _read_episode)
+    if st is None or st.settings_hash != expect_hash:
         return None
+    if batch is not None and st.batch is not None and st.batch != batch:
+        return None  # ran beside other episodes (another --episodes): its random stream differs
+    return st
+
+
+def _episode_files(out: Path) -> list[Path]:
+    return sorted(out.glob("episode_*.npz"))
+
+
+def _old_identity(out: Path, settings: dict, h: str) -> dict | None:
+    """The identity of the episodes already in ``out`` (None: there are none). Folders written before
+    identities were recorded are judged by their summary.json (its settings and n_envs), else by an
+    episode file's settings hash, with the batch size unknown."""
+    recorded = storage.read_identity(out)
+    if recorded is not None:
+        return recorded
+    files = _episode_files(out)
+    if not files:
+        return None
+    try:
+        summary = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        summary = None
+    if isinstance(summary, dict) and "settings_hash" in summary:
+        envs = summary.get("n_envs", "(not recorded)")
+        if summary["settings_hash"] == h:
+            return dict(settings, envs=envs)
+        keys = set(settings) | {"precision", "gaussian_mean", "true_prefix", "true_backend", "trained_task",
+                                "checkpoint_sha"}
+        old = {k: summary[k] for k in keys if k in summary and not (k == "true_prefix" and not summary[k])}
+        if not storage.identity_differences(old, settings):
+            old["settings_hash"] = summary["settings_hash"]
+        return dict(old, envs=envs)
+    for f in files:
+        st = storage.read_or_set_aside(f, _read_episode)
+        if st is not None:
+            if st.settings_hash != h:
+                return dict(settings_hash=st.settings_hash)
+            return dict(settings, envs="(not recorded)" if st.n_envs is None else st.n_envs)
+    return None
+
+
+def _clear(out: Path) -> None:
+    """Removes a folder's episodes, summary and identity (--overwrite)."""
+    for f in [*_episode_files(out), out / "summary.json", out / storage.IDENTITY_FILE]:
+        f.unlink(missing_ok=True)
 
 
 @dataclass(frozen=True)
@@ -199,12 +273,17 @@ def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
     """
     from .data import Dataset
     from .metrics import multistep_mse_detail
+    given = data is not None
     data = data or (Path(info["dataset"]["path"]) if isinstance(info.get("dataset"), dict)
                     and info["dataset"].get("path") else None)
-    if data is None or not Path(data).exists():
+    if data is None or (not given and not Path(data).exists()):
         print("warpmb: no dataset found for the multi-step MSE; pass --data DIR", file=sys.stderr)
         return dict(mse=None)
-    ds = Dataset.load(data, task=info["task"])
+    try:
+        ds = Dataset.load(data, task=info["task"])
+    except (ValueError, OSError) as e:  # not made by this run, so not made again: the user's to mend
+        raise ValueError(f"{'--data' if given else 'the dataset the checkpoint was trained on,'} {data}: "
+                         f"{e}") from e
     try:
         r = multistep_mse_detail(model, ds.split("test"), ds.base_dt, 0.5, info["obs_var"])
         # The same on the model's own training episodes (every 4th start: the train split is 4x the
@@ -241,8 +320,14 @@ def _lying_mse(model, info: dict, task: Task, ds) -> dict:
 def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed: int, max_steps: int | None,
              device: torch.device, model: ModelChoice, out: Path, progress: bool = True,
              transfer: bool = False, precision: str = "fp32", gaussian_mean: bool = False,
-             true_prefix: int = 0, true_backend: str | None = None) -> dict:
+             true_prefix: int = 0, true_backend: str | None = None, overwrite: bool = False) -> dict:
     """Runs (or resumes) the episodes and writes the summary; returns it.
+
+    ``out`` records the run's identity (``identity.json``: the settings below, their hash, and ``n_envs``,
+    which seeds the batches); a folder holding episodes of another identity raises
+    storage.IdentityMismatch naming the fields, unless ``overwrite``, which removes them first. A damaged
+    episode file is moved aside and its batch run again. ``wall_time_s`` is the total over the runs that
+    made the episodes (``wall_time_runs_s``: each run's share).
 
     ``gaussian_mean=True`` plans with a Gaussian checkpoint's mean (``EnsembleMLP.mean_model``: no
     sampled noise in the rollouts); it is part of the settings.
@@ -260,6 +345,11 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
     walking. The summary lists every episode's fall and get-up steps for walker and humanoid either way.
     """
     max_steps = task.episode_steps if max_steps is None else max_steps
+    if not 1 <= max_steps <= task.episode_steps:
+        raise ValueError(f"--max-steps {max_steps} must be in [1, {task.episode_steps}] ({task.name}'s episode of "
+                         f"{task.episode_steps} control steps)")
+    if n_envs < 1 or episodes < 1:
+        raise ValueError(f"episodes={episodes} and n_envs={n_envs} must be >= 1")
     if true_prefix < 0 or true_prefix > max_steps:
         raise ValueError(f"--true-prefix {true_prefix} must be in [0, {max_steps}] (the episode's control steps)")
     if true_prefix and not model.learned:
@@ -298,10 +388,18 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
         extra = _learned_metrics(net, info, task, model.data)  # before the episodes: a bad --data fails early
     h = storage.settings_hash(settings)
     out.mkdir(parents=True, exist_ok=True)
-    done = {i: ep for i in range(episodes) if (ep := _load_episode(_episode_path(out, i), h)) is not None}
+    identity = dict(settings, envs=n_envs)
+    old = _old_identity(out, settings, h)
+    if storage.check_identity(out, {"settings_hash": h} if old is not None and set(old) == {"settings_hash"}
+                              else identity, old=old, what="episodes", overwrite=overwrite):
+        _clear(out)
+    storage.write_identity(out, identity)
+    plan = batches(episodes, n_envs)
+    stored = {i: st for b in plan for i in b if (st := _load_episode(_episode_path(out, i), h, b)) is not None}
+    done = {i: st.episode for i, st in stored.items()}
     if done:
         print(f"warpmb: resuming: {len(done)} of {episodes} episodes already in {out}", file=sys.stderr)
-    todo = [i for i in range(episodes) if i not in done]
+    todo = [b for b in plan if any(i not in done for i in b)]
     dynamics = prefix = None
     if todo:
         dynamics = (make_learned_dynamics(net, task, model.backend, seed=seed, precision=precision) if model.learned
@@ -312,10 +410,11 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
     tf32 = torch.backends.cuda.matmul.allow_tf32
     torch.backends.cuda.matmul.allow_tf32 = precision == "tf32"
     try:
-        wall = _run_batches(task, cfg, todo, done, n_envs, seed, max_steps, device, model, dynamics, out, h,
-                            progress, prefix)
+        _run_batches(task, cfg, todo, done, stored, n_envs, seed, max_steps, device, model, dynamics, out, h, progress,
+                     prefix)
     finally:
         torch.backends.cuda.matmul.allow_tf32 = tf32
+    wall, wall_runs = _wall_times(stored.values())
     eps = [done[i] for i in range(episodes)]
     norm = np.array([e.normalized_reward for e in eps])
     disc = np.concatenate([e.reward_discrepancy for e in eps])
@@ -333,7 +432,7 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
         reward_discrepancy_abs_mean=_mean_or_none(np.abs(disc)),
         horizon_reward_discrepancy_mean=_mean_or_none(disc_h),
         n_diverged=int(sum(e.n_diverged for e in eps)), true_prefix=true_prefix,
-        wall_time_s=wall, versions=storage.versions(), date=time.strftime("%Y-%m-%d"), **extra)
+        wall_time_s=wall, wall_time_runs_s=wall_runs, versions=storage.versions(), date=time.strftime("%Y-%m-%d"), **extra)
     storage.write_json(out / "summary.json", summary)
     return summary
 
@@ -353,14 +452,27 @@ def _mean_or_none(x: np.ndarray) -> float | None:
     return float(x.mean()) if x.size else None
 
 
-def _run_batches(task: Task, cfg: PlannerConfig, todo: list[int], done: dict, n_envs: int, seed: int,
-                 max_steps: int, device: torch.device, model: ModelChoice, dynamics, out: Path, h: str,
-                 progress: bool, prefix: tuple | None = None) -> float:
-    """Runs episodes ``todo`` in batches of ``n_envs``, writing each finished one (atomically) and
-    adding it to ``done``; returns the seconds spent."""
-    wall = 0.0
-    for start in range(0, len(todo), n_envs):
-        idx = todo[start:start + n_envs]
+def _wall_times(stored) -> tuple[float, list[float]]:
+    """(total, per run in the order the runs came) seconds of the batches that made the stored episodes;
+    each batch counts once (files from before runs were recorded count as one earlier run)."""
+    per_batch = {}
+    for st in stored:
+        key = (st.run_id, tuple(st.batch) if st.batch is not None else st.wall_s)
+        per_batch.setdefault(key, st.wall_s)
+    runs: dict[str | None, float] = {}
+    for (run, _), dt in per_batch.items():
+        runs[run] = runs.get(run, 0.0) + dt
+    return float(sum(runs.values())), [float(v) for v in runs.values()]
+
+
+def _run_batches(task: Task, cfg: PlannerConfig, todo: list[list[int]], done: dict, stored: dict, n_envs: int,
+                 seed: int, max_steps: int, device: torch.device, model: ModelChoice, dynamics, out: Path, h: str,
+                 progress: bool, prefix: tuple | None = None) -> None:
+    """Runs the batches ``todo`` (see ``batches``), writing each finished episode (atomically, with its
+    batch, the batch's seconds and this run's id) and adding it to ``done`` and ``stored``."""
+    for idx in todo:
+        if hasattr(dynamics, "reseed"):  # a stochastic model's noise: seeded per batch, as the planner is
+            dynamics.reseed(seed + 7919 * idx[0])
         agent = MPCAgent(task, cfg, dynamics, len(idx), device, seed=seed * 100003 + idx[0],
                          warp_planner=model.backend == "warp-graph")
         prefix_agent = None
@@ -371,7 +483,6 @@ def _run_batches(task: Task, cfg: PlannerConfig, todo: list[int], done: dict, n_
         if device.type == "cuda":
             torch.cuda.synchronize(device)
         dt = time.perf_counter() - t0
-        wall += dt
         for j, ep in enumerate(batch):
             ep.n_diverged = int(agent.n_diverged[j])
             storage.save_npz(_episode_path(out, ep.index), settings_hash=h, index=ep.index, qpos0=ep.qpos0,
@@ -379,11 +490,12 @@ def _run_batches(task: Task, cfg: PlannerConfig, todo: list[int], done: dict, n_
                              dmc_rewards=ep.dmc_rewards, control_dt=ep.control_dt, wall_s=dt,
                              reward_discrepancy=ep.reward_discrepancy, n_diverged=ep.n_diverged,
                              horizon_reward_discrepancy=ep.horizon_reward_discrepancy,
-                             torso_height=ep.torso_height)
+                             torso_height=ep.torso_height, batch=np.array(idx), run_id=storage.RUN_ID,
+                             n_envs=n_envs)
             done[ep.index] = ep
+            stored[ep.index] = StoredEpisode(ep, h, list(idx), dt, storage.RUN_ID, n_envs)
         print(f"warpmb: episodes {idx}: normalized reward "
               f"{', '.join(f'{ep.normalized_reward:.1f}' for ep in batch)} ({dt:.1f} s)", file=sys.stderr)
-    return wall
 
 
 def planner_from_args(task: Task, args: argparse.Namespace) -> PlannerConfig:
@@ -393,14 +505,28 @@ def planner_from_args(task: Task, args: argparse.Namespace) -> PlannerConfig:
                                      sigma=args.sigma, beta=args.beta,
                                      disagreement_penalty=args.disagreement_penalty).items() if v is not None}
     cfg = paper_planner(task.domain)
-    if "n_particles" in changes:
-        changes.setdefault("n_elites", max(2, min(cfg.n_elites, changes["n_particles"] // 10)))
+    if getattr(args, "elites", None) is not None:
+        changes["n_elites"] = args.elites
+    elif "n_particles" in changes:
+        changes["n_elites"] = default_elites(changes["n_particles"], cfg.n_elites)
+        if changes["n_elites"] != cfg.n_elites:
+            print(f"warpmb: --particles {changes['n_particles']}: {changes['n_elites']} elites (the paper's "
+                  f"{cfg.n_elites} with 10 particles each at most, at least 2, at most the particles; --elites "
+                  "sets them)", file=sys.stderr)
     return cfg.replace(**changes)
+
+
+def default_elites(n_particles: int, paper_elites: int) -> int:
+    """The elites of a planner with ``n_particles`` where no count is given: the paper's, at most one per 10
+    particles, at least 2, and never more than the particles."""
+    return min(n_particles, max(2, min(paper_elites, n_particles // 10)))
 
 
 def add_planner_args(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("planner overrides (defaults: the paper's MPC table for the task)")
     g.add_argument("--particles", type=int, help="action sequences per planning step")
+    g.add_argument("--elites", type=int, help="elite sequences the CEM refits to (default: the paper's, or with "
+                   "--particles N one per 10 of them, at least 2 and at most N)")
     g.add_argument("--horizon", type=float, help="planning horizon [s]")
     g.add_argument("--iterations", type=int, help="CEM iterations")
     g.add_argument("--execute", choices=EXECUTE_MODES, help="execute the best sample or the elite mean")
@@ -439,6 +565,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--true-backend", default=None,
                    help=f"the true model of --true-prefix: {', '.join(TRUE_BACKENDS)} (default: the device's best)")
     p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the episodes in --out of a run with other settings (default: refuse, exit 2)")
     p.add_argument("--no-progress", action="store_true")
     add_planner_args(p)
     args = p.parse_args(argv)
@@ -447,10 +575,16 @@ def main(argv: list[str] | None = None) -> int:
         ckpt = None if args.model == "true" else Path(args.model)
         if ckpt is not None and not ckpt.is_file():
             raise ValueError(f"--model {args.model!r} is neither 'true' nor a checkpoint file")
-        for name in ("episodes", "envs", "max_steps"):
+        for name in ("episodes", "envs", "max_steps", "elites"):
             v = getattr(args, name)
             if v is not None and v < 1:
                 raise ValueError(f"--{name.replace('_', '-')} {v} must be >= 1")
+        if args.max_steps is not None and args.max_steps > task.episode_steps:
+            raise ValueError(f"--max-steps {args.max_steps} is longer than {task.name}'s episode of "
+                             f"{task.episode_steps} control steps; allowed: 1 to {task.episode_steps}")
+        if args.elites is not None and args.elites > (args.particles or paper_planner(task.domain).n_particles):
+            raise ValueError(f"--elites {args.elites} must be at most the particles "
+                             f"({args.particles or paper_planner(task.domain).n_particles})")
         if args.seed < 0:
             raise ValueError(f"--seed {args.seed} must be >= 0")
         device = resolve_device(args.device)
@@ -472,6 +606,13 @@ def main(argv: list[str] | None = None) -> int:
         if ckpt:
             from .train import load_checkpoint
             net, info = load_checkpoint(ckpt, "cpu")
+            if info["task"] != task.name:
+                src = get_task(info["task"]) if info["task"] in TASK_NAMES else None
+                same = src is not None and (src.domain, src.obs_dim, src.act_dim) == (task.domain, task.obs_dim,
+                                                                                     task.act_dim)
+                raise ValueError(f"--model {ckpt} was trained for {info['task']!r}, not --task {task.name}"
+                                 + (f"; a model of another task plans only through the ablation runner's "
+                                    "transfer experiment" if same else ""))
             if args.gaussian_mean and not net.gaussian:
                 raise ValueError(f"--gaussian-mean needs a stochastic (Gaussian) checkpoint; {ckpt} is deterministic")
             cfg = cfg.replace(plan_dt=float(info["dt"]))  # same CEM, the model's step
@@ -485,10 +626,14 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--true-backend {args.true_backend!r} is not known; allowed: {', '.join(TRUE_BACKENDS)}")
     except ValueError as e:
         p.error(str(e))
-    summary = evaluate(task, cfg, episodes=args.episodes, n_envs=n_envs, seed=args.seed, max_steps=args.max_steps,
-                       device=device, model=ModelChoice(backend, ckpt, args.data), out=args.out,
-                       progress=not args.no_progress, precision=args.precision, gaussian_mean=args.gaussian_mean,
-                       true_prefix=args.true_prefix, true_backend=args.true_backend)
+    try:
+        summary = evaluate(task, cfg, episodes=args.episodes, n_envs=n_envs, seed=args.seed,
+                           max_steps=args.max_steps, device=device, model=ModelChoice(backend, ckpt, args.data),
+                           out=args.out, progress=not args.no_progress, precision=args.precision,
+                           gaussian_mean=args.gaussian_mean, true_prefix=args.true_prefix,
+                           true_backend=args.true_backend, overwrite=args.overwrite)
+    except ValueError as e:  # an input found bad once read (a dataset, the folder's episodes): exit code 2
+        p.error(str(e))
     print(json.dumps({k: summary[k] for k in ("task", "normalized_reward_mean", "dmc_return_mean", "wall_time_s",
                                                 "device_name")}, indent=1))
     return 0

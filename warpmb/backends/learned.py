@@ -53,6 +53,11 @@ class TorchEnsembleDynamics:
         self._step = (torch.compile(self._one_step, fullgraph=True, dynamic=False) if compile
                       else self._one_step)
 
+    def reseed(self, seed: int) -> None:
+        """Restarts the Gaussian head's noise and the random member draw from ``seed`` (evaluate seeds
+        each batch of episodes, so a resumed run draws what an uninterrupted one does)."""
+        self.generator.manual_seed(seed)
+
     def _one_step(self, x: torch.Tensor, a: torch.Tensor, generator=None) -> tuple[torch.Tensor, torch.Tensor]:
         """x (E, N, D), a (E, N, A) -> next x, reward (E, N) (NaN where the prediction is not finite)."""
         x = self.model.step(x, a, generator=generator)

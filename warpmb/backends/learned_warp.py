@@ -104,6 +104,10 @@ class WarpEnsembleDynamics:
         self._last_tiled: bool | None = None
         self.refresh()
 
+    def reseed(self, seed: int) -> None:
+        """Restarts the device seed of the noise and member draws at ``seed`` (see TorchEnsembleDynamics.reseed)."""
+        self._seed.fill_(seed)
+
     def refresh(self) -> None:
         """Re-read the model's parameter views (after ``model.to(...)`` or rebinding a parameter)."""
         self._params = params_from_torch(self.model)
