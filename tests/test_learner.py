@@ -187,7 +187,8 @@ def test_collect_flags_levels_that_do_not_spread(tmp_path, capsys, monkeypatch):
 
 @pytest.fixture(scope="module")
 def tiny_checkpoint(tmp_path_factory):
-    from warpmb.train import paper_train_config, train
+    from warpmb.config import paper_train_config
+    from warpmb.train import train
     d = tmp_path_factory.mktemp("tp")
     assert collect.main(["--task", "cartpole-swingup", "--out", str(d / "data"), "--episodes", "2", "--levels", "0",
                          "--max-steps", "30", "--device", "cpu", "--no-progress"]) == 0

@@ -372,7 +372,7 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
     extra: dict = {}
     net = info = None
     if model.learned:
-        from .train import load_checkpoint
+        from .checkpoints import load_checkpoint
         net, info = load_checkpoint(model.checkpoint, device)
         if info["task"] != task.name:
             src = get_task(info["task"])
@@ -568,6 +568,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--overwrite", action="store_true",
                    help="replace the episodes in --out of a run with other settings (default: refuse, exit 2)")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--video", type=Path, default=None, metavar="FILE",
+                   help="at the end, render the episodes side by side into FILE.mp4 or FILE.gif (python -m warpmb.render)")
     add_planner_args(p)
     args = p.parse_args(argv)
     try:
@@ -604,7 +606,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--disagreement-penalty {cfg.disagreement_penalty} applies to a learned ensemble "
                              "(--model CKPT), not the true model")
         if ckpt:
-            from .train import load_checkpoint
+            from .checkpoints import load_checkpoint
             net, info = load_checkpoint(ckpt, "cpu")
             if info["task"] != task.name:
                 src = get_task(info["task"]) if info["task"] in TASK_NAMES else None
@@ -624,6 +626,9 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--true-prefix {args.true_prefix} hands over to a learned model (--model CKPT)")
         if args.true_backend is not None and args.true_backend not in TRUE_BACKENDS:
             raise ValueError(f"--true-backend {args.true_backend!r} is not known; allowed: {', '.join(TRUE_BACKENDS)}")
+        if args.video is not None:  # (before the episodes run: the file's format, imageio, a GL backend)
+            from . import render
+            render.check_ready(args.video)
     except ValueError as e:
         p.error(str(e))
     try:
@@ -636,6 +641,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(e))
     print(json.dumps({k: summary[k] for k in ("task", "normalized_reward_mean", "dmc_return_mean", "wall_time_s",
                                                 "device_name")}, indent=1))
+    if args.video is not None:
+        return render.run([_episode_path(args.out, i) for i in range(args.episodes)], args.video)
     return 0
 
 

@@ -30,14 +30,15 @@ import numpy as np
 from . import storage
 from .storage import file_lock
 from .backends import LEARNED_IMPLS, default_true_backend
-from .config import PlannerConfig, paper_planner
+from .checkpoints import list_snapshots, load_checkpoint
+from .config import PlannerConfig, TrainConfig, paper_planner, paper_train_config
 from .data import Dataset
 from .devices import device_name, resolve_device
 from .evaluate import ModelChoice, evaluate
 from .experiments import Experiment, Scale, Setting, horizon_for_span, width_for_budget
 from .results import Store, checkpoint_name
 from .tasks import Task, get_task
-from .train import TrainConfig, TrainingDiverged, list_snapshots, load_checkpoint, paper_train_config, train
+from .train import TrainingDiverged, train
 
 DATA_SEED = 0
 """Seed of the collected datasets: one dataset per (task, scale), whatever the job's seed (as the
@@ -444,8 +445,16 @@ def _run(job: Job, store: Store, t0: float, progress: bool) -> tuple[str, int]:
 
     diverged = _train(job, store, timings, progress)
     ckpt = job.model_path()
-    snaps = list_snapshots(ckpt)
     wanted = job.checkpoints()
+    snaps = _readable_snapshots(ckpt, wanted)
+    if diverged is None and any(u not in snaps for u in wanted):  # damaged ones were moved aside: train again
+        with file_lock(store.lock_path(f"model-{ckpt.parent.name}")):
+            if any(u not in _readable_snapshots(ckpt, wanted) for u in wanted):
+                print(f"warpmb.ablate: {ckpt} lacks snapshots {[u for u in wanted if u not in snaps]}; training it "
+                      "again from the start", file=sys.stderr)
+                ckpt.unlink(missing_ok=True)
+        diverged = _train(job, store, timings, progress)
+        snaps = _readable_snapshots(ckpt, wanted)
     for u in wanted:
         if u not in snaps:
             if diverged is None:
@@ -474,7 +483,8 @@ def _evaluate_checkpoint(job: Job, task: Task, device, updates: int | None, ckpt
         summary = evaluate(task, cfg, episodes=sc.eval_episodes, n_envs=sc.eval_episodes, seed=job.seed,
                            max_steps=sc.eval_max_steps, device=device,
                            model=ModelChoice(backend, ckpt, None if ckpt is None else Path(job.data_path)),
-                           out=out, progress=progress, transfer=job.train_task != job.task)
+                           out=out, progress=progress, transfer=job.train_task != job.task,
+                           overwrite=True)  # episodes of another identity (e.g. backend) are not this job's: redone
     disc = np.concatenate([np.load(p)["reward_discrepancy"] for p in sorted(out.glob("episode_*.npz"))
                            if int(p.stem.split("_")[1]) < sc.eval_episodes] or [np.zeros(0)])
     finite = disc[np.isfinite(disc)]
@@ -485,6 +495,17 @@ def _evaluate_checkpoint(job: Job, task: Task, device, updates: int | None, ckpt
                                              n_nonfinite=int(disc.size - finite.size)),
                 backend=backend, planner=dataclasses.asdict(cfg), eval_dir=str(out),
                 model_path=None if ckpt is None else str(ckpt), eval_s=float(summary["wall_time_s"]))
+
+
+def _readable_snapshots(ckpt: Path, wanted: list[int | None]) -> dict[int, Path]:
+    """The snapshots of ``ckpt`` on disk, those of ``wanted`` checked readable: a damaged one is moved aside
+    (storage.set_aside) and left out."""
+    from .checkpoints import read_checkpoint
+    snaps = list_snapshots(ckpt)
+    for u in wanted:
+        if u in snaps and storage.read_or_set_aside(snaps[u], read_checkpoint) is None:
+            del snaps[u]
+    return snaps
 
 
 def default_learned_backend(device) -> str:

@@ -81,7 +81,7 @@ class LearnerConfig:
 
     def train_config(self, task: str, seed: int):
         """The TrainConfig of every round's model."""
-        from .train import paper_train_config
+        from .config import paper_train_config
         return paper_train_config(task, self.model, **dict(self.train, updates=self.updates, seed=seed))
 
     def planner_config(self, task: Task, plan_dt: float) -> PlannerConfig:
@@ -114,7 +114,8 @@ def collect_round(task: Task, level: int, n_episodes: int, *, out: Path, seed: i
     round's model diverges (the earlier rounds stay on disk).
     """
     from .collect import LevelRule, collect_level, read_level_meta
-    from .train import load_checkpoint, train
+    from .checkpoints import load_checkpoint
+    from .train import train
 
     settings = learner_round_settings(task, level, learner, seed=seed, max_steps=max_steps, n_episodes=n_episodes,
                                       previous=previous)
