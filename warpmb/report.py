@@ -10,7 +10,9 @@ For every experiment (and scale) in ``DIR/records`` (warpmb.results), as the pap
 - ``table``: the walker-transfer table (20th percentile / mean / 80th percentile) in markdown.
 
 ``index.md`` links every figure and table and lists the final rewards of every experiment, and the
-final models' multi-step MSE by observation field (records that have ``mse_per_dim``).
+final models' multi-step MSE by observation field (records that have ``mse_per_dim``). Where the store
+holds the final models' evaluation episodes, it links a short clip per (setting, task) (``clips/``:
+warpmb.render, when a GL backend works; ``--no-clips`` leaves them out).
 
 Several stores (e.g. a GPU run's and the CPU runs beside it) are reported as one, the first ones
 shadowing the later: a job (experiment, job id) found in more than one store is taken whole from the
@@ -28,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from collections import defaultdict
 from collections.abc import Sequence
@@ -439,6 +442,73 @@ def plot_coverage(rows: list[dict], path: Path) -> None:
     _save(fig, path)
 
 
+CLIP = dict(steps=200, width=160, height=120, fps=25.0)
+"""A report's clip: the first 200 control steps of episode 0, small (options of python -m warpmb.render)."""
+
+
+def _episodes_dir(rec: dict, roots: Sequence[Path]) -> Path | None:
+    """Where a record's evaluation episodes lie: its ``eval_dir``, or the same ``evals/...`` path under one of
+    the stores (a store moved or reported from elsewhere); None where episode 0 is not stored."""
+    if not rec.get("eval_dir"):
+        return None
+    d = Path(rec["eval_dir"])
+    tried = [d] + ([Path(root, *d.parts[d.parts.index("evals"):]) for root in roots] if "evals" in d.parts else [])
+    return next((c for c in tried if (c / "episode_0.npz").is_file() and (c / "summary.json").is_file()), None)
+
+
+def clips(by_experiment: dict[str, list[dict]], roots: Sequence[Path], out: Path) -> tuple[dict, str | None]:
+    """Renders a clip (CLIP) per (experiment, scale, task, setting) whose final model's episodes the stores
+    hold (the lowest seed's episode 0) into ``out/clips/``, all in one python -m warpmb.render process;
+    a clip newer than its episode is kept. Returns index.md's lines per (experiment, scale), and a
+    one-line notice when no clip could be drawn (no GL backend, no imageio)."""
+    from . import render
+    wanted: dict[tuple[str, str], list[tuple[str, str, dict]]] = defaultdict(list)
+    for name, recs in by_experiment.items():
+        for scale in sorted({r["scale"] for r in recs}):
+            rs = _final([r for r in recs if r["scale"] == scale])
+            for task in _tasks(rs):
+                for setting in _setting_order(name, [r for r in rs if r["task"] == task]):
+                    for r in sorted((r for r in rs if (r["task"], r["setting"]) == (task, setting)),
+                                    key=lambda r: _sortable(r["seed"])):
+                        d = _episodes_dir(r, roots)
+                        if d is not None:
+                            slug = re.sub(r"[^A-Za-z0-9._-]+", "_", setting)
+                            clip = out / "clips" / f"{name}-{scale}-{task}-{slug}.gif"
+                            wanted[(name, scale)].append((task, setting, dict(
+                                episodes=[str(d / "episode_0.npz")], out=str(clip), **CLIP)))
+                            break
+    jobs = [j for v in wanted.values() for _, _, j in v]
+    if not jobs:
+        return {}, None
+    try:
+        render.check_output("clip.gif")
+        if render.gl_off(render.subprocess_env().get("MUJOCO_GL")):
+            raise render.RenderError(render.gl_off(render.subprocess_env().get("MUJOCO_GL")))
+    except render.RenderError as e:
+        return {}, f"Clips of the stored episodes: not drawn ({e})."
+    newer = lambda j: Path(j["out"]).is_file() and (  # noqa: E731
+        Path(j["out"]).stat().st_mtime >= Path(j["episodes"][0]).stat().st_mtime)
+    results = {j["out"]: dict(ok=True) for j in jobs if newer(j)}
+    results.update({r["out"]: r for r in render.run_jobs([j for j in jobs if j["out"] not in results])})
+    if not any(r["ok"] for r in results.values()):
+        why = next(iter(results.values()))["error"]
+        return {}, f"Clips of the stored episodes: not drawn ({why})."
+    lines: dict[tuple[str, str], list[str]] = {}
+    for key, items in wanted.items():
+        lines[key] = [f"Clips: the first {CLIP['steps']} control steps of episode 0 of the lowest seed (python -m "
+                      "warpmb.render; reward obtained in blue, predicted in orange under each).", ""]
+        for task in dict.fromkeys(t for t, _, _ in items):
+            links = []
+            for t, setting, job in items:
+                r = results[job["out"]]
+                if t == task:
+                    rel = Path(job["out"]).relative_to(out).as_posix()
+                    links.append(f"[{setting}]({rel})" if r["ok"] else f"{setting} (no clip: {r['error']})")
+            lines[key] += [f"- {task}: " + " · ".join(links)]
+        lines[key].append("")
+    return lines, None
+
+
 PLOTS = {"curves": plot_curves, "sweep": plot_sweep, "hist": plot_hist, "bars": plot_bars, "sources": plot_sources}
 
 
@@ -481,9 +551,10 @@ def _distinct_stores(roots: Sequence[Path | str]) -> list[Path]:
     return list(out.values())
 
 
-def report(roots: Path | Sequence[Path], out: Path | None = None) -> Path:
+def report(roots: Path | Sequence[Path], out: Path | None = None, with_clips: bool = True) -> Path:
     """Writes the figures, tables and ``index.md`` of the store(s) ``roots`` into ``out`` (default: the
-    first store's ``report/``); returns index.md."""
+    first store's ``report/``), with the clips of stored episodes unless ``with_clips`` is False;
+    returns index.md."""
     roots = _distinct_stores([roots] if isinstance(roots, (str, Path)) else roots)
     if not roots:
         raise ValueError("report needs at least one store")
@@ -496,6 +567,10 @@ def report(roots: Path | Sequence[Path], out: Path | None = None) -> Path:
              for root, (n, n_other) in shadowed.items() if n]
     if notes:
         index += ["; ".join(notes) + ".", ""]
+    clip_lines, clip_notice = clips(by_experiment, roots, out) if with_clips else ({}, None)
+    if clip_notice:
+        print(f"warpmb.report: {clip_notice}", file=sys.stderr)
+        index += [clip_notice, ""]
     if pooled:
         index += ["Pooled from several stores under different job ids (other settings, e.g. "
                   "--snapshot-every; counted as separate seeds):", ""] + [f"- {p}" for p in pooled] + [""]
@@ -529,6 +604,7 @@ def report(roots: Path | Sequence[Path], out: Path | None = None) -> Path:
             if fields:
                 index += ["Final models' 0.5 s multi-step MSE by observation field (mean over the field's "
                           "dimensions and the seeds; the MSE is the mean over all dimensions).", "", fields]
+            index += clip_lines.get((name, scale), [])
     index += _dataset_section(roots, out)
     path = out / "index.md"
     storage.write_text(path, "\n".join(index) + "\n")
@@ -562,6 +638,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--published", type=Path, nargs=2, default=None, metavar=("RESULTS", "DOCS"),
                    help="redraw every published figure into RESULTS/<study>/ and rewrite the tables and figures "
                         "of DOCS/results.md (e.g. --published results docs); takes no STORE")
+    p.add_argument("--no-clips", action="store_true",
+                   help="leave out the clips of stored episodes (by default one per setting and task where the "
+                        "store holds the final models' episodes and a GL backend works: python -m warpmb.render)")
     args = p.parse_args(argv)
     if args.published is not None and (args.store or args.export or args.out):
         p.error("--published takes no STORE, --out or --export")
@@ -589,7 +668,7 @@ def main(argv: list[str] | None = None) -> int:
         except published.PublishError as e:
             p.error(str(e))
     else:
-        path = report(args.store, args.out)
+        path = report(args.store, args.out, with_clips=not args.no_clips)
     print(f"warpmb.report: {path}", file=sys.stderr)
     return 0
 
