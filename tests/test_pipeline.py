@@ -63,7 +63,7 @@ def test_learned_backend_names_are_checked(checkpoint, tmp_path, capsys):
 
 
 def test_gaussian_mean_plans_a_stochastic_checkpoint_with_its_mean(checkpoint, tmp_path, capsys, monkeypatch):
-    """--gaussian-mean: part of the settings (its own hash, so no episodes are reused across it), the same
+    """--gaussian-mean: part of the settings (its own hash: a folder of sampled episodes refuses it), the same
     multi-step MSE as sampling (that metric rolls out the mean), and refused for a deterministic model."""
     root, data, det_ckpt = checkpoint
     ckpt = tmp_path / "stoch.pt"
@@ -78,7 +78,10 @@ def test_gaussian_mean_plans_a_stochastic_checkpoint_with_its_mean(checkpoint, t
     heads = []
     make = evaluate.make_learned_dynamics
     monkeypatch.setattr(evaluate, "make_learned_dynamics", lambda net, *a, **k: heads.append(net.head) or make(net, *a, **k))
-    assert evaluate.main([*base, "--gaussian-mean"]) == 0
+    with pytest.raises(SystemExit) as e:  # the folder holds the sampling run's episodes (issue 41)
+        evaluate.main([*base, "--gaussian-mean"])
+    assert e.value.code == 2 and "gaussian_mean (unset) there, True now" in capsys.readouterr().err
+    assert evaluate.main([*base, "--gaussian-mean", "--overwrite"]) == 0
     assert heads == ["deterministic"]  # the planner got the mean model, not the Gaussian one
     assert "resuming" not in capsys.readouterr().err
     mean = json.loads((tmp_path / "e" / "summary.json").read_text())

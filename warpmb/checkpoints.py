@@ -4,8 +4,8 @@ A checkpoint (``warpmb.train`` writes it atomically with ``torch.save``) is a di
 (CHECKPOINT_FORMAT), ``task``, ``dt``, ``model`` (the EnsembleMLP constructor arguments),
 ``state_dict``, ``normalization`` (obs/act/delta mean and std, obs_chol), ``train`` (the flat
 ``TrainConfig.to_dict``), ``updates_done``, ``finished``, ``history``, ``optimizer``, ``rng``,
-``train_time_s``, ``dataset`` (path, fingerprint, base_dt, levels, n_train_episodes,
-steps_per_episode), ``versions``, ``device``, ``device_name``. A snapshot (``snapshot_path``) is the same
+``train_time_s`` (summed over the runs of a resumed training), ``train_time_runs_s`` (each run's share),
+``dataset`` (path, fingerprint, base_dt, levels, n_train_episodes, steps_per_episode), ``versions``, ``device``, ``device_name``. A snapshot (``snapshot_path``) is the same
 without ``optimizer`` and ``rng``, with ``snapshot: True``. Side files: ``CKPT.losses.json`` (the loss
 history) and ``CKPT.losses.png``.
 

@@ -32,7 +32,6 @@ import math
 import shutil
 import sys
 import time
-import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -193,15 +192,31 @@ def level_settings(task: Task, level: int, rule: LevelRule, *, seed: int, max_st
     return settings
 
 
+def _read_level(file: Path) -> dict:
+    """A level file's metadata, its arrays read through once (a truncated member fails here, not later)."""
+    with np.load(file) as z:
+        for k in z.files:
+            z[k]
+        meta = json.loads(str(z["meta"]))
+    if not isinstance(meta, dict):
+        raise ValueError("its metadata is not a JSON object")
+    return meta
+
+
 def read_level_meta(file: Path) -> dict | None:
-    """The metadata stored in a level file, or None where the file is unreadable (a damaged level is
-    collected again)."""
-    try:
-        with np.load(file) as z:
-            return json.loads(str(z["meta"]))
-    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        print(f"warpmb: {file} is unreadable ({type(e).__name__}); collecting it again", file=sys.stderr)
-        return None
+    """The metadata stored in a level file; None where there is none, or a damaged one, which is moved
+    aside (storage.set_aside) so that the level is collected again."""
+    return storage.read_or_set_aside(file, _read_level)
+
+
+def _read_part(part: Path) -> dict:
+    """A part file's arrays (KeyError where one is missing)."""
+    with np.load(part) as z:
+        d = {k: z[k] for k in z.files}
+    for k in ("settings_hash", "dmc_returns", "obs", "actions", "rewards", "qpos", "qvel"):
+        if k not in d:
+            raise KeyError(f"no {k!r} array")
+    return dict(d, settings_hash=str(d["settings_hash"]))
 
 
 def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: int, max_steps: int, n_envs: int,
@@ -228,31 +243,35 @@ def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: i
         meta = read_level_meta(final)
         if meta is not None and meta.get("settings_hash") == h:
             print(f"warpmb: level {level} already collected in {final}", file=sys.stderr)
+            if meta.get("n_envs") not in (None, n_envs):
+                print(f"warpmb: note: level {level} was collected {meta['n_envs']} episodes at a time, this run "
+                      f"would take {n_envs} (which seeds the random streams); kept as it is", file=sys.stderr)
             if "coverage" not in meta:  # a level collected before coverage was recorded
                 ep = load_level(final, task.name, task.base_dt)
                 meta["coverage"] = level_coverage(task, ep.obs, ep.qpos, ep.rewards, task.base_dt)
             return meta
     parts_dir = out / ".parts" / f"level_{level}"
-    parts, dmc = [], []
-    t0 = time.perf_counter()
+    parts, dmc, walls = [], [], {}
     for start in range(0, n_episodes, n_envs):
         idx = list(range(start, min(start + n_envs, n_episodes)))
         part = parts_dir / f"part_{start}.npz"
         ep = None
-        if part.exists():
-            try:
-                with np.load(part) as z:
-                    if str(z["settings_hash"]) == h:
-                        ep = load_level(part, task.name, task.base_dt)
-                        d = z["dmc_returns"]
-            except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as e:
-                print(f"warpmb: {part} is unreadable ({type(e).__name__}); collecting it again", file=sys.stderr)
-                ep = None
+        z = storage.read_or_set_aside(part, _read_part)
+        # a part of this level's settings, collected in a batch of the same episodes (--envs seeds the batch)
+        if (z is not None and z["settings_hash"] == h and len(z["dmc_returns"]) == len(idx)
+                and ("episodes" not in z or z["episodes"].tolist() == idx)):
+            ep = Episodes(*(z[k] for k in ("obs", "actions", "rewards", "qpos", "qvel")))
+            d = z["dmc_returns"]
+            run = str(z["run_id"]) if "run_id" in z else None
+            walls[run] = walls.get(run, 0.0) + (float(z["wall_s"]) if "wall_s" in z else 0.0)
         if ep is None:
+            t0 = time.perf_counter()
             ep, d = collect_batch(task, rule, level, idx, seed, max_steps, device, backend, progress, random_actions,
                                   action_noise, make_agent)
-            storage.save_npz(part, settings_hash=h, dmc_returns=d,
-                             meta=json.dumps(dict(task=task.name, base_dt=task.base_dt)),
+            dt = time.perf_counter() - t0
+            walls[storage.RUN_ID] = walls.get(storage.RUN_ID, 0.0) + dt
+            storage.save_npz(part, settings_hash=h, dmc_returns=d, episodes=np.array(idx), wall_s=dt,
+                             run_id=storage.RUN_ID, meta=json.dumps(dict(task=task.name, base_dt=task.base_dt)),
                              **{k: getattr(ep, k) for k in ("obs", "actions", "rewards", "qpos", "qvel")})
         parts.append(ep)
         dmc.append(d)
@@ -261,7 +280,8 @@ def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: i
     cov = level_coverage(task, ep.obs, ep.qpos, ep.rewards, task.base_dt)
     meta = dict(settings, settings_hash=h, returns=returns.tolist(), dmc_returns=np.concatenate(dmc).tolist(),
                 return_min=cov["return_min"], return_mean=cov["return_mean"], return_max=cov["return_max"],
-                coverage=cov, wall_time_s=time.perf_counter() - t0, device=str(device),
+                coverage=cov, wall_time_s=float(sum(walls.values())), wall_time_runs_s=list(walls.values()),
+                n_envs=n_envs, device=str(device),
                 device_name=device_name(device), versions=storage.versions(), date=time.strftime("%Y-%m-%d"),
                 **(extra_meta or {}))
     save_level(out, task.name, task.base_dt, level, ep, meta)

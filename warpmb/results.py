@@ -21,6 +21,7 @@ instead, one compact record a line (the fields the report draws from); ``read_re
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -53,13 +54,9 @@ class Store:
         return self.root / "locks" / f"{name}.lock"
 
     def read(self, experiment: str, job_id: str, checkpoint: str) -> dict | None:
-        """The record, or None where there is none (or an unreadable one, which counts as none)."""
-        path = self.record_path(experiment, job_id, checkpoint)
-        try:
-            rec = json.loads(path.read_text())
-        except (FileNotFoundError, json.JSONDecodeError):
-            return None
-        return rec if isinstance(rec, dict) and rec.get("format") == RECORD_FORMAT else None
+        """The record, or None where there is none. A damaged one (not JSON, or not a record) counts as none
+        and is moved aside (storage.set_aside), so the job writes it again."""
+        return storage.read_or_set_aside(self.record_path(experiment, job_id, checkpoint), _read_record)
 
     def has(self, experiment: str, job_id: str, checkpoint: str, job_hash: str) -> bool:
         """Whether the checkpoint's record exists and belongs to a job with ``job_hash``."""
@@ -80,16 +77,23 @@ class Store:
         base = self.root / "records" / (experiment or "")
         for path in sorted(base.glob("**/*.json")):
             try:
-                rec = json.loads(path.read_text())
-            except json.JSONDecodeError:
+                yield _read_record(path)
+            except FileNotFoundError:
                 continue
-            if isinstance(rec, dict) and rec.get("format") == RECORD_FORMAT:
-                yield rec
+            except (ValueError, OSError) as e:  # (read-only here: the run that owns it moves it aside)
+                print(f"warpmb: warning: {path} is damaged ({e}); left out", file=sys.stderr)
 
     def experiments(self) -> list[str]:
         """Names of the experiments with records."""
         base = self.root / "records"
         return sorted(p.name for p in base.iterdir() if p.is_dir()) if base.is_dir() else []
+
+
+def _read_record(path: Path) -> dict:
+    rec = json.loads(Path(path).read_text())
+    if not isinstance(rec, dict) or rec.get("format") != RECORD_FORMAT:
+        raise ValueError(f"not a {RECORD_FORMAT} record")
+    return rec
 
 
 def is_records_folder(root: Path | str) -> bool:

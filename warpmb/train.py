@@ -35,7 +35,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from . import storage
 from .checkpoints import (CHECKPOINT_FORMAT, build_model, list_snapshots, load_checkpoint, losses_path,
@@ -47,6 +46,7 @@ from .ensemble import ACTIVATIONS, EnsembleMLP
 from .losses import (GraphedUpdate, gather_windows, gradient_update, horizon_at, multistep_loss, sample_input_noise,
                      sample_windows, undone_updates)
 from .metrics import STD_FLOOR
+from .progress import progress_bar
 from .tasks import TASK_NAMES, get_task
 
 __all__ = [  # the trainer, and what callers imported from here before losses, checkpoints and config had their own modules
@@ -86,7 +86,7 @@ def _floor_std(name: str, std: np.ndarray) -> np.ndarray:
 def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | str = "cpu",
           progress: bool = True, stop_after: int | None = None,
           dataset_path: str | None = None, snapshot_every: int | None = None,
-          cuda_graph: bool = False) -> tuple[EnsembleMLP, dict]:
+          cuda_graph: bool = False, overwrite: bool = False) -> tuple[EnsembleMLP, dict]:
     """Trains (or continues training) ``cfg`` on ``dataset`` and writes the checkpoint ``out``.
 
     Args:
@@ -104,6 +104,9 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
         curves. A snapshot is written atomically and never changed by later updates.
       cuda_graph: replay each update from a CUDA graph (GraphedUpdate; CUDA only). An execution
         option: a run may be resumed with or without it.
+      overwrite: a checkpoint at ``out`` with other settings (or of another dataset) is removed, with its
+        snapshots and loss files, and trained again (default: storage.IdentityMismatch). A damaged
+        checkpoint is moved aside (storage.set_aside) and trained again either way.
 
     Returns:
       (model, info): the trained model (on ``device``) and the checkpoint's info as load_checkpoint
@@ -172,19 +175,26 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
     opt = torch.optim.Adam(model.parameters(), lr=mc.learning_rate, capturable=cuda_graph)
     gen = torch.Generator().manual_seed(cfg.seed + _RNG_OFFSET)
     history: list[dict] = []
-    done, train_time = 0, 0.0
+    done, train_time, earlier_runs = 0, 0.0, []
 
-    if out.exists():
-        ck = read_checkpoint(out, device)
+    # a damaged checkpoint (truncated, foreign) is moved aside and the training starts again
+    ck = storage.read_or_set_aside(out, lambda p: read_checkpoint(p, device))
+    if ck is not None:
         old = dict(ck["train"])
         mine = cfg.resume_settings()
         diff = {k: (old.get(k), v) for k, v in mine.items() if old.get(k) != v}
-        if diff:
+        if not diff and ck["dataset"]["fingerprint"] != fingerprint:
+            diff = {"dataset fingerprint": (ck["dataset"]["fingerprint"], fingerprint)}
+        if diff and overwrite:
+            print(f"warpmb.train: --overwrite: {out} was another training; starting again", file=sys.stderr)
+            for f in [out, losses_path(out), out.with_name(out.name + ".losses.png"), *list_snapshots(out).values()]:
+                f.unlink(missing_ok=True)
+            ck = None
+        elif diff:
             what = "; ".join(f"{k}: checkpoint {a!r}, this command {b!r}" for k, (a, b) in diff.items())
-            raise ValueError(f"{out} was trained with other settings ({what}); use another --out or delete it")
-        if ck["dataset"]["fingerprint"] != fingerprint:
-            raise ValueError(f"{out} was trained on another dataset (fingerprint {ck['dataset']['fingerprint']}, "
-                             f"this one {fingerprint}); use another --out or delete it")
+            raise storage.IdentityMismatch(f"{out} was trained with other settings ({what}); pass --overwrite to "
+                                           "train it again, or use another --out")
+    if ck is not None:
         if cfg.schedule and ck["train"]["updates"] != cfg.updates and ck["updates_done"] < cfg.updates:
             raise ValueError(f"{out} was trained with --schedule over {ck['train']['updates']} updates; the "
                              f"schedule cannot be stretched to --updates {cfg.updates}")
@@ -202,6 +212,7 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
                     state["step"] = state["step"].cpu()
         gen.set_state(ck["rng"].cpu())
         history, done, train_time = list(ck["history"]), int(ck["updates_done"]), float(ck["train_time_s"])
+        earlier_runs = list(ck.get("train_time_runs_s") or [train_time])
         print(f"warpmb.train: resuming {out} at update {done} of {cfg.updates}", file=sys.stderr)
 
     obs_t = torch.tensor(win.obs, dtype=torch.float32, device=device)  # the rows (at the base step for 'all')
@@ -226,6 +237,7 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
             "normalization": norm_t, "train": cfg.to_dict(), "updates_done": n_done,
             "finished": n_done >= cfg.updates, "history": history, "optimizer": opt.state_dict(),
             "rng": gen.get_state(), "train_time_s": train_time,
+            "train_time_runs_s": [*earlier_runs, train_time - sum(earlier_runs)],
             "dataset": {"path": dataset_path, "fingerprint": fingerprint, "base_dt": float(dataset.base_dt),
                         "levels": sorted(dataset.levels) if levels is None else levels,
                         "n_train_episodes": int(n_ep), "steps_per_episode": int(k_steps),
@@ -240,8 +252,8 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
                                               "history": history})
         _plot_losses(out, history)
 
-    bar = tqdm(total=cfg.updates, initial=done, desc=f"train {cfg.task} {cfg.model_type}", unit="upd",
-               disable=not progress, mininterval=1.0, file=sys.stderr)
+    bar = progress_bar(total=cfg.updates, initial=done, desc=f"train {cfg.task} {cfg.model_type}", unit="upd",
+                       enabled=progress, mininterval=1.0)
     u = done
     while u < end:
         chunk_end = min(end, (u // cfg.log_every + 1) * cfg.log_every)
@@ -365,6 +377,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="also keep the model every N updates in CKPT.u<N>.pt (for learning curves)")
     p.add_argument("--cuda-graph", action="store_true",
                    help="replay each update from a CUDA graph (CUDA only; far less host work per update)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="train again over a checkpoint at --out with other settings (default: refuse, exit 2)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     try:
@@ -391,7 +405,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error(str(e))
     try:
         _, info = train(cfg, dataset, args.out, device=device, progress=not args.no_progress,
-                     dataset_path=str(args.data), snapshot_every=args.snapshot_every, cuda_graph=args.cuda_graph)
+                     dataset_path=str(args.data), snapshot_every=args.snapshot_every, cuda_graph=args.cuda_graph,
+                     overwrite=args.overwrite)
     except ValueError as e:
         p.error(str(e))
     except TrainingDiverged as e:
