@@ -177,7 +177,8 @@ def _compute_summary(est: dict[str, int]) -> str:
     trained, n_data = est["models_trained"], est["datasets"]
     reused = "; those already in the store are reused" if n_data else ""
     return (f"{n_data} datasets to collect ({est['collect_env_steps']:,} env steps{reused}), "
-            f"{est['models']} models ({est['updates']:,} updates"
+            f"{est['models']} models{f' and {lm} learner-round models' if (lm := est.get('learner_models')) else ''} "
+            f"({est['updates']:,} updates"
             f"{f'; {trained} already trained' if trained else ''}), "
             f"{est['eval_episodes']:,} evaluation episodes ({est['eval_env_steps']:,} env steps, "
             f"{est['planning_steps']:,} planning steps)")

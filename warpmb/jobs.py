@@ -299,9 +299,10 @@ def plan_jobs(experiment: Experiment, tasks: tuple[str, ...], seeds: int, scale:
 def estimate(jobs: list[Job]) -> dict[str, int]:
     """What ``jobs`` cost: datasets and their env steps, distinct models and their updates, evaluation
     episodes, env steps and planning steps (counted for every job, done or not); ``models_trained``:
-    those of the models whose last snapshot is already in the store (shared with another experiment)."""
+    those of the models whose last snapshot is already in the store (shared with another experiment);
+    ``learner_models``: the learner datasets' round models (their updates are in ``updates``)."""
     out = dict(jobs=len(jobs), done=sum(j.done() for j in jobs), datasets=0, collect_env_steps=0, models=0,
-               models_trained=0, updates=0, eval_episodes=0, eval_env_steps=0, planning_steps=0)
+               models_trained=0, updates=0, eval_episodes=0, eval_env_steps=0, planning_steps=0, learner_models=0)
     data, models = set(), set()
     for j in jobs:
         task = get_task(j.task)
@@ -312,6 +313,9 @@ def estimate(jobs: list[Job]) -> dict[str, int]:
                 out["datasets"] += 1
                 out["collect_env_steps"] += (j.scale.episodes_per_level * len(j.scale.levels)
                                              * (j.scale.max_steps or src.episode_steps))
+                if j.setting.data_source == "learner":  # a model per round after the first
+                    out["learner_models"] += len(j.scale.levels) - 1
+                    out["updates"] += (len(j.scale.levels) - 1) * j.scale.updates
             mp = j.model_path()
             if mp not in models:
                 models.add(mp)
