@@ -193,9 +193,17 @@ def test_a_20_step_episode_renders_its_frames(episodes, gl, tmp_path):
     pictures = _picture(frames, 0)
     assert pictures.std() > 10  # a scene, not a blank
     assert np.abs(np.diff(pictures, axis=0)).mean() > 0.1  # and it moves
-    # at the default 25 fps: one frame every 4 control steps (real time)
-    done = _render(gl, str(episodes / "episode_0.npz"), "--out", str(out), "--width", str(W), "--height", str(H))
-    assert done.returncode == 0 and _frames(out).shape[0] == 6
+
+
+def test_evaluate_renders_its_episodes_at_the_end(gl, tmp_path, monkeypatch, capfd):
+    """evaluate --video: at the default 25 fps, a frame every 4 control steps (real time)."""
+    monkeypatch.setattr(warpmb, "MUJOCO_GL_GIVEN", gl)  # (what the render process is given)
+    capfd.readouterr()
+    assert evaluate.main(["--task", "cartpole-swingup", "--episodes", "1", "--max-steps", "20", "--device", "cpu",
+                          "--backend", "mujoco-c", "--particles", "8", "--horizon", "0.1", "--no-progress",
+                          "--out", str(tmp_path / "ev"), "--video", str(tmp_path / "ev.gif")]) == 0
+    assert "max |replayed - stored| = 0 over 20 control steps" in capfd.readouterr().err
+    assert _frames(tmp_path / "ev.gif").shape == (6, *render.frame_size(1, 320, 240), 3)
 
 
 def test_two_episodes_tile_side_by_side(episodes, gl, tmp_path, monkeypatch):

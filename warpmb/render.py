@@ -618,6 +618,9 @@ def render(eps: list[StoredEpisode], camera: int, out: Path, opt: Options, log=s
     frames = compose(tiles, n_frames, stride)
     write_video(frames, out, opt.fps)
     speed = opt.fps * stride * dt
+    if Path(out).suffix.lower() == ".gif" and opt.fps > 50:
+        print(f"warpmb.render: note: browsers hold GIF frames shorter than 20 ms longer ({opt.fps:g} fps: "
+              f"{1000 / opt.fps:.0f} ms); --fps 50 or less plays at the speed stated", file=log)
     info = dict(out=str(out), frames=n_frames, height=frames[0].shape[0], width=frames[0].shape[1], stride=stride,
                 deviation=worst, seconds=time.perf_counter() - t0)
     print(f"warpmb.render: wrote {out}: {n_frames} frames of {info['width']}x{info['height']} at {opt.fps:g} fps "
