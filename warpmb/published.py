@@ -50,7 +50,7 @@ from .results import RECORDS_FILE, read_records
 STUDY_FILE = "study.json"
 RESULTS_MD = "results.md"
 COMPACT_FIELDS = (
-    "experiment", "job_id", "job_hash", "scale", "task", "train_task", "setting", "model", "x", "seed",
+    "experiment", "job_id", "job_hash", "scale", "task", "train_task", "setting", "model", "data_source", "x", "seed",
     "checkpoint", "updates", "final", "status", "device_name", "date", "backend",
     "normalized_reward_mean", "normalized_reward_p20", "normalized_reward_p80", "dmc_return_mean",
     "episode_rewards", "reward_discrepancy_mean", "horizon_reward_discrepancy_mean", "n_diverged",

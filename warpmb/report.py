@@ -393,7 +393,8 @@ def plot_sources(experiment: str, records: list[dict], path: Path) -> None:
         top.set_ylim(*REWARD_YLIM)
         bottom.set_ylabel("0.5 s multi-step test MSE")
         bottom.set_xlabel("data source")
-        if bottom.has_data() and all(b.get_height() > 0 for b in bottom.patches):
+        heights = [b.get_height() for b in bottom.patches]
+        if heights and min(heights) > 0 and max(heights) / min(heights) > 10:  # decades apart: log scale
             bottom.set_yscale("log")
     if tasks:
         axes[0, -1].legend(fontsize=7)
