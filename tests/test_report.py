@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from warpmb import published, report
+from warpmb import figures, published, report
 from warpmb.jobs import HIST_EDGES
 from warpmb.results import Store, checkpoint_name
 
@@ -60,7 +60,7 @@ def test_report_writes_every_figure_and_an_index(store):
     section = text.split("## det-vs-stoch (smoke scale)")[1].split("\n## ")[0]
     assert ("12 of the 12 jobs with records finished (reached their last snapshot), 20 records; "
             "made on CPU: test, 2026-12-13 to 2026-12-15.") in section
-    assert report.provenance([dict(device_name="GPU")]) == "GPU, date not recorded"
+    assert figures.provenance([dict(device_name="GPU")]) == "GPU, date not recorded"
     # the final table pools the seeds' episodes: det on cartpole at 200 updates: 700, 710, 701, 710
     assert "| det | 705.2 (" in text
     table = (out / "walker-transfer-smoke-table.md").read_text()
@@ -87,8 +87,8 @@ def test_a_sweep_draws_a_model_without_x_values_as_a_reference_line(tmp_path, mo
     recs += [_rec("disagreement-penalty", "finger-spin", f"det penalty={lam:g}", "det", 0, 100, [200 + 100 * lam],
                   final=True, x=lam) for lam in (0.0, 0.3, 1.0, 3.0)]
     figs = []
-    monkeypatch.setattr(report, "_save", lambda fig, path: figs.append(fig))
-    report.plot_sweep("disagreement-penalty", recs, tmp_path / "s.png")
+    monkeypatch.setattr(figures, "_save", lambda fig, path: figs.append(fig))
+    figures.plot_sweep("disagreement-penalty", recs, tmp_path / "s.png")
     (ax,) = figs[0].axes
     by_label = {ln.get_label(): ln for ln in ax.get_lines()}
     assert list(by_label["det"].get_xdata()) == [0.0, 0.3, 1.0, 3.0]
@@ -102,12 +102,12 @@ def test_reward_axes_span_zero_to_a_thousand_even_when_every_reward_is_zero(tmp_
     recs = [_rec("stoch-multistep", "finger-spin", f"stoch H={h}", "stoch", 0, 100, [0.0, 0.0], final=True, x=h)
             for h in (3, 5)]
     figs = []
-    monkeypatch.setattr(report, "_save", lambda fig, path: figs.append(fig))
-    report.plot_sweep("stoch-multistep", recs, tmp_path / "s.png")
-    report.plot_curves("stoch-multistep", recs, tmp_path / "c.png")
+    monkeypatch.setattr(figures, "_save", lambda fig, path: figs.append(fig))
+    figures.plot_sweep("stoch-multistep", recs, tmp_path / "s.png")
+    figures.plot_curves("stoch-multistep", recs, tmp_path / "c.png")
     sweep_ax, (reward_ax, mse_ax) = figs[0].axes[0], figs[1].axes
-    assert sweep_ax.get_ylim() == reward_ax.get_ylim() == report.REWARD_YLIM
-    assert mse_ax.get_ylim() != report.REWARD_YLIM
+    assert sweep_ax.get_ylim() == reward_ax.get_ylim() == figures.REWARD_YLIM
+    assert mse_ax.get_ylim() != figures.REWARD_YLIM
 
 
 def test_the_mse_by_observation_field(tmp_path):

@@ -20,7 +20,7 @@ and its ``study.json``::
 A table or figure may name ``experiment``, ``settings`` (labels) and ``tasks`` to draw from part of
 the records, and a table its ``caption``; ``paper`` (optional) gives the paper's number per task for
 the ``tasks`` table. Table kinds are the functions of ``TABLES`` (records, study -> markdown), figure
-kinds the report's plots (``warpmb.report.PLOTS``, one per experiment and scale) and the study figures
+kinds the report's plots (``warpmb.figures.PLOTS``, one per experiment and scale) and the study figures
 of ``FIGURES`` (records, study, path): a new kind of table or figure is one function there, a new
 study one folder. ``python -m warpmb.report STORE... --export results/NAME`` writes a
 store's records into a new folder, with a study.json to edit; ``--published`` then draws its figures
@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import report, storage
+from . import figures, report, storage
 from .experiments import EXPERIMENTS
 from .results import RECORDS_FILE, read_records
 
@@ -134,7 +134,7 @@ def export(roots: Sequence[Path], folder: Path) -> Path:
         plots = dict.fromkeys(k for e in by_experiment
                               for k in (EXPERIMENTS[e].plots if e in EXPERIMENTS else ("curves",)))
         storage.write_json(folder / STUDY_FILE, dict(
-            title=f"{', '.join(by_experiment)}, {report.provenance(records)}",
+            title=f"{', '.join(by_experiment)}, {figures.provenance(records)}",
             commands=[], tables=[{"kind": "models"}],
             figures=[{"kind": k} for k in plots if k != "table"]))
     return path
@@ -229,16 +229,16 @@ def _episodes(rs: list[dict]) -> str:
 def table_models(records: list[dict], study: Study) -> str:
     """One row per task and setting of the final records: normalized reward over seeds and episodes,
     per seed, multi-step MSE and horizon reward discrepancy (means over seeds)."""
-    final = report._final(records)
+    final = figures._final(records)
     made_on = _provenance_column(final)
     head = ["task", "setting", "normalized reward, mean (20th / 80th pct.)", "per seed", "multi-step MSE",
             "horizon reward discrepancy", "seeds x episodes"] + (["made on"] if made_on else [])
     lines = [_row(head), "|---|---|---:|---|---:|---:|---|" + ("---|" if made_on else "")]
-    for task in report._tasks(final):
+    for task in figures._tasks(final):
         rt = [r for r in final if r["task"] == task]
         for lab in _labels(rt):
             rs = sorted((r for r in rt if r["setting"] == lab), key=lambda r: r["seed"])
-            m, lo, hi = report._stats(_rewards(rs))
+            m, lo, hi = figures._stats(_rewards(rs))
             by_seed = defaultdict(list)
             for r in rs:
                 by_seed[r["seed"]].extend(r["episode_rewards"])
@@ -246,19 +246,19 @@ def table_models(records: list[dict], study: Study) -> str:
             cells = [task, lab, f"{m:.1f} ({lo:.1f} / {hi:.1f})", per_seed,
                      _fmt(_mean(r.get("mse") for r in rs), ".3g"),
                      _fmt(_mean(r.get("horizon_reward_discrepancy_mean") for r in rs), "+.2f"), _episodes(rs)]
-            lines.append(_row(cells + ([report.provenance(rs)] if made_on else [])))
+            lines.append(_row(cells + ([figures.provenance(rs)] if made_on else [])))
     return "\n".join(lines) + "\n"
 
 
 def table_headline(records: list[dict], study: Study) -> str:
     """Tasks as rows, the true model and the det and stoch ensembles as columns: the final models'
     normalized reward, mean over seeds and episodes."""
-    final = report._final(records)
+    final = figures._final(records)
     models = [m for m in ("true", "det", "stoch") if any(r["model"] == m for r in final)]
     names = {"true": "true model", "det": "det. ensemble", "stoch": "stoch. ensemble"}
     lines = [_row(["task"] + [names[m] for m in models]), "|---|" + "---:|" * len(models)]
-    for task in report._tasks(final):
-        means = [report._stats(_rewards([r for r in final if r["task"] == task and r["model"] == m]))[0]
+    for task in figures._tasks(final):
+        means = [figures._stats(_rewards([r for r in final if r["task"] == task and r["model"] == m]))[0]
                  for m in models]
         lines.append(_row([task] + [_fmt(x, ".1f") for x in means]))
     return "\n".join(lines) + "\n"
@@ -274,7 +274,7 @@ def table_tasks(records: list[dict], study: Study) -> str:
     lines = [_row(head), "|---|" + "---:|" * (len(head) - 1)]
     for task in dict.fromkeys(r["task"] for r in records):
         rs = [r for r in records if r["task"] == task]
-        m, lo, hi = report._stats(_rewards(rs))
+        m, lo, hi = figures._stats(_rewards(rs))
         cells = [task, f"{m:.1f} ({lo:.1f} / {hi:.1f})", _fmt(_mean(r.get("dmc_return_mean") for r in rs), ".1f"),
                  f"{len(_rewards(rs))}{_steps(rs)}"]
         cells += [str(paper.get(task, "-"))] if paper else []
@@ -290,12 +290,12 @@ def table_by_updates(records: list[dict], study: Study) -> str:
     updates = sorted({r["updates"] for r in ok if r["updates"] is not None})
     names = [f"{u // 1000}k updates" if u % 1000 == 0 else f"{u} updates" for u in updates]
     lines = [_row(["task", "setting", *names, "seeds"]), "|---|---|" + "---:|" * (len(updates) + 1)]
-    for task in report._tasks(ok):
+    for task in figures._tasks(ok):
         rt = [r for r in ok if r["task"] == task]
         for lab in _labels(rt):
             rs = [r for r in rt if r["setting"] == lab]
             at = [rs if rs[0]["updates"] is None else [r for r in rs if r["updates"] == u] for u in updates]
-            cells = [_fmt(report._stats(_rewards(part))[0], ".1f") for part in at]
+            cells = [_fmt(figures._stats(_rewards(part))[0], ".1f") for part in at]
             lines.append(_row([task, lab, *cells, str(len({r["seed"] for r in rs}))]))
     return "\n".join(lines) + "\n"
 
@@ -312,7 +312,7 @@ def table_levels(records: list[dict], study: Study) -> str:
         by = {r["level"]: r for r in rs}
         cells = [f"{by[lv]['return_min']:.1f} / {by[lv]['return_mean']:.1f} / {by[lv]['return_max']:.1f}"
                  if lv in by else "-" for lv in levels]
-        cells += [report.provenance(rs)] if made_on else []
+        cells += [figures.provenance(rs)] if made_on else []
         lines.append(_row([key, f"{rs[0]['n_episodes']} x {rs[0]['n_steps']}", *cells]))
     return "\n".join(lines) + "\n"
 
@@ -339,8 +339,8 @@ def table_coverage(records: list[dict], study: Study | None) -> str:
 
 
 def figure_level_coverage(records: list[dict], study: Study, path: Path) -> None:
-    """The levels' return spread and coverage (warpmb.report.plot_coverage)."""
-    report.plot_coverage([r for r in records if r.get("kind") == "level"], path)
+    """The levels' return spread and coverage (warpmb.figures.plot_coverage)."""
+    figures.plot_coverage([r for r in records if r.get("kind") == "level"], path)
 
 
 def _datasets(rows: list[dict]) -> list[tuple[str, list[dict]]]:
@@ -391,12 +391,12 @@ CAPTIONS = {
 def figure_level_returns(records: list[dict], study: Study, path: Path) -> None:
     """A dataset's levels (rows of kind "level"): each episode's normalized return per level, a panel
     per dataset."""
-    plt = report._plt()
+    plt = figures._plt()
     rows = [r for r in records if r.get("kind") == "level" and r.get("returns")]
     panels = _datasets(rows)
     several_devices = len({r.get("device_name") for r in rows}) > 1
     n_cols = min(4, max(1, len(panels)))
-    fig, axes = report._axes(plt, -(-len(panels) // n_cols) or 1, n_cols)
+    fig, axes = figures._axes(plt, -(-len(panels) // n_cols) or 1, n_cols)
     for ax in axes.flat[len(panels):]:
         ax.set_visible(False)
     for ax, (name, rs) in zip(axes.flat, panels):
@@ -407,9 +407,9 @@ def figure_level_returns(records: list[dict], study: Study, path: Path) -> None:
         ax.set_title(f"{name}\n{rs[0].get('device_name')}" if several_devices else name, fontsize=9)
         ax.set_xlabel("competence level")
         ax.set_ylabel("normalized return (episode)")
-        ax.set_ylim(*report.REWARD_YLIM)
-    report._title(fig, "dataset levels: each episode's normalized return", rows)
-    report._save(fig, path)
+        ax.set_ylim(*figures.REWARD_YLIM)
+    figures._title(fig, "dataset levels: each episode's normalized return", rows)
+    figures._save(fig, path)
 
 
 FIGURES: dict[str, Callable[[list[dict], Study, Path], None]] = {
@@ -417,7 +417,7 @@ FIGURES: dict[str, Callable[[list[dict], Study, Path], None]] = {
     "level_coverage": figure_level_coverage,
 }
 """Figures of a whole study (drawn once from its selected records, ``<kind>.png``), beside the report's
-per-experiment plots (``warpmb.report.PLOTS``, one per experiment and scale)."""
+per-experiment plots (``warpmb.figures.PLOTS``, one per experiment and scale)."""
 
 
 def draw_figures(study: Study, draw: bool = True) -> list[Path]:
@@ -433,9 +433,9 @@ def draw_figures(study: Study, draw: bool = True) -> list[Path]:
                 FIGURES[kind](study.select(part), study, path)
             paths.append(path)
             continue
-        if kind not in report.PLOTS:
+        if kind not in figures.PLOTS:
             raise PublishError(f"{study.path / STUDY_FILE}: figure kind {kind!r}; known: "
-                               f"{', '.join([*report.PLOTS, *FIGURES])}")
+                               f"{', '.join([*figures.PLOTS, *FIGURES])}")
         recs = [r for r in study.select(part) if "experiment" in r]
         for exp, scale in dict.fromkeys((r["experiment"], r.get("scale")) for r in recs):
             rs = [r for r in recs if r["experiment"] == exp and r.get("scale") == scale]
@@ -443,7 +443,7 @@ def draw_figures(study: Study, draw: bool = True) -> list[Path]:
                 continue
             path = study.path / f"{exp}-{scale}-{kind}.png"
             if draw:
-                report.PLOTS[kind](exp, rs, path)
+                figures.PLOTS[kind](exp, rs, path)
             paths.append(path)
     return paths
 
@@ -458,7 +458,7 @@ def block(study: Study, md_dir: Path, draw: bool = True) -> str:
     recs = study.records
     shown = f"{study.path.parent.name}/{study.name}/{RECORDS_FILE}"
     out = [f"<!-- report: {study.name} -->",
-           f"Made on {report.provenance(recs)}; records: [`{shown}`]({_link(study.path / RECORDS_FILE, md_dir)}).", ""]
+           f"Made on {figures.provenance(recs)}; records: [`{shown}`]({_link(study.path / RECORDS_FILE, md_dir)}).", ""]
     if study.spec.get("commands"):
         out += ["```bash", *study.spec["commands"], "```", ""]
     for part in study.spec.get("tables", []):
