@@ -307,3 +307,35 @@ def test_progress_bars_stay_off_where_stderr_is_not_a_terminal(capsys):
     from warpmb.progress import progress_bar
     assert list(progress_bar(range(3), desc="x")) == [0, 1, 2]
     assert capsys.readouterr().err == ""  # (pytest's captured stderr is no terminal)
+
+
+# ------------------------------------------------------------------------------------------ usage errors
+
+
+def _usage_cases(tmp):
+    from warpmb import ablate
+    from warpmb.diagnose import __main__ as diagnose
+    file = tmp / "a-file"
+    file.write_bytes(b"not a checkpoint")
+    cut = tmp / "episode_0.npz"
+    cut.write_bytes(b"PK\x03\x04")
+    return [
+        (collect.main, ["--task", "cartpole-swingup", "--out", str(file), "--device", "cpu"], f"--out {file}: {file} is a file"),
+        (collect.main, ["--task", "cartpole-swingup", "--out", str(tmp / "c"), "--seed", "-1", "--device", "cpu"],
+         "--seed -1 is not allowed; it must be >= 0"),
+        (evaluate.main, [*EVAL, "--out", str(file / "x")], f"--out {file / 'x'}: {file} is a file, not a folder"),
+        (bench.main, ["--device", "cpu", "--out", str(file)], f"--out {file}: {file} is a file"),
+        (train.main, ["--task", "cartpole-swingup", "--data", str(tmp), "--out", str(tmp), "--device", "cpu"],
+         f"--out {tmp} is a folder; give the checkpoint's file name"),
+        (ablate.main, ["det-vs-stoch", "--scale", "smoke", "--device", "cpu", "--out", str(file)], "is a file"),
+        (diagnose.main, ["mse_by_dim", str(file), "--data", str(tmp)], f"checkpoint: {file} is not a readable warpmb"),
+        (diagnose.main, ["plan_disagreement", str(file), str(cut)], f"episode {cut} is damaged or not of its kind"),
+    ]
+
+
+@pytest.mark.parametrize("case", range(8))
+def test_usage_errors_of_every_command_are_exit_2_with_one_line(tmp_path, capsys, case):
+    main, argv, message = _usage_cases(tmp_path)[case]
+    assert _exit_code(main, argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert message in err[-1] and "Traceback" not in "\n".join(err), err

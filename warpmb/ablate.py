@@ -133,6 +133,11 @@ def _check(p: argparse.ArgumentParser, args: argparse.Namespace):
         p.error(f"--true-backend {args.true_backend!r} is not known; allowed: {', '.join(TRUE_BACKENDS)}")
     if args.train_only and args.dry_run:
         p.error("--train-only and --dry-run exclude each other: --dry-run runs nothing")
+    from .storage import check_out_folder
+    try:
+        check_out_folder(args.out)
+    except ValueError as e:
+        p.error(str(e))
     if args.data_root is not None and not args.data_root.is_dir():
         p.error(f"--data-root {args.data_root} is not a directory")
     device = args.device

@@ -281,6 +281,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("runs/bench"))
     args = p.parse_args(argv)
     try:
+        storage.check_out_folder(args.out)
         device = resolve_device(args.device)
         tasks = args.tasks or (list(QUICK_TASKS) if args.quick else list(TASK_NAMES))
         for t in tasks:

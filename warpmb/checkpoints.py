@@ -59,7 +59,8 @@ def read_checkpoint(path: Path | str, device: torch.device | str = "cpu") -> dic
     try:
         ck = torch.load(path, map_location=device, weights_only=True)
     except Exception as e:  # a truncated or foreign file: say which and why
-        raise ValueError(f"{path} is not a readable warpmb checkpoint ({type(e).__name__}: {e})") from e
+        first = next((line for line in str(e).splitlines() if line.strip()), "")  # (torch's run over many lines)
+        raise ValueError(f"{path} is not a readable warpmb checkpoint ({type(e).__name__}: {first})") from e
     if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{path} is not a warpmb training checkpoint (format {CHECKPOINT_FORMAT!r} expected)")
     return ck

@@ -509,6 +509,9 @@ def main(argv: list[str] | None = None) -> int:
             learner.train_config(task.name, args.seed)  # a network the trainer refuses fails here
         elif learner_given:
             raise ValueError(f"{', '.join(learner_given)} apply to --source learner, not --source {args.source}")
+        if args.seed < 0:
+            raise ValueError(f"--seed {args.seed} is not allowed; it must be >= 0")
+        storage.check_out_folder(args.out)
         device = resolve_device(args.device)
         source_budget(args.source, args.episodes // len(levels), args.max_steps or task.episode_steps)
     except ValueError as e:

@@ -589,6 +589,7 @@ def main(argv: list[str] | None = None) -> int:
                              f"({args.particles or paper_planner(task.domain).n_particles})")
         if args.seed < 0:
             raise ValueError(f"--seed {args.seed} must be >= 0")
+        storage.check_out_folder(args.out)
         device = resolve_device(args.device)
         allowed = LEARNED_IMPLS if ckpt else TRUE_BACKENDS
         backend = args.backend or (("warp-graph" if device.type == "cuda" else "torch") if ckpt

@@ -91,6 +91,12 @@ DAMAGE_ERRORS: tuple[type[BaseException], ...] = (OSError, EOFError, KeyError, V
 warpmb.checkpoints): such a file counts as missing where it can be made again (``set_aside``)."""
 
 
+def describe(error: BaseException) -> str:
+    """``Type: the first line of its message`` (torch's and numpy's messages run over several lines)."""
+    first = next((line.strip() for line in str(error).splitlines() if line.strip()), "")
+    return f"{type(error).__name__}: {first}" if first else type(error).__name__
+
+
 def set_aside(path: Path, error: BaseException | str | None = None) -> Path:
     """Moves a damaged file of a resumable folder out of the way (``NAME.damaged``, ``NAME.damaged.1``, ...)
     with a warning naming it, so that the run makes it again and the damaged bytes stay for a look.
@@ -102,7 +108,7 @@ def set_aside(path: Path, error: BaseException | str | None = None) -> Path:
         n += 1
         target = path.with_name(f"{path.name}.damaged.{n}")
     os.replace(path, target)
-    why = "" if error is None else f" ({error if isinstance(error, str) else f'{type(error).__name__}: {error}'})"
+    why = "" if error is None else f" ({error if isinstance(error, str) else describe(error)})"
     print(f"warpmb: warning: {path} is damaged{why}; moved aside to {target.name}, making it again",
           file=sys.stderr)
     return target
@@ -121,6 +127,31 @@ def read_or_set_aside(path: Path, read: Callable[[Path], Any]) -> Any:
     except DAMAGE_ERRORS as e:
         set_aside(path, e)
         return None
+
+
+def read_input(path: Path, read: Callable[[Path], Any], what: str) -> Any:
+    """``read(path)`` of a file the user gave (``what``: its flag or role), which a run cannot make again: a
+    missing or damaged one is a ValueError naming it (exit code 2 at the entry points)."""
+    try:
+        return read(Path(path))
+    except FileNotFoundError:
+        raise ValueError(f"{what} {path}: no such file") from None
+    except DAMAGE_ERRORS as e:
+        if isinstance(e, ValueError) and str(path) in str(e):
+            raise ValueError(f"{what}: {e}") from e  # (the reader's own message names the file)
+        raise ValueError(f"{what} {path} is damaged or not of its kind ({describe(e)})") from e
+
+
+def check_out_folder(path: Path, flag: str = "--out") -> None:
+    """ValueError unless ``path`` is a folder or can become one (exit code 2 at the entry points)."""
+    path = Path(path)
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise ValueError(f"{flag} {path}: {p} is a file, not a folder")
+            if not os.access(p, os.W_OK | os.X_OK):
+                raise ValueError(f"{flag} {path}: {p} is not writable")
+            return
 
 
 class IdentityMismatch(ValueError):

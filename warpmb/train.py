@@ -393,6 +393,9 @@ def main(argv: list[str] | None = None) -> int:
             activation=args.activation, standardize=args.standardize, s_min=args.s_min, s_max=args.s_max,
             nll_beta=args.nll_beta, levels=None if args.levels is None else tuple(args.levels), seed=args.seed,
             window_offsets=args.window_offsets, checkpoint_every=ckpt_every, log_every=log_every)
+        if args.out.is_dir():
+            raise ValueError(f"--out {args.out} is a folder; give the checkpoint's file name, e.g. {args.out / 'model.pt'}")
+        storage.check_out_folder(args.out.parent, "the folder of --out")
         device = resolve_device(args.device)
         if args.cuda_graph and device.type != "cuda":
             raise ValueError(f"--cuda-graph needs CUDA; this run is on {device}")

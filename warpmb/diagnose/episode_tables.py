@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Callable, Iterable
 
 from ..results import Store
+from ..storage import read_input
 
 
 def episode_paths(eval_dir: Path, n: int) -> list[Path]:
@@ -52,8 +53,11 @@ def episode_table_cli(description: str, tasks: Iterable[str], header: str,
             f = d / "summary.json"
             if not f.is_file():
                 p.error(f"--eval-dir {d}: no summary.json (expected a `python -m warpmb.evaluate --out` folder)")
-            s = json.loads(f.read_text())
-            if s.get("task") not in tasks:
+            try:
+                s = read_input(f, lambda q: json.loads(q.read_text()), "--eval-dir")
+            except ValueError as e:
+                p.error(str(e))
+            if not isinstance(s, dict) or s.get("task") not in tasks:
                 p.error(f"--eval-dir {d}: task {s.get('task')!r}, not one of {', '.join(tasks)}")
             if not isinstance(s.get("episodes"), list):
                 p.error(f"--eval-dir {d}: summary.json has no 'episodes' list (not a warpmb.evaluate summary?)")
@@ -84,9 +88,12 @@ def episode_table_cli(description: str, tasks: Iterable[str], header: str,
         if not sources:
             p.error(f"no final {' / '.join(tasks)} records with stored evaluation episodes in {a.store}"
                     + (f" ({len(skipped)} skipped, above)" if skipped else ""))
+    try:  # every row before the table is printed: a damaged episode file is exit code 2 naming it
+        rows = [f"{cells} {i} {read_input(q, row, 'episode')}" for cells, eps in sources for i, q in enumerate(eps)]
+    except ValueError as e:
+        p.error(str(e))
     print("| " + " | ".join(lead) + " | episode " + header)
     print("|" + "---|" * (len(lead) + header.count("|")))
-    for cells, eps in sources:
-        for i, q in enumerate(eps):
-            print(f"{cells} {i} {row(q)}")
+    for line in rows:
+        print(line)
     return 0

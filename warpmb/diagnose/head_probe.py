@@ -48,10 +48,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", type=Path, required=True, help="the dataset folder the models were trained on")
     ap.add_argument("ckpts", type=Path, nargs="+")
     args = ap.parse_args(argv)
-    dataset = Dataset.load(args.data)
+    from ..storage import read_input
+    try:
+        dataset = read_input(args.data, Dataset.load, "--data")
+        loaded = [(ckpt, *read_input(ckpt, load_checkpoint, "checkpoint")) for ckpt in args.ckpts]
+    except ValueError as e:
+        ap.error(str(e))
     np.set_printoptions(precision=3, suppress=True, linewidth=200)
-    for ckpt in args.ckpts:
-        model, info = load_checkpoint(ckpt)
+    for ckpt, model, info in loaded:
         print(f"{ckpt}: {model.head}, {info['updates_done']} updates, dt {model.dt}")
         for name, v in probe(model, dataset).items():
             print(f"  {name:9s} {v}")

@@ -27,9 +27,14 @@ def main(argv: list[str] | None = None) -> int:
     from ..tasks import get_task
     from ..train import load_checkpoint
 
+    from ..storage import read_input
+
     for ckpt in args.checkpoints:
-        model, info = load_checkpoint(ckpt, "cpu")
-        ds = Dataset.load(args.data, task=info["task"])
+        try:
+            model, info = read_input(ckpt, load_checkpoint, "checkpoint")
+            ds = read_input(args.data, lambda d: Dataset.load(d, task=info["task"]), "--data")
+        except ValueError as e:
+            p.error(str(e))
         r = multistep_mse_detail(model, ds.split("test"), ds.base_dt, 0.5, info["obs_var"], stride=args.stride)
         task = get_task(info["task"])
         fields = [f"{name} " + " ".join(f"{v:.3g}" for v in r.per_dim[task.obs_slice(name)])

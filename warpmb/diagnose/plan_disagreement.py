@@ -155,7 +155,18 @@ def main(argv: list[str] | None = None) -> int:
     from ..tasks import get_task
     from ..train import load_checkpoint
 
-    episode = dict(np.load(args.episode))
+    from ..storage import read_input
+
+    def read_episode(path):
+        with np.load(path) as z:
+            ep = {k: z[k] for k in z.files}
+        ep["observations"]  # (KeyError: not an evaluation episode)
+        return ep
+    try:
+        episode = read_input(args.episode, read_episode, "episode")
+        model, info = read_input(args.checkpoint, lambda c: load_checkpoint(c, "cpu"), "checkpoint")
+    except ValueError as e:
+        p.error(str(e))
     obs = episode["observations"]
     try:
         steps = [int(s) for s in args.steps.split(",")]
@@ -166,7 +177,6 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--steps {bad} outside the episode's 0..{len(obs) - 1}")
     if args.warm < 1:
         p.error(f"--warm {args.warm} must be >= 1")
-    model, info = load_checkpoint(args.checkpoint, "cpu")
     if args.gaussian_mean:
         if not model.gaussian:
             p.error(f"--gaussian-mean needs a stochastic checkpoint; {args.checkpoint} is deterministic")

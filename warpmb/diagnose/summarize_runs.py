@@ -18,7 +18,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..storage import read_input, write_text
 from . import prog
+
+
+def _level_meta(f: Path) -> dict:
+    with np.load(f) as z:
+        return json.loads(str(z["meta"]))
 
 
 def level_table(runs: Path) -> list[str]:
@@ -26,8 +32,7 @@ def level_table(runs: Path) -> list[str]:
              "|---|---:|---|---|---:|"]
     for d in sorted((runs / "data").glob("*")):
         for f in sorted(d.glob("level_*.npz")):
-            with np.load(f) as z:
-                m = json.loads(str(z["meta"]))
+            m = read_input(f, _level_meta, "level file")
             lines.append(f"| {m['task']} | {m['level']} | {m['n_episodes']} x {m['max_steps']} | "
                          f"{m['return_min']:.1f} / {m['return_mean']:.1f} / {m['return_max']:.1f} | "
                          f"{m['wall_time_s']:.0f} |")
@@ -37,7 +42,7 @@ def level_table(runs: Path) -> list[str]:
 def train_table(runs: Path) -> list[str]:
     lines = ["| checkpoint | updates | train time [s] | updates/s | final loss |", "|---|---:|---:|---:|---:|"]
     for f in sorted((runs / "models").glob("*.pt")):
-        ck = torch.load(f, map_location="cpu", weights_only=False)
+        ck = read_input(f, lambda q: torch.load(q, map_location="cpu", weights_only=False), "checkpoint")
         n, t = ck["updates_done"], ck["train_time_s"]
         loss = ck["history"][-1]["loss"] if ck["history"] else float("nan")
         lines.append(f"| {f.stem} | {n} | {t:.0f} | {n / max(t, 1e-9):.0f} | {loss:.4g} |")
@@ -48,7 +53,7 @@ def eval_table(runs: Path) -> list[str]:
     lines = ["| run | episodes x steps | normalized reward mean (p20 / p80) | mse | reward discrepancy | "
              "diverged | wall [s] |", "|---|---|---|---:|---:|---:|---:|"]
     for f in sorted((runs / "eval").glob("*/summary.json")):
-        s = json.loads(f.read_text())
+        s = read_input(f, lambda q: json.loads(q.read_text()), "summary")
         mse = f"{s['mse']:.3g}" if s.get("mse") is not None else "-"
         disc = f"{s['reward_discrepancy_mean']:+.3f}" if s.get("reward_discrepancy_mean") is not None else "-"
         lines.append(f"| {f.parent.name} | {len(s['episodes'])} x {s['episodes'][0]['steps']} | "
@@ -66,11 +71,14 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if not args.runs.is_dir():
         p.error(f"{args.runs} is not a directory")
-    text = "\n".join(["## Datasets", *level_table(args.runs), "", "## Training", *train_table(args.runs), "",
-                      "## Planning", *eval_table(args.runs), ""])
+    try:
+        text = "\n".join(["## Datasets", *level_table(args.runs), "", "## Training", *train_table(args.runs), "",
+                          "## Planning", *eval_table(args.runs), ""])
+    except ValueError as e:  # a damaged file: named
+        p.error(str(e))
     print(text)
     if args.out:
-        args.out.write_text(text)
+        write_text(args.out, text)
     return 0
 
 
