@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import warpmb
-from warpmb import evaluate, render
+from warpmb import evaluate, render, video
 
 ROOT = Path(__file__).resolve().parents[1]
 W, H = 96, 64  # small pictures: fast on a software renderer
@@ -63,7 +63,7 @@ def _frames(path: Path) -> np.ndarray:
 
 def _picture(frames: np.ndarray, column: int) -> np.ndarray:
     """The 3D picture of tile ``column`` (first row) in every frame."""
-    y, x = render.GAP + render._title_h(H), render.GAP + column * (W + render.GAP)
+    y, x = video.GAP + video._title_h(H), video.GAP + column * (W + video.GAP)
     return frames[:, y:y + H, x:x + W].astype(np.int64)
 
 
@@ -187,9 +187,9 @@ def test_a_20_step_episode_renders_its_frames(episodes, gl, tmp_path):
                    "--height", str(H))
     assert done.returncode == 0, done.stderr[-3000:]
     assert "max |replayed - stored| = 0 over 20 control steps (tolerance 1e-04)" in done.stderr
-    assert f"21 frames of {render.frame_size(1, W, H)[1]}x{render.frame_size(1, W, H)[0]} at 100 fps" in done.stderr
+    assert f"21 frames of {video.frame_size(1, W, H)[1]}x{video.frame_size(1, W, H)[0]} at 100 fps" in done.stderr
     frames = _frames(out)
-    assert frames.shape == (21, *render.frame_size(1, W, H), 3)  # the start state and one frame per control step
+    assert frames.shape == (21, *video.frame_size(1, W, H), 3)  # the start state and one frame per control step
     pictures = _picture(frames, 0)
     assert pictures.std() > 10  # a scene, not a blank
     assert np.abs(np.diff(pictures, axis=0)).mean() > 0.1  # and it moves
@@ -203,7 +203,7 @@ def test_evaluate_renders_its_episodes_at_the_end(gl, tmp_path, monkeypatch, cap
                           "--backend", "mujoco-c", "--particles", "8", "--horizon", "0.1", "--no-progress",
                           "--out", str(tmp_path / "ev"), "--video", str(tmp_path / "ev.gif")]) == 0
     assert "max |replayed - stored| = 0 over 20 control steps" in capfd.readouterr().err
-    assert _frames(tmp_path / "ev.gif").shape == (6, *render.frame_size(1, 320, 240), 3)
+    assert _frames(tmp_path / "ev.gif").shape == (6, *video.frame_size(1, 320, 240), 3)
 
 
 def test_two_episodes_tile_side_by_side(episodes, gl, tmp_path, monkeypatch):
@@ -215,8 +215,8 @@ def test_two_episodes_tile_side_by_side(episodes, gl, tmp_path, monkeypatch):
     assert results[0]["ok"] and results[0]["deviation"] == 0.0, results
     assert not results[1]["ok"] and "episode_7.npz: no such episode file" in results[1]["error"]
     frames = _frames(tmp_path / "two.mp4")
-    h, w = render.frame_size(2, W, H)
-    assert frames.shape == (11, h, w, 3) and w == 2 * W + 3 * render.GAP
+    h, w = video.frame_size(2, W, H)
+    assert frames.shape == (11, h, w, 3) and w == 2 * W + 3 * video.GAP
     left, right = _picture(frames, 0), _picture(frames, 1)
     assert left.std() > 10 and right.std() > 10
     assert np.abs(left - right).mean() > 1  # two episodes from two start states
@@ -240,7 +240,7 @@ def test_the_report_links_a_clip_per_setting_and_task(episodes, gl, tmp_path, mo
     clip = st.root / "report" / "clips" / "det-vs-stoch-smoke-cartpole-swingup-true.gif"
     assert "- cartpole-swingup: [true](clips/det-vs-stoch-smoke-cartpole-swingup-true.gif)" in text
     frames = _frames(clip)
-    assert frames.shape == (6, *render.frame_size(1, report.CLIP["width"], report.CLIP["height"]), 3)
+    assert frames.shape == (6, *video.frame_size(1, report.CLIP["width"], report.CLIP["height"]), 3)
     mtime = clip.stat().st_mtime_ns
     report.report(st.root)
     assert clip.stat().st_mtime_ns == mtime  # a clip newer than its episode is kept
