@@ -12,20 +12,20 @@
 # torch-graph; the faster one for walker at the rounds' 20 environments, docs/performance.md). Every
 # command resumes where it stopped when run again.
 set -euo pipefail
-out=${1:?usage: bash scripts/learner-study.sh OUT_DIR [TASK ...]}
+store=${1:?usage: bash scripts/learner-study.sh OUT_DIR [TASK ...]}
 shift
 tasks=("$@")
 [ ${#tasks[@]} -gt 0 ] || tasks=(walker-walk)
 python -m warpmb.ablate data-source --tasks "${tasks[@]}" --seeds 3 --scale small --settings "det learner" \
   "stoch learner" --device cuda --workers 6 --train-cuda-graph --learned-backend torch-graph --no-progress \
-  --out "$out"
+  --out "$store"
 for task in "${tasks[@]}"; do
   i=0
-  for ckpt in "$out"/models/"$task"-det-*/model.pt.u00012000.pt; do
+  for ckpt in "$store"/models/"$task"-det-*/model.pt.u00012000.pt; do
     python -m warpmb.evaluate --task "$task" --model "$ckpt" --episodes 2 --backend torch-graph \
-      --true-prefix 300 --true-backend mujoco-c --out "$out/true-prefix/$task-det-$i" --no-progress &
+      --true-prefix 300 --true-backend mujoco-c --out "$store/true-prefix/$task-det-$i" --no-progress &
     i=$((i + 1))
   done
   wait
 done
-python -m warpmb.report "$out"
+python -m warpmb.report "$store"
