@@ -34,7 +34,7 @@ from .checkpoints import list_snapshots, load_checkpoint
 from .config import PlannerConfig, TrainConfig, paper_planner, paper_train_config
 from .data import Dataset
 from .devices import device_name, resolve_device
-from .evaluate import ModelChoice, evaluate
+from .evaluate import ModelChoice, default_elites, evaluate
 from .experiments import Experiment, Scale, Setting, horizon_for_span, width_for_budget
 from .results import Store, checkpoint_name
 from .tasks import Task, get_task
@@ -213,7 +213,7 @@ class Job:
         cfg = paper_planner(get_task(self.task).domain)
         changes = dict(self.scale.planner, **self.setting.planner)
         if "n_particles" in changes:
-            changes.setdefault("n_elites", max(2, min(cfg.n_elites, changes["n_particles"] // 10)))
+            changes.setdefault("n_elites", default_elites(changes["n_particles"], cfg.n_elites))
         if plan_dt is not None:
             changes["plan_dt"] = plan_dt
         return cfg.replace(**changes)
