@@ -9,7 +9,6 @@ batches are written atomically; running the same command again resumes after the
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import hashlib
 import json
 import math
@@ -27,41 +26,9 @@ from .backends import LEARNED_IMPLS, TRUE_BACKENDS, default_true_backend, make_l
 from .config import EXECUTE_MODES, PlannerConfig, paper_planner
 from .devices import device_name, resolve_device
 from .episodes import run_episodes
+from .eval_episodes import Episode, StoredEpisode, batches, clear_folder, episode_path, load_episode, old_identity
 from .kernels.rollout import PRECISIONS
 from .tasks import TASK_NAMES, Task, get_task
-
-
-@dataclass
-class Episode:
-    """One finished episode. Arrays: actions (K, act_dim), observations (K + 1, obs_dim), rewards (K,)."""
-
-    index: int
-    qpos0: np.ndarray
-    qvel0: np.ndarray
-    actions: np.ndarray
-    observations: np.ndarray
-    rewards: np.ndarray
-    dmc_rewards: np.ndarray
-    control_dt: float
-    reward_discrepancy: np.ndarray
-    """(n_plans,) predicted minus observed reward of each plan's first planned step (see run_batch)."""
-    n_diverged: int = 0
-    """Predicted sequences with a non-finite return (counted, never replaced)."""
-    horizon_reward_discrepancy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
-    """(n_plans,) the chosen plan's predicted mean per-step reward over its horizon minus the mean reward
-    then observed over the same span (see horizon_reward_discrepancy)."""
-    torso_height: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
-    """(K,) torso height [m] after each control step (walker, humanoid; empty for the other domains)."""
-
-    @property
-    def normalized_reward(self) -> float:
-        """Sum of per-step rewards scaled so that an episode's maximum is 1000."""
-        return float(1000.0 * self.rewards.sum() / len(self.rewards))
-
-    @property
-    def dmc_return(self) -> float:
-        """dm_control's own task return (its reward read at its control step)."""
-        return float(self.dmc_rewards.sum())
 
 
 def episode_seed(seed: int, index: int) -> np.random.RandomState:
@@ -151,98 +118,6 @@ def horizon_reward_discrepancy(predicted: list[tuple[int, np.ndarray]], rewards:
     n = max(1, int(round(span_s / control_dt)))
     rows = [p - rewards[:, k:k + n].mean(1) for k, p in predicted if k + n <= rewards.shape[1]]
     return np.array(rows, dtype=np.float64).reshape(len(rows), rewards.shape[0])
-
-
-def _episode_path(out: Path, i: int) -> Path:
-    return out / f"episode_{i}.npz"
-
-
-def batches(episodes: int, n_envs: int) -> list[list[int]]:
-    """The batches of a run: episodes 0 .. episodes-1 in consecutive groups of ``n_envs``. Fixed by the two
-    numbers alone, so an episode is the same whether it ran in one go or was resumed (the agent's random
-    stream is seeded per batch, its first index)."""
-    return [list(range(s, min(s + n_envs, episodes))) for s in range(0, episodes, n_envs)]
-
-
-@dataclass
-class StoredEpisode:
-    """An episode file's contents: the episode, the batch it ran in, that batch's seconds and its run."""
-
-    episode: Episode
-    settings_hash: str
-    batch: list[int] | None
-    """None in files written before batches were recorded."""
-    wall_s: float
-    run_id: str | None
-    n_envs: int | None = None
-    """The run's --envs (None in older files)."""
-
-
-def _read_episode(path: Path) -> StoredEpisode:
-    with np.load(path) as z:
-        ep = Episode(int(z["index"]), z["qpos0"], z["qvel0"], z["actions"], z["observations"],
-                     z["rewards"], z["dmc_rewards"], float(z["control_dt"]), z["reward_discrepancy"],
-                     int(z["n_diverged"]), z["horizon_reward_discrepancy"],
-                     z["torso_height"] if "torso_height" in z.files else np.zeros(0))
-        return StoredEpisode(ep, str(z["settings_hash"]),
-                             [int(i) for i in z["batch"]] if "batch" in z.files else None,
-                             float(z["wall_s"]) if "wall_s" in z.files else 0.0,
-                             str(z["run_id"]) if "run_id" in z.files else None,
-                             int(z["n_envs"]) if "n_envs" in z.files else None)
-
-
-def _load_episode(path: Path, expect_hash: str, batch: list[int] | None = None) -> StoredEpisode | None:
-    """A finished episode written by a run with the same settings (and, where the file records it, in the
-    same ``batch``), else None. A damaged file is moved aside (storage.set_aside): it is run again."""
-    st = storage.read_or_set_aside(path, _read_episode)
-    if st is None or st.settings_hash != expect_hash:
-        return None
-    if batch is not None and st.batch is not None and st.batch != batch:
-        return None  # ran beside other episodes (another --episodes): its random stream differs
-    return st
-
-
-def _episode_files(out: Path) -> list[Path]:
-    return sorted(out.glob("episode_*.npz"))
-
-
-def _old_identity(out: Path, settings: dict, h: str) -> dict | None:
-    """The identity of the episodes already in ``out`` (None: there are none). Folders written before
-    identities were recorded are judged by their summary.json (its settings and n_envs), else by an
-    episode file's settings hash, with the batch size unknown."""
-    recorded = storage.read_identity(out)
-    if recorded is not None:
-        return recorded
-    files = _episode_files(out)
-    if not files:
-        return None
-    try:
-        summary = json.loads((out / "summary.json").read_text())
-    except (OSError, ValueError):
-        summary = None
-    if isinstance(summary, dict) and "settings_hash" in summary:
-        envs = summary.get("n_envs", "(not recorded)")
-        if summary["settings_hash"] == h:
-            return dict(settings, envs=envs)
-        keys = set(settings) | {"precision", "gaussian_mean", "true_prefix", "true_backend", "trained_task",
-                                "checkpoint_sha"}
-        old = {k: summary[k] for k in keys if k in summary and not (k == "true_prefix" and not summary[k])}
-        if not storage.identity_differences(old, settings):
-            old["settings_hash"] = summary["settings_hash"]
-        return dict(old, envs=envs)
-    for f in files:
-        st = storage.read_or_set_aside(f, _read_episode)
-        if st is not None:
-            if st.settings_hash != h:
-                return dict(settings_hash=st.settings_hash)
-            return dict(settings, envs="(not recorded)" if st.n_envs is None else st.n_envs)
-    return None
-
-
-def _clear(out: Path) -> None:
-    """Removes a folder's episodes, summary and identity (--overwrite)."""
-    for f in [*_episode_files(out), out / "summary.json", out / storage.IDENTITY_FILE]:
-        f.unlink(missing_ok=True)
 
 
 @dataclass(frozen=True)
@@ -389,13 +264,13 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
     h = storage.settings_hash(settings)
     out.mkdir(parents=True, exist_ok=True)
     identity = dict(settings, envs=n_envs)
-    old = _old_identity(out, settings, h)
+    old = old_identity(out, settings, h)
     if storage.check_identity(out, {"settings_hash": h} if old is not None and set(old) == {"settings_hash"}
                               else identity, old=old, what="episodes", overwrite=overwrite):
-        _clear(out)
+        clear_folder(out)
     storage.write_identity(out, identity)
     plan = batches(episodes, n_envs)
-    stored = {i: st for b in plan for i in b if (st := _load_episode(_episode_path(out, i), h, b)) is not None}
+    stored = {i: st for b in plan for i in b if (st := load_episode(episode_path(out, i), h, b)) is not None}
     done = {i: st.episode for i, st in stored.items()}
     if done:
         print(f"warpmb: resuming: {len(done)} of {episodes} episodes already in {out}", file=sys.stderr)
@@ -485,7 +360,7 @@ def _run_batches(task: Task, cfg: PlannerConfig, todo: list[list[int]], done: di
         dt = time.perf_counter() - t0
         for j, ep in enumerate(batch):
             ep.n_diverged = int(agent.n_diverged[j])
-            storage.save_npz(_episode_path(out, ep.index), settings_hash=h, index=ep.index, qpos0=ep.qpos0,
+            storage.save_npz(episode_path(out, ep.index), settings_hash=h, index=ep.index, qpos0=ep.qpos0,
                              qvel0=ep.qvel0, actions=ep.actions, observations=ep.observations, rewards=ep.rewards,
                              dmc_rewards=ep.dmc_rewards, control_dt=ep.control_dt, wall_s=dt,
                              reward_discrepancy=ep.reward_discrepancy, n_diverged=ep.n_diverged,
@@ -614,7 +489,7 @@ def main(argv: list[str] | None = None) -> int:
                 same = src is not None and (src.domain, src.obs_dim, src.act_dim) == (task.domain, task.obs_dim,
                                                                                      task.act_dim)
                 raise ValueError(f"--model {ckpt} was trained for {info['task']!r}, not --task {task.name}"
-                                 + (f"; a model of another task plans only through the ablation runner's "
+                                 + ("; a model of another task plans only through the ablation runner's "
                                     "transfer experiment" if same else ""))
             if args.gaussian_mean and not net.gaussian:
                 raise ValueError(f"--gaussian-mean needs a stochastic (Gaussian) checkpoint; {ckpt} is deterministic")
@@ -643,7 +518,7 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps({k: summary[k] for k in ("task", "normalized_reward_mean", "dmc_return_mean", "wall_time_s",
                                                 "device_name")}, indent=1))
     if args.video is not None:
-        return render.run([_episode_path(args.out, i) for i in range(args.episodes)], args.video)
+        return render.run([episode_path(args.out, i) for i in range(args.episodes)], args.video)
     return 0
 
 
