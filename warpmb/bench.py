@@ -37,10 +37,10 @@ from . import storage
 from .agent import MPCAgent
 from .backends import TRUE_BACKENDS, Dynamics, make_true_dynamics
 from .backends.learned import TorchEnsembleDynamics
-from .config import paper_model, paper_planner
+from .config import default_elites, paper_model, paper_planner
 from .ensemble import paper_ensemble
 from .devices import device_name, resolve_device
-from .evaluate import default_elites, episode_seed
+from .evaluate import episode_seed
 from .kernels.rollout import PRECISIONS, TileConfig
 from .progress import progress_bar
 from .tasks import TASK_NAMES, get_task

@@ -42,7 +42,7 @@ import torch
 from . import storage
 from .agent import MPCAgent
 from .backends import LEARNED_IMPLS, TRUE_BACKENDS, default_true_backend, make_true_dynamics
-from .config import paper_planner
+from .config import default_elites, paper_planner
 from .coverage import flat_levels, level_coverage
 from .data import Episodes, load_level, save_level, write_meta
 from .devices import device_name, resolve_device
@@ -157,7 +157,7 @@ def collect_batch(task: Task, rule: LevelRule, level: int, indices: list[int], s
         else:
             cfg = paper_planner(task.domain)
             if rule.particles is not None:
-                cfg = cfg.replace(n_particles=rule.particles, n_elites=max(2, rule.particles // 10))
+                cfg = cfg.replace(n_particles=rule.particles, n_elites=default_elites(rule.particles, cfg.n_elites))
             dyn = make_true_dynamics(backend, task, cfg.plan_dt, device)
             agent = MPCAgent(task, cfg, dyn, len(envs), device, seed=torch_seed)
         half = (hi - lo) / 2

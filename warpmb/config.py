@@ -125,6 +125,12 @@ _PAPER_MPC: dict[str, PlannerConfig] = {
 }
 
 
+def default_elites(n_particles: int, paper_elites: int) -> int:
+    """The elites of a planner with ``n_particles`` where no count is given: the paper's, at most one per 10
+    particles, at least 2, and never more than the particles."""
+    return min(n_particles, max(2, min(paper_elites, n_particles // 10)))
+
+
 def paper_planner(domain: str) -> PlannerConfig:
     """The paper's MPC settings for a dm_control domain (cartpole, finger, ball_in_cup, walker, humanoid)."""
     if domain not in _PAPER_MPC:

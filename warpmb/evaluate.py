@@ -23,7 +23,7 @@ import torch
 from . import storage
 from .agent import MPCAgent
 from .backends import LEARNED_IMPLS, TRUE_BACKENDS, default_true_backend, make_learned_dynamics, make_true_dynamics
-from .config import EXECUTE_MODES, PlannerConfig, paper_planner
+from .config import EXECUTE_MODES, PlannerConfig, default_elites, paper_planner
 from .devices import device_name, resolve_device
 from .episodes import run_episodes
 from .eval_episodes import Episode, StoredEpisode, batches, clear_folder, episode_path, load_episode, old_identity
@@ -389,12 +389,6 @@ def planner_from_args(task: Task, args: argparse.Namespace) -> PlannerConfig:
                   f"{cfg.n_elites} with 10 particles each at most, at least 2, at most the particles; --elites "
                   "sets them)", file=sys.stderr)
     return cfg.replace(**changes)
-
-
-def default_elites(n_particles: int, paper_elites: int) -> int:
-    """The elites of a planner with ``n_particles`` where no count is given: the paper's, at most one per 10
-    particles, at least 2, and never more than the particles."""
-    return min(n_particles, max(2, min(paper_elites, n_particles // 10)))
 
 
 def add_planner_args(p: argparse.ArgumentParser) -> None:

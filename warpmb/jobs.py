@@ -31,10 +31,10 @@ from . import storage
 from .storage import file_lock
 from .backends import LEARNED_IMPLS, default_true_backend
 from .checkpoints import list_snapshots, load_checkpoint
-from .config import PlannerConfig, TrainConfig, paper_planner, paper_train_config
+from .config import PlannerConfig, TrainConfig, default_elites, paper_planner, paper_train_config
 from .data import Dataset
 from .devices import device_name, resolve_device
-from .evaluate import ModelChoice, default_elites, evaluate
+from .evaluate import ModelChoice, evaluate
 from .experiments import Experiment, Scale, Setting, horizon_for_span, width_for_budget
 from .results import Store, checkpoint_name
 from .tasks import Task, get_task

@@ -33,7 +33,7 @@ import torch
 from . import storage
 from .agent import MPCAgent
 from .backends import LEARNED_IMPLS, make_learned_dynamics
-from .config import MODEL_TYPES, PlannerConfig, paper_planner
+from .config import MODEL_TYPES, PlannerConfig, default_elites, paper_planner
 from .data import Dataset, load_level
 from .tasks import Task
 
@@ -89,7 +89,7 @@ class LearnerConfig:
         cfg = paper_planner(task.domain)
         changes = dict(self.planner, plan_dt=plan_dt)
         if self.particles is not None:
-            changes.update(n_particles=self.particles, n_elites=max(2, min(cfg.n_elites, self.particles // 10)))
+            changes.update(n_particles=self.particles, n_elites=default_elites(self.particles, cfg.n_elites))
         return cfg.replace(**changes)
 
 
