@@ -219,6 +219,23 @@ def _read_part(part: Path) -> dict:
     return dict(d, settings_hash=str(d["settings_hash"]))
 
 
+def finished_level(task: Task, out: Path, level: int, settings_hash: str, n_envs: int) -> dict | None:
+    """The metadata of ``out/level_<level>.npz`` when it was collected with ``settings_hash`` (its coverage
+    added where it predates coverage), else None: the level is to be collected."""
+    final = out / f"level_{level}.npz"
+    meta = read_level_meta(final) if final.exists() else None
+    if meta is None or meta.get("settings_hash") != settings_hash:
+        return None
+    print(f"warpmb: level {level} already collected in {final}", file=sys.stderr)
+    if meta.get("n_envs") not in (None, n_envs):
+        print(f"warpmb: note: level {level} was collected {meta['n_envs']} episodes at a time, this run "
+              f"would take {n_envs} (which seeds the random streams); kept as it is", file=sys.stderr)
+    if "coverage" not in meta:  # a level collected before coverage was recorded
+        ep = load_level(final, task.name, task.base_dt)
+        meta["coverage"] = level_coverage(task, ep.obs, ep.qpos, ep.rewards, task.base_dt)
+    return meta
+
+
 def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: int, max_steps: int, n_envs: int,
                   device: torch.device, backend: str, progress: bool = True, random_actions: str = "uniform",
                   action_noise: str = "gaussian", rule: LevelRule | None = None, settings: dict | None = None,
@@ -238,18 +255,9 @@ def collect_level(task: Task, level: int, n_episodes: int, *, out: Path, seed: i
         settings = level_settings(task, level, rule, seed=seed, max_steps=max_steps, n_episodes=n_episodes,
                                   backend=backend, random_actions=random_actions, action_noise=action_noise)
     h = storage.settings_hash(settings)
-    final = out / f"level_{level}.npz"
-    if final.exists():
-        meta = read_level_meta(final)
-        if meta is not None and meta.get("settings_hash") == h:
-            print(f"warpmb: level {level} already collected in {final}", file=sys.stderr)
-            if meta.get("n_envs") not in (None, n_envs):
-                print(f"warpmb: note: level {level} was collected {meta['n_envs']} episodes at a time, this run "
-                      f"would take {n_envs} (which seeds the random streams); kept as it is", file=sys.stderr)
-            if "coverage" not in meta:  # a level collected before coverage was recorded
-                ep = load_level(final, task.name, task.base_dt)
-                meta["coverage"] = level_coverage(task, ep.obs, ep.qpos, ep.rewards, task.base_dt)
-            return meta
+    meta = finished_level(task, out, level, h, n_envs)
+    if meta is not None:
+        return meta
     parts_dir = out / ".parts" / f"level_{level}"
     parts, dmc, walls = [], [], {}
     for start in range(0, n_episodes, n_envs):

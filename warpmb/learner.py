@@ -113,20 +113,16 @@ def collect_round(task: Task, level: int, n_episodes: int, *, out: Path, seed: i
     Returns the level's metadata (as collect_level). Raises warpmb.train.TrainingDiverged when the
     round's model diverges (the earlier rounds stay on disk).
     """
-    from .collect import LevelRule, collect_level, read_level_meta
+    from .collect import LevelRule, collect_level, finished_level
     from .checkpoints import load_checkpoint
     from .train import train
 
     settings = learner_round_settings(task, level, learner, seed=seed, max_steps=max_steps, n_episodes=n_episodes,
                                       previous=previous)
     h = storage.settings_hash(settings)
-    final = out / f"level_{level}.npz"
-    if final.exists():
-        meta = read_level_meta(final)
-        if meta is not None and meta.get("settings_hash") == h:  # done: no model to train
-            return collect_level(task, level, n_episodes, out=out, seed=seed, max_steps=max_steps, n_envs=n_envs,
-                                 device=device, backend="learned", progress=progress, rule=LevelRule(noise=learner.noise),
-                                 settings=settings)
+    done = finished_level(task, out, level, h, n_envs)
+    if done is not None:  # no model to train
+        return done
     ckpt = round_model_path(out, level, h)
     for stale in (out / "learner").glob(f"round_{level}-*"):  # models of this round's earlier settings
         if stale != ckpt.parent:
