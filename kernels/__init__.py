@@ -25,12 +25,18 @@ _cuda_output: str | None = None
 """The value init_warp applied (None before its first call)."""
 
 
+def choice_from_env(name: str, default: str, allowed: tuple[str, ...]) -> str:
+    """The environment variable ``name`` (``default`` when unset), read now; ValueError naming it and the
+    allowed values when it is not one of ``allowed``."""
+    text = os.environ.get(name, default)
+    if text not in allowed:
+        raise ValueError(f"{name}={text!r} is not allowed; use one of {', '.join(allowed)}")
+    return text
+
+
 def cuda_output_from_env() -> str:
     """``WARPMB_CUDA_OUTPUT`` ("cubin" when unset), read now; ValueError when not one of CUDA_OUTPUTS."""
-    text = os.environ.get("WARPMB_CUDA_OUTPUT", "cubin")
-    if text not in CUDA_OUTPUTS:
-        raise ValueError(f"WARPMB_CUDA_OUTPUT={text!r} is not allowed; use one of {', '.join(CUDA_OUTPUTS)}")
-    return text
+    return choice_from_env("WARPMB_CUDA_OUTPUT", "cubin", CUDA_OUTPUTS)
 
 
 def init_warp() -> None:

@@ -16,7 +16,7 @@ import os
 
 import warp as wp
 
-from . import init_warp
+from . import choice_from_env, init_warp
 from .ensemble_mlp import EnsembleMLPParams, _round_up, _tile_bytes, allocate_scratch, shared_limit_bytes
 
 PRECISIONS: tuple[str, ...] = ("fp32", "tf32")
@@ -61,10 +61,7 @@ for every (rows x chunk)(chunk x H) product."""
 
 def _gemm_from_env() -> str:
     """TileConfig.gemm's default: ``WARPMB_GEMM`` ("auto" when unset), read now."""
-    text = os.environ.get("WARPMB_GEMM", "auto")
-    if text not in GEMMS:
-        raise ValueError(f"WARPMB_GEMM={text!r} is not allowed; use one of {', '.join(GEMMS)}")
-    return text
+    return choice_from_env("WARPMB_GEMM", "auto", GEMMS)
 
 
 def _min_blocks_from_env() -> int:

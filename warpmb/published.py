@@ -114,6 +114,17 @@ def level_row(level_meta: dict, dataset: str) -> dict:
     return _round({k: v for k, v in row.items() if v is not None})
 
 
+def dataset_level_rows(roots: Sequence[Path]) -> list[dict]:
+    """The levels of every dataset the stores ``roots`` collected (``data/*/meta.json``) as rows of kind
+    "level" (level_row), by store, dataset folder and level."""
+    rows = []
+    for root in roots:
+        for meta in sorted(Path(root).glob("data/*/meta.json")):
+            levels = json.loads(meta.read_text()).get("levels", {})
+            rows += [level_row(m, meta.parent.name) for _, m in sorted(levels.items(), key=lambda kv: int(kv[0]))]
+    return rows
+
+
 def export(roots: Sequence[Path], folder: Path) -> Path:
     """The records of the stores ``roots`` (merged as the report merges them) compacted into
     ``folder/records.jsonl``, followed by the levels of the datasets the stores collected (``data/*/``,
@@ -124,10 +135,7 @@ def export(roots: Sequence[Path], folder: Path) -> Path:
     records = [compact(r) for recs in by_experiment.values() for r in recs]
     if not records:
         raise PublishError(f"no records in {', '.join(map(str, roots))}")
-    for root in roots:
-        for meta in sorted(Path(root).glob("data/*/meta.json")):
-            levels = json.loads(meta.read_text()).get("levels", {})
-            records += [level_row(m, meta.parent.name) for _, m in sorted(levels.items(), key=lambda kv: int(kv[0]))]
+    records += dataset_level_rows(roots)
     folder = Path(folder)
     path = write_records(folder, records)
     if not (folder / STUDY_FILE).exists():

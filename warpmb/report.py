@@ -24,7 +24,6 @@ draws every published figure into ``RESULTS/<study>/`` and rewrites the tables a
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import sys
 from collections import defaultdict
@@ -273,12 +272,8 @@ def report(roots: Path | Sequence[Path], out: Path | None = None, with_clips: bo
 
 def _dataset_section(roots: Sequence[Path], out: Path) -> list[str]:
     """The report's datasets: every level of the stores' ``data/*`` with its coverage, a figure and a table."""
-    from .published import level_row, table_coverage
-    rows = []
-    for root in roots:
-        for meta in sorted(Path(root).glob("data/*/meta.json")):
-            levels = json.loads(meta.read_text()).get("levels", {})
-            rows += [level_row(m, meta.parent.name) for _, m in sorted(levels.items(), key=lambda kv: int(kv[0]))]
+    from .published import dataset_level_rows, table_coverage
+    rows = dataset_level_rows(roots)
     if not rows:
         return []
     plot_coverage(rows, out / "datasets-coverage.png")
