@@ -197,7 +197,7 @@ def test_the_ray_backend_on_a_local_instance(tmp_path, data_root, capsys):
     (["walker-transfer", "--tasks", "cartpole-swingup"],
      "--tasks cartpole-swingup does not apply to walker-transfer; allowed: walker-stand, walker-walk, walker-run"),
     (["det-vs-stoch", "--seeds", "0"], "--seeds 0 is not allowed; it must be an integer >= 1"),
-    (["det-vs-stoch", "--scale", "huge"], "unknown scale 'huge'; known: smoke, small, paper"),
+    (["det-vs-stoch", "--scale", "huge"], "unknown scale 'huge'; known: smoke, small, medium, paper"),
     (["det-vs-stoch", "--backend", "slurm"], "--backend 'slurm' is not known; allowed: local, ray"),
     (["det-vs-stoch", "--address", "10.0.0.1:6379"], "--address 10.0.0.1:6379 goes with --backend ray"),
     (["det-vs-stoch", "--backend", "ray", "--workers", "2"], "--workers goes with --backend local"),

@@ -44,7 +44,7 @@ def test_every_experiment_has_a_doc_unique_labels_and_runs_on_its_default_tasks(
         assert len({s.slug for s, _ in pairs}) == len({s.label for s, _ in pairs}), name
     with pytest.raises(ValueError, match="unknown experiment 'x'; known: det-vs-stoch"):
         get_experiment("x")
-    with pytest.raises(ValueError, match="unknown scale 'x'; known: smoke, small, paper"):
+    with pytest.raises(ValueError, match="unknown scale 'x'; known: smoke, small, medium, paper"):
         get_scale("x")
 
 

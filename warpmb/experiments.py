@@ -274,6 +274,10 @@ SCALES: dict[str, Scale] = {s.name: s for s in (
           "steps, the paper's networks, 12k updates, snapshots every 6k, 2 full evaluation episodes per snapshot",
           levels=(0, 1, 2, 3, 4), episodes_per_level=20, max_steps=500, updates=12_000, snapshot_every=6_000,
           log_every=100, eval_episodes=2, eval_max_steps=None),
+    Scale("medium", "the paper's 500 episodes per task at 5 s each: 5 levels x 100 episodes of 500 steps, the "
+          "paper's networks, 20k updates, snapshots every 10k, 2 full evaluation episodes per snapshot",
+          levels=(0, 1, 2, 3, 4), episodes_per_level=100, max_steps=500, updates=20_000, snapshot_every=10_000,
+          log_every=100, eval_episodes=2, eval_max_steps=None),
     Scale("paper", "the paper's budget: 5 levels x 100 episodes (full length), 100k updates, snapshots "
           "every 5k, 5 full evaluation episodes",
           levels=(0, 1, 2, 3, 4), episodes_per_level=100, max_steps=None, updates=100_000, snapshot_every=5_000,
