@@ -6,13 +6,16 @@
 For each task's paper configuration (particles, horizon, control points) it times the planning
 step (sampling, rollout, elite update) of B environments at once: the median latency over
 ``--repeats`` steps after warm-up, and throughput as planning steps per second (B / latency).
-Implementations: the true model in mujoco-warp and in C MuJoCo's threaded rollout; the paper's
-deterministic 5-member network per task (randomly initialised: timing does not depend on the
+Implementations: the true model in mujoco-warp, in C MuJoCo's threaded rollout (``--threads``, default
+every core) and, opt-in, in MJX (``true/mjx``, MuJoCo's JAX port: one jit-compiled vmap over the worlds of
+a scan over the horizon; it needs ``pip install -e ".[peers]"`` and is skipped with a notice without it);
+the paper's deterministic 5-member network per task (randomly initialised: timing does not depend on the
 weights) in Warp (``learned/warp-graph``: the whole planning step as Warp launches, one CUDA graph;
 ``learned/warp``: the fused Warp rollout under the torch CEM), and in torch: eager, with the horizon
 under a CUDA graph (``learned/torch-graph``), and with each step fused by torch.compile and the
 horizon under a CUDA graph (``learned/torch-compile``, the strongest torch baseline; its first
-compile per shape takes tens of seconds, outside the timing).
+compile per shape takes tens of seconds, outside the timing). Each record's ``warmup_s`` is what came
+before the timing: building the implementation, its compiles and the warm-up planning steps.
 ``--precision fp32 tf32`` times the learned models with TF32 matmuls too (Warp's tile matmuls and
 torch's alike; the true model runs once). Results go to ``OUT/bench.json`` (one record per
 measurement, with its precision) and ``OUT/bench.md`` (a table with the device, versions and date);
@@ -35,8 +38,9 @@ from tqdm import tqdm
 
 from . import storage
 from .agent import MPCAgent
-from .backends import TRUE_BACKENDS, Dynamics, make_true_dynamics
+from .backends import PEER_BACKENDS, TRUE_BACKENDS, Dynamics, make_true_dynamics
 from .backends.learned import TorchEnsembleDynamics
+from .backends.mujoco_c import default_threads
 from .config import default_elites, paper_model, paper_planner
 from .ensemble import paper_ensemble
 from .devices import device_name, resolve_device
@@ -48,16 +52,21 @@ from .tasks import TASK_NAMES, get_task
 QUICK_TASKS = ("cartpole-swingup", "walker-walk")
 LEARNED_IMPLS = ("learned/warp-graph", "learned/warp", "learned/torch-eager", "learned/torch-graph",
                  "learned/torch-compile")
-IMPLS = tuple(f"true/{b}" for b in TRUE_BACKENDS) + LEARNED_IMPLS
+IMPLS = tuple(f"true/{b}" for b in TRUE_BACKENDS + PEER_BACKENDS) + LEARNED_IMPLS
 CUDA_ONLY = ("learned/torch-graph", "learned/torch-compile")
+OPT_IN = ("learned/torch-compile", "true/mjx")
+"""Timed only when named (--impls): their compiles take tens of seconds to minutes per task and batch size."""
+ON_DEVICE_TRUE = ("true/mujoco-warp", "true/mjx")
+"""True models that run (and are planned) on the bench's device; true/mujoco-c runs on the CPU."""
 WARP_IMPLS = ("learned/warp-graph", "learned/warp")
 
 
 def default_impls(device: torch.device) -> list[str]:
-    """On CUDA every implementation but learned/torch-compile (its inductor compile, tens of seconds per
-    task and batch size, is opt-in: --impls); on the CPU the ones that run well there."""
+    """On CUDA every implementation but the opt-in ones (``OPT_IN``: torch-compile's inductor compile, MJX's
+    XLA compile, tens of seconds or more per task and batch size; --impls names them); on the CPU the ones
+    that run well there."""
     if device.type == "cuda":
-        return [i for i in IMPLS if i != "learned/torch-compile"]
+        return [i for i in IMPLS if i not in OPT_IN]
     return ["true/mujoco-c", "learned/torch-eager"]
 
 
@@ -120,15 +129,15 @@ def share_of_peak(flop_per_s: float, peak_tflops: float) -> str:
 
 
 def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,
-              tiling: TileConfig | None = None, precision: str = "fp32") -> tuple[Dynamics, torch.device]:
+              tiling: TileConfig | None = None, precision: str = "fp32",
+              threads: int | None = None) -> tuple[Dynamics, torch.device]:
     """The dynamics of implementation ``impl`` (one of ``IMPLS``) and the device it runs on; ``tiling``
     sets the Warp rollout's tile sizes (None: "auto", chosen per batch shape), ``precision`` its
-    matmuls' (torch's follow torch_matmul_precision)."""
+    matmuls' (torch's follow torch_matmul_precision), ``threads`` true/mujoco-c's (None: every core)."""
     task = get_task(task_name)
     if impl.startswith("true/"):
-        backend = impl.removeprefix("true/")
-        dev = device if backend == "mujoco-warp" else torch.device("cpu")
-        return make_true_dynamics(backend, task, plan_dt, dev), dev
+        dev = device if impl in ON_DEVICE_TRUE else torch.device("cpu")
+        return make_true_dynamics(impl.removeprefix("true/"), task, plan_dt, dev, nthread=threads), dev
     model = paper_ensemble(task_name, device)
     if impl in ("learned/warp", "learned/warp-graph"):
         from .backends.learned_warp import WarpEnsembleDynamics
@@ -153,15 +162,18 @@ def _reset_envs(task_name: str, n_envs: int) -> tuple:
 
 def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.device, repeats: int,
                        warmup: int = 2, particles: int | None = None, tiling: TileConfig | None = None,
-                       precision: str = "fp32") -> dict:
+                       precision: str = "fp32", threads: int | None = None) -> dict:
     """Times ``repeats`` planning steps of ``impl`` for ``n_envs`` environments (paper MPC settings);
     ``tiling`` applies to the Warp implementations, ``precision`` ("fp32" or "tf32") to the learned
-    models' matmuls."""
+    models' matmuls, ``threads`` to true/mujoco-c (None: every core). The record's ``warmup_s`` is the
+    time from building the implementation to the end of its ``warmup`` untimed planning steps."""
     with torch_matmul_precision(precision):
-        return _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, particles, tiling, precision)
+        return _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, particles, tiling, precision,
+                                   threads)
 
 
-def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, particles, tiling, precision) -> dict:
+def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, particles, tiling, precision,
+                        threads) -> dict:
     task = get_task(task_name)
     cfg = paper_planner(task.domain)
     learned = impl.startswith("learned/")
@@ -170,14 +182,18 @@ def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, partic
     if particles:
         cfg = cfg.replace(n_particles=particles, n_elites=default_elites(particles, cfg.n_elites))
     warp = impl in WARP_IMPLS
-    dynamics, dyn_device = make_impl(impl, task_name, cfg.plan_dt, device, tiling if warp else None, precision)
+    envs = _reset_envs(task_name, n_envs)  # (built once per run: not part of any implementation's warm-up)
+    t_build = time.perf_counter()
+    dynamics, dyn_device = make_impl(impl, task_name, cfg.plan_dt, device, tiling if warp else None, precision,
+                                     threads)
     if warp:  # compiles the network's kernels (minutes on a fresh GPU machine), outside the timing
         dynamics.warm_up(n_envs, cfg.n_particles)
     agent = MPCAgent(task, cfg, dynamics, n_envs, dyn_device, warp_planner=impl == "learned/warp-graph")
-    start = agent.start_states(_reset_envs(task_name, n_envs))
-    for _ in range(warmup):
+    start = agent.start_states(envs)
+    for _ in range(warmup):  # the first compiles what was not compiled yet (CUDA graphs, MJX's XLA)
         agent.planner.plan(dynamics, start)
     _sync(dyn_device)
+    warmup_s = time.perf_counter() - t_build
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -193,15 +209,40 @@ def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, partic
         extra = dict(flop_per_s=flops / lat, physics_steps_per_s=None, precision=ran)
     else:
         extra = dict(flop_per_s=None, physics_steps_per_s=rows * task.substeps(cfg.plan_dt) / lat,
-                     precision="fp32" if impl == "true/mujoco-warp" else "fp64")
+                     precision=getattr(dynamics, "precision", "fp32" if impl == "true/mujoco-warp" else "fp64"))
     return dict(task=task_name, impl=impl, device=str(dyn_device), device_name=device_name(dyn_device),
                 n_envs=n_envs, n_particles=cfg.n_particles, n_elites=cfg.n_elites,
                 tiling=(str(dynamics.tiling) if tiling else f"auto:{dynamics.tiling_for(n_envs, cfg.n_particles)}")
                 if warp else None,
                 tiled=dynamics.tiled if warp else None,  # False: the network did not fit, the fallback ran
-                horizon_steps=cfg.n_steps, repeats=repeats,
+                threads=dynamics.nthread if impl == "true/mujoco-c" else None,
+                horizon_steps=cfg.n_steps, repeats=repeats, warmup_steps=warmup, warmup_s=warmup_s,
                 latency_ms=1e3 * lat, latency_p90_ms=1e3 * float(np.percentile(times, 90)),
                 steps_per_s=n_envs / lat, **extra)
+
+
+def skip_unavailable_peers(impls: list[str], device: torch.device) -> list[str]:
+    """``impls`` without true/mjx where jax or mujoco-mjx cannot be imported, or jax cannot use ``device``
+    (one notice on stderr)."""
+    if "true/mjx" not in impls:
+        return impls
+    from .backends import mjx
+    why = mjx.unavailable(device)
+    if why is None:
+        return impls
+    print(f"warpmb bench: skipping true/mjx: {why}", file=sys.stderr)
+    return [i for i in impls if i != "true/mjx"]
+
+
+def _versions(impls: list[str]) -> dict[str, str]:
+    """storage.versions(), with jax's and mujoco-mjx's where true/mjx is timed."""
+    out = storage.versions()
+    if "true/mjx" in impls:
+        from importlib import metadata
+        for pkg in ("jax", "jaxlib", "mujoco-mjx"):
+            with contextlib.suppress(metadata.PackageNotFoundError):
+                out[pkg] = metadata.version(pkg)
+    return out
 
 
 def _warp_cuda_build() -> dict:
@@ -243,17 +284,20 @@ def to_markdown(records: list[dict], header: dict) -> str:
               + f"; Warp CUDA output: {header.get('warp_cuda_output', 'auto')} (WARPMB_CUDA_OUTPUT), CUDA driver "
               f"{header.get('cuda_driver')}, Warp's toolkit {header.get('warp_cuda_toolkit')}; weight staging rows "
               f"{header.get('stage_rows', 0)} (WARPMB_STAGE_ROWS), GEMM {header.get('gemm', 'mathdx')} (WARPMB_GEMM), "
-              f"register cap for {header.get('min_blocks', 1)} block(s) per SM (WARPMB_MIN_BLOCKS)", "",
-              "| task | impl | precision | tiling | device | B | particles | latency [ms] | planning steps/s | "
-              "physics steps/s | TFLOP/s (% of peak) |",
-              "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|"]
+              f"register cap for {header.get('min_blocks', 1)} block(s) per SM (WARPMB_MIN_BLOCKS); true/mujoco-c "
+              f"threads: {header.get('threads', '-')}; warm-up: building, compiling and the untimed planning steps "
+              "before the timing", "",
+              "| task | impl | precision | tiling | device | B | particles | warm-up [s] | latency [ms] | "
+              "planning steps/s | physics steps/s | TFLOP/s (% of peak) |",
+              "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in records:
         phys = f"{r['physics_steps_per_s']:.3g}" if r["physics_steps_per_s"] else "-"
         peak = peaks.get(r.get("precision")) or peaks["fp32"]
         fl = share_of_peak(r["flop_per_s"], peak) if r["flop_per_s"] else "-"
         tiling = (r.get("tiling") or "-") + (" (fallback)" if r.get("tiled") is False else "")
+        warm = f"{r['warmup_s']:.3g}" if r.get("warmup_s") is not None else "-"
         lines.append(f"| {r['task']} | {r['impl']} | {r.get('precision', '-')} | {tiling} | {r['device_name']} | "
-                     f"{r['n_envs']} | {r['n_particles']} | "
+                     f"{r['n_envs']} | {r['n_particles']} | {warm} | "
                      f"{r['latency_ms']:.2f} | {r['steps_per_s']:.1f} | {phys} | {fl} |")
     return "\n".join(lines) + "\n"
 
@@ -268,10 +312,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--envs", nargs="+", type=int, default=None,
                    help="batch sizes B (default: 1 16 64 on CUDA, 1 4 on the CPU)")
     p.add_argument("--impls", nargs="+", default=None,
-                   help=f"implementations to time, of {', '.join(IMPLS)} (default: all but learned/torch-compile "
-                        "on CUDA; true/mujoco-c and learned/torch-eager on the CPU)")
+                   help=f"implementations to time, of {', '.join(IMPLS)} (default: all but {' and '.join(OPT_IN)} "
+                        "on CUDA; true/mujoco-c and learned/torch-eager on the CPU); true/mjx needs "
+                        "pip install -e '.[peers]' and is skipped with a notice without it")
     p.add_argument("--repeats", type=int, default=None, help="timed planning steps (default: 20 on CUDA, 5 on the CPU)")
     p.add_argument("--particles", type=int, default=None, help="override the paper's particle count")
+    p.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="threads of true/mujoco-c's rollout (default: every core this process may use)")
     p.add_argument("--tiling", nargs="+", default=None, metavar="R,C,BD",
                    help="tile sizes rows,chunk,block_dim of the Warp rollout to time, e.g. 16,16,128 32,32,256, "
                         "or auto (default: auto, kernels.rollout.auto_tiling per batch shape)")
@@ -296,7 +343,9 @@ def main(argv: list[str] | None = None) -> int:
             if tl is not None and tl.precision != "fp32":
                 raise ValueError(f"--tiling {tl}: give the precision with --precision {tl.precision} (it applies "
                                  "to torch too), not in the tiling")
-        for name, vals in (("--envs", envs), ("--repeats", [repeats]), ("--particles", [particles or 1])):
+        threads = args.threads or default_threads()
+        for name, vals in (("--envs", envs), ("--repeats", [repeats]), ("--particles", [particles or 1]),
+                           ("--threads", [1 if args.threads is None else args.threads])):
             if min(vals) < 1:
                 raise ValueError(f"{name} {vals} must be >= 1")
         for i in impls:
@@ -306,6 +355,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"--impls {i} needs CUDA; this run is on {device}")
     except ValueError as e:
         p.error(str(e))
+    impls = skip_unavailable_peers(impls, device)
     precisions = list(dict.fromkeys(args.precision))
     if particles:
         counts = {default_elites(particles, paper_planner(get_task(t).domain).n_elites) for t in tasks}
@@ -313,8 +363,8 @@ def main(argv: list[str] | None = None) -> int:
               "per 10 particles at most, at least 2, at most the particles)", file=sys.stderr)
     build = _warp_cuda_build()
     header = dict(device=str(device), device_name=device_name(device), date=time.strftime("%Y-%m-%d"),
-                  versions=storage.versions(), matmul_peak_tflops=matmul_peak_flops(device) / 1e12,
-                  peak_samples=PEAK_SAMPLES, **build)
+                  versions=_versions(impls), matmul_peak_tflops=matmul_peak_flops(device) / 1e12,
+                  peak_samples=PEAK_SAMPLES, threads=threads, **build)
     if "tf32" in precisions:
         header["matmul_peak_tf32_tflops"] = matmul_peak_flops(device, precision="tf32") / 1e12
     print(f"warpmb bench on {header['device_name']}: fp32 matmul peak {header['matmul_peak_tflops']:.3g} TFLOP/s"
@@ -325,10 +375,11 @@ def main(argv: list[str] | None = None) -> int:
             for tl in (tilings if i in WARP_IMPLS else [None])
             if i.startswith("learned/") or pr == precisions[0]]
     for t, impl, b, tl, pr in progress_bar(jobs, desc="bench", unit="config"):
-        r = time_planning_step(t, impl, b, device, repeats, particles=particles, tiling=tl, precision=pr)
+        r = time_planning_step(t, impl, b, device, repeats, particles=particles, tiling=tl, precision=pr,
+                               threads=threads)
         records.append(r)
         tqdm.write(f"{t:18s} {r['impl']:20s} {r['tiling'] or '':11s} B={b:3d}  {r['latency_ms']:9.2f} ms  "
-                   f"{r['steps_per_s']:8.1f} plans/s", file=sys.stderr)
+                   f"{r['steps_per_s']:8.1f} plans/s  (warm-up {r['warmup_s']:.1f} s)", file=sys.stderr)
         storage.write_json(args.out / "bench.json", dict(header, records=records))  # partial results survive
     md = to_markdown(records, header)
     storage.write_text(args.out / "bench.md", md)

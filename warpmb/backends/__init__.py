@@ -8,6 +8,10 @@ from ..tasks import Task
 from .protocol import Dynamics, Rollout, StartStates
 
 TRUE_BACKENDS: tuple[str, ...] = ("mujoco-warp", "mujoco-c")
+"""The true models the pipeline plans with (collect, evaluate, ablate)."""
+PEER_BACKENDS: tuple[str, ...] = ("mjx",)
+"""True models for the planning benchmark only (``bench``'s ``true/mjx``): MJX, MuJoCo's JAX port, an
+optional extra (``pip install -e ".[peers]"``, backends/mjx.py)."""
 
 
 def default_true_backend(device: torch.device | str) -> str:
@@ -15,15 +19,22 @@ def default_true_backend(device: torch.device | str) -> str:
     return "mujoco-warp" if torch.device(device).type == "cuda" else "mujoco-c"
 
 
-def make_true_dynamics(backend: str, task: Task, plan_dt: float, device: torch.device | str) -> Dynamics:
-    """The true-model backend ``backend`` (one of ``TRUE_BACKENDS``) for ``task`` at step ``plan_dt``."""
+def make_true_dynamics(backend: str, task: Task, plan_dt: float, device: torch.device | str,
+                       nthread: int | None = None) -> Dynamics:
+    """The true-model backend ``backend`` (one of ``TRUE_BACKENDS`` or ``PEER_BACKENDS``) for ``task`` at step
+    ``plan_dt``; ``nthread``: mujoco-c's threads (default: every core this process may use).
+
+    Raises ImportError (naming the install command) for "mjx" without jax and mujoco-mjx."""
     if backend == "mujoco-c":
         from .mujoco_c import MujocoCRollout
-        return MujocoCRollout(task, plan_dt, device)
+        return MujocoCRollout(task, plan_dt, device, nthread=nthread)
     if backend == "mujoco-warp":
         from .mujoco_warp import MujocoWarp
         return MujocoWarp(task, plan_dt, device)
-    raise ValueError(f"unknown backend {backend!r}; known: {', '.join(TRUE_BACKENDS)}")
+    if backend == "mjx":
+        from .mjx import MjxRollout
+        return MjxRollout(task, plan_dt, device)
+    raise ValueError(f"unknown backend {backend!r}; known: {', '.join(TRUE_BACKENDS + PEER_BACKENDS)}")
 
 
 LEARNED_IMPLS: tuple[str, ...] = ("warp-graph", "warp", "torch", "torch-graph")
@@ -47,5 +58,5 @@ def make_learned_dynamics(model, task: Task, impl: str = "warp", member_mode: st
     raise ValueError(f"unknown learned-model implementation {impl!r}; known: {', '.join(LEARNED_IMPLS)}")
 
 
-__all__ = ["Dynamics", "Rollout", "StartStates", "TRUE_BACKENDS", "LEARNED_IMPLS", "default_true_backend",
-           "make_true_dynamics", "make_learned_dynamics"]
+__all__ = ["Dynamics", "Rollout", "StartStates", "TRUE_BACKENDS", "PEER_BACKENDS", "LEARNED_IMPLS",
+           "default_true_backend", "make_true_dynamics", "make_learned_dynamics"]

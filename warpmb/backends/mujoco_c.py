@@ -14,14 +14,23 @@ from .protocol import Rollout, StartStates
 from .true_model import TrueModelBase, state_offsets
 
 
+def default_threads() -> int:
+    """Every core this process may run on (its CPU affinity where the OS tells it, else the core count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        return os.cpu_count() or 1
+
+
 class MujocoCRollout(TrueModelBase):
-    """Rolls B x P sequences out with C MuJoCo in ``nthread`` threads (float64 physics)."""
+    """Rolls B x P sequences out with C MuJoCo in ``nthread`` threads (float64 physics; default
+    ``default_threads()``)."""
 
     name = "mujoco-c"
 
     def __init__(self, task: Task, plan_dt: float, device: torch.device | str = "cpu", nthread: int | None = None):
         super().__init__(task, plan_dt, device)
-        self.nthread = nthread or os.cpu_count() or 1
+        self.nthread = nthread or default_threads()
         self.model = task.model
         self._datas = [mujoco.MjData(self.model) for _ in range(self.nthread)]
         self._pool = mj_rollout.Rollout(nthread=self.nthread)
