@@ -461,8 +461,9 @@ def _round_up(value: int, multiple: int) -> int:
     return (value + multiple - 1) // multiple * multiple
 
 
-def _tile_bytes(*shape: int) -> int:
-    n = 4  # float32
+def _tile_bytes(*shape: int, itemsize: int = 4) -> int:
+    """Shared bytes of a tile of ``shape`` with ``itemsize``-byte entries (4: float32), as Warp reserves them."""
+    n = itemsize
     for s in shape:
         n *= s
     return _round_up(n, TILE_ALIGN_BYTES)

@@ -25,7 +25,9 @@ diverged; nothing is replaced.
 Two paths compute the same thing:
 - tiled (fast, kernels/rollout_fused.py): one tiled launch for all T steps. Block (e, k) owns `rows`
   slots of member e and keeps their state in shared memory for the whole horizon; every step streams
-  the member's weights through one (chunk, H) shared tile, and one lane per row scores the reward. One
+  the member's weights through one (chunk, H) shared tile, and one lane per row scores the reward. At
+  fp16/bf16 (TileConfig.precision) the weights, normalized inputs and activations are stored in 16
+  bits and multiplied with fp32 accumulation; state and rewards stay fp32. One
   compiled module per (task reward function, obs_dim, act_dim, width, depth, head, rows, chunk, matmul
   precision, register cap, weight staging rows) and block_dim -- one per
   paper network; the task's reward is compiled in because tile indices are bounds-checked at compile
@@ -62,6 +64,7 @@ from .rollout_fused import _FUSED_KERNELS, _fused_kernel, _fused_kernel_for, _wi
 from .rollout_tiling import (
     AUTO_ROWS,
     GEMMS,
+    LOW_PRECISIONS,
     MEMBER_MODES,
     PATHS,
     PRECISIONS,
@@ -82,13 +85,16 @@ from .rollout_tiling import (
     register_cap,
     rollout_shared_bytes,
     stage_rows_for,
+    storage_dtype,
+    tilings_that_fit,
 )
 
 __all__ = [
-    "AUTO_ROWS", "GEMMS", "MEMBER_MODES", "PATHS", "PRECISIONS", "SM_REGISTERS", "SM_WARPS", "RolloutWorkspace",
+    "AUTO_ROWS", "GEMMS", "LOW_PRECISIONS", "MEMBER_MODES", "PATHS", "PRECISIONS", "SM_REGISTERS", "SM_WARPS", "RolloutWorkspace",
     "TileConfig", "allocate_rollout_workspace", "auto_tiling", "check_rollout_tiled", "compile_rollout_aot",
     "draw_noise", "ensemble_rollout", "gemm_for", "input_chunk", "pick_tiling", "register_cap",
-    "rollout_shared_bytes", "stage_rows_for", "warm_up_rollout",
+    "rollout_shared_bytes", "stage_rows_for", "storage_dtype", "tilings_that_fit",
+    "warm_up_rollout",
 ]
 # Private names tests and tools reach: _FUSED_KERNELS, _fused_kernel, _fused_kernel_for, _with_gemm (the
 # tiled kernel's cache and builder) and the environment readers _gemm_from_env, _stage_rows_from_env,
@@ -199,7 +205,8 @@ def ensemble_rollout(
         members_out: random mode: (B, P) int32 written with the member of each sequence (the
             workspace's own buffer when None).
 
-    Launches: tiled path 2 (rollout, reduce), fallback 2 + T (L + 3) with L hidden layers; random
+    Launches: tiled path 2 (rollout, reduce), plus L + 1 weight casts at fp16/bf16, fallback
+    2 + T (L + 3) with L hidden layers; random
     mode adds a memset and the member draw. All are CUDA-graph capturable when seed is a device
     array (an int seed allocates a (1,) array per call) and the kernel variant is already compiled
     (its first call compiles it: warm up before capturing or timing).

@@ -156,6 +156,29 @@ def _reduce_returns(
 
 
 # ------------------------------------------------------------------------------ host functions
+@wp.kernel
+def _cast_to_fp16(src: wp.array(dtype=float), dst: wp.array(dtype=wp.float16)):
+    """dst[i] = src[i] rounded to fp16; launch dim (n,)."""
+    i = wp.tid()
+    dst[i] = wp.float16(src[i])
+
+
+@wp.kernel
+def _cast_to_bf16(src: wp.array(dtype=float), dst: wp.array(dtype=wp.bfloat16)):
+    """dst[i] = src[i] rounded to bf16; launch dim (n,)."""
+    i = wp.tid()
+    dst[i] = wp.bfloat16(src[i])
+
+
+def cast_weights(weights: tuple[wp.array, ...], low_out: tuple[wp.array, ...], device) -> None:
+    """Round each float32 weight array into its fp16 or bf16 twin of the same shape (one launch per
+    array): the low-precision rollouts read these, refreshed before every launch so that in-place
+    training updates of the float32 parameters are seen."""
+    for w, lo in zip(weights, low_out):
+        kernel = _cast_to_fp16 if lo.dtype == wp.float16 else _cast_to_bf16
+        wp.launch(kernel, dim=w.size, inputs=[w.flatten()], outputs=[lo.flatten()], device=device)
+
+
 def assign_members(seed: wp.array, n_members: int, members_out: wp.array, counts_out: wp.array,
                    slots_out: wp.array, device) -> None:
     """Random mode: draw each sequence's member and fill the members' slot lists (a memset of

@@ -23,6 +23,7 @@ from .ensemble_mlp import EnsembleMLPParams, _activate, _det_update, _gauss_upda
 from .rewards import clamp_unit, task_reward_func
 from .rollout_common import (
     _env_of,
+    cast_weights,
     _noise_key,
     _noise_of_key,
     _plane_row,
@@ -31,6 +32,7 @@ from .rollout_common import (
     _step_seed,
 )
 from .rollout_tiling import (
+    LOW_PRECISIONS,
     RolloutWorkspace,
     TileConfig,
     _stage_rows_from_env,
@@ -38,6 +40,7 @@ from .rollout_tiling import (
     gemm_for,
     input_chunk,
     stage_rows_for,
+    storage_dtype,
 )
 
 wp.set_module_options({"enable_backward": False})
@@ -78,6 +81,8 @@ def _fused_kernel(
     if key in _FUSED_KERNELS:
         return _with_gemm(_FUSED_KERNELS[key], gemm)
     tf32 = precision == "tf32"  # a bool: Warp hashes no str constants
+    low = precision in LOW_PRECISIONS  # matmul inputs in 16 bits, fp32 accumulation
+    wdt = storage_dtype(precision)
     in_pad = _round_up(d + a, in_chunk)
     out = 2 * d if gaussian else d
 
@@ -92,15 +97,15 @@ def _fused_kernel(
         seed_in: wp.array(dtype=wp.int32),
         in_mean_in: wp.array(dtype=float),
         in_std_in: wp.array(dtype=float),
-        w0_in: wp.array3d(dtype=float),
+        w0_in: wp.array3d(dtype=wdt),
         b0_in: wp.array2d(dtype=float),
-        w1_in: wp.array3d(dtype=float),
+        w1_in: wp.array3d(dtype=wdt),
         b1_in: wp.array2d(dtype=float),
-        w2_in: wp.array3d(dtype=float),
+        w2_in: wp.array3d(dtype=wdt),
         b2_in: wp.array2d(dtype=float),
-        w3_in: wp.array3d(dtype=float),
+        w3_in: wp.array3d(dtype=wdt),
         b3_in: wp.array2d(dtype=float),
-        w_head_in: wp.array3d(dtype=float),
+        w_head_in: wp.array3d(dtype=wdt),
         b_head_in: wp.array2d(dtype=float),
         out_mean_in: wp.array(dtype=float),
         out_std_in: wp.array(dtype=float),
@@ -147,7 +152,7 @@ def _fused_kernel(
         obs = wp.tile_zeros(shape=(rows, d), dtype=float, storage="shared")
         wp.tile_assign(obs, wp.tile_load_indexed(start_in, indices=env, shape=(rows, d), axis=0))
         act = wp.tile_zeros(shape=(rows, a), dtype=float, storage="shared")
-        x = wp.tile_zeros(shape=(rows, in_pad), dtype=float, storage="shared")  # zero padding stays 0
+        x = wp.tile_zeros(shape=(rows, in_pad), dtype=wdt, storage="shared")  # zero padding stays 0
         m_obs = wp.tile_broadcast(wp.tile_load(in_mean_in, shape=d, offset=0), shape=(rows, d))
         s_obs = wp.tile_broadcast(wp.tile_load(in_std_in, shape=d, offset=0), shape=(rows, d))
         m_act = wp.tile_broadcast(wp.tile_load(in_mean_in, shape=a, offset=d), shape=(rows, a))
@@ -160,13 +165,13 @@ def _fused_kernel(
         bias3 = wp.tile_broadcast(wp.tile_load(b3_in[e], shape=h), shape=(rows, h))
         bias_head = wp.tile_broadcast(wp.tile_load(b_head_in[e], shape=out), shape=(rows, out))
 
-        h_a = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")
-        h_b = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")
-        w_chunk = wp.tile_zeros(shape=(chunk, h), dtype=float, storage="shared")
+        acc = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")  # pre-activations, fp32
+        hid = wp.tile_zeros(shape=(rows, h), dtype=wdt, storage="shared")  # activations: the next matmul's input
+        w_chunk = wp.tile_zeros(shape=(chunk, h), dtype=wdt, storage="shared")
         if wp.static(in_chunk != chunk):  # the narrow input layer streams in its own, smaller chunks
-            w_in = wp.tile_zeros(shape=(in_chunk, h), dtype=float, storage="shared")
+            w_in = wp.tile_zeros(shape=(in_chunk, h), dtype=wdt, storage="shared")
         acc_head = wp.tile_zeros(shape=(rows, out), dtype=float, storage="shared")
-        w_head = wp.tile_zeros(shape=(chunk, out), dtype=float, storage="shared")
+        w_head = wp.tile_zeros(shape=(chunk, out), dtype=wdt, storage="shared")
 
         if wp.static(gaussian):
             xi = wp.tile_zeros(shape=(rows, d), dtype=float, storage="shared")
@@ -179,74 +184,84 @@ def _fused_kernel(
 
         for t in range(n_steps):
             wp.tile_assign(act, wp.tile_load_indexed(actions_in, indices=seq, shape=(rows, a), offset=(0, t * a), axis=0))
-            wp.tile_assign(x, wp.tile_map(_normalize, obs, m_obs, s_obs), offset=(0, 0))
-            wp.tile_assign(x, wp.tile_map(_normalize, act, m_act, s_act), offset=(0, d))
+            if wp.static(low):  # the matmul inputs in 16 bits
+                wp.tile_assign(x, wp.tile_astype(wp.tile_map(_normalize, obs, m_obs, s_obs), wdt), offset=(0, 0))
+                wp.tile_assign(x, wp.tile_astype(wp.tile_map(_normalize, act, m_act, s_act), wdt), offset=(0, d))
+            else:
+                wp.tile_assign(x, wp.tile_map(_normalize, obs, m_obs, s_obs), offset=(0, 0))
+                wp.tile_assign(x, wp.tile_map(_normalize, act, m_act, s_act), offset=(0, d))
 
-            # Layer 0: x -> h_a. Weight rows past in_dim read as 0 and meet the zero padding of x.
-            wp.tile_assign(h_a, bias0)
+            # Layer 0: x -> acc -> hid. Weight rows past in_dim read as 0 and meet the zero padding of x.
+            wp.tile_assign(acc, bias0)
             for c in range(n_in_chunks):
                 if wp.static(in_chunk == chunk):
                     for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
                         wp.tile_assign(w_chunk, wp.tile_load(w0_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
                     if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
-                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a, precision="tf32")
+                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc, precision="tf32")
                     else:
-                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
+                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
                 else:
                     for r in range(in_chunk // sub_in):  # the slice sub_in rows at a time (STAGE_ROWS)
                         wp.tile_assign(w_in, wp.tile_load(w0_in[e], shape=(sub_in, h), offset=(c * in_chunk + r * sub_in, 0)), offset=(r * sub_in, 0))
                     if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
-                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, h_a, precision="tf32")
+                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, acc, precision="tf32")
                     else:
-                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, h_a)
-            wp.tile_assign(h_a, wp.tile_map(_activate, h_a, activation))
+                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, acc)
+            if wp.static(low):
+                wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, acc, activation), wdt))
+            else:
+                wp.tile_assign(hid, wp.tile_map(_activate, acc, activation))
 
-            # Layer 1: h_a -> h_b.
-            wp.tile_assign(h_b, bias1)
+            # Layer 1: hid -> acc -> hid.
+            wp.tile_assign(acc, bias1)
             for c in range(n_h_chunks):
                 for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
                     wp.tile_assign(w_chunk, wp.tile_load(w1_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
                 if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
-                    wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b, precision="tf32")
+                    wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc, precision="tf32")
                 else:
-                    wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b)
-            wp.tile_assign(h_b, wp.tile_map(_activate, h_b, activation))
+                    wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
+            if wp.static(low):
+                wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, acc, activation), wdt))
+            else:
+                wp.tile_assign(hid, wp.tile_map(_activate, acc, activation))
 
-            if wp.static(depth >= 3):  # layer 2: h_b -> h_a
-                wp.tile_assign(h_a, bias2)
+            if wp.static(depth >= 3):  # layer 2
+                wp.tile_assign(acc, bias2)
                 for c in range(n_h_chunks):
                     for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
                         wp.tile_assign(w_chunk, wp.tile_load(w2_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
                     if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
-                        wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a, precision="tf32")
+                        wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc, precision="tf32")
                     else:
-                        wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_a)
-                wp.tile_assign(h_a, wp.tile_map(_activate, h_a, activation))
-            if wp.static(depth >= 4):  # layer 3: h_a -> h_b
-                wp.tile_assign(h_b, bias3)
+                        wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
+                if wp.static(low):
+                    wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, acc, activation), wdt))
+                else:
+                    wp.tile_assign(hid, wp.tile_map(_activate, acc, activation))
+            if wp.static(depth >= 4):  # layer 3
+                wp.tile_assign(acc, bias3)
                 for c in range(n_h_chunks):
                     for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
                         wp.tile_assign(w_chunk, wp.tile_load(w3_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
                     if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
-                        wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b, precision="tf32")
+                        wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc, precision="tf32")
                     else:
-                        wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, h_b)
-                wp.tile_assign(h_b, wp.tile_map(_activate, h_b, activation))
+                        wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
+                if wp.static(low):
+                    wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, acc, activation), wdt))
+                else:
+                    wp.tile_assign(hid, wp.tile_map(_activate, acc, activation))
 
-            # Head: the last hidden activation is h_b for even depth, h_a for odd depth.
+            # Head: hid -> acc_head.
             wp.tile_assign(acc_head, bias_head)
             for c in range(n_h_chunks):
                 wp.tile_assign(w_head, wp.tile_load(w_head_in[e], shape=(chunk, out), offset=(c * chunk, 0)))
-                if wp.static(depth % 2 == 0):
-                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
-                        wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head, precision="tf32")
-                    else:
-                        wp.tile_matmul(wp.tile_view(h_b, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
+                if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                    wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head, precision="tf32")
                 else:
-                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
-                        wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head, precision="tf32")
-                    else:
-                        wp.tile_matmul(wp.tile_view(h_a, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
+                    wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
 
             # Euler step of the state, in place.
             mu = wp.tile_view(acc_head, offset=(0, 0), shape=(rows, d))
@@ -342,7 +357,11 @@ def launch_tiled(
     h = params.hidden_widths[0]
     depth = len(params.hidden_widths)
     kernel, task_param = _fused_kernel_for(params, task_name, tiling)
-    hidden_w = list(params.weights[1:-1]) + [params.weights[1]] * (3 - (depth - 1))  # unread fillers
+    weights = params.weights
+    if ws.low_weights is not None:  # fp16/bf16: this launch's weights, rounded from the fp32 ones now
+        cast_weights(params.weights, ws.low_weights, params.device)
+        weights = ws.low_weights
+    hidden_w = list(weights[1:-1]) + [weights[1]] * (3 - (depth - 1))  # unread fillers
     hidden_b = list(params.biases[1:-1]) + [params.biases[1]] * (3 - (depth - 1))
     n_slots = ws.slots.shape[1] if ws.member_mode == "random" else ws.n_seq
     wp.launch_tiled(
@@ -357,7 +376,7 @@ def launch_tiled(
             seed_arr,
             params.in_mean,
             params.in_std,
-            params.weights[0],
+            weights[0],
             params.biases[0],
             hidden_w[0],
             hidden_b[0],
@@ -365,7 +384,7 @@ def launch_tiled(
             hidden_b[1],
             hidden_w[2],
             hidden_b[2],
-            params.weights[-1],
+            weights[-1],
             params.biases[-1],
             params.out_mean,
             params.out_std,

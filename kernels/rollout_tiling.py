@@ -19,8 +19,17 @@ import warp as wp
 from . import choice_from_env, init_warp
 from .ensemble_mlp import EnsembleMLPParams, _round_up, _tile_bytes, allocate_scratch, shared_limit_bytes
 
-PRECISIONS: tuple[str, ...] = ("fp32", "tf32")
+PRECISIONS: tuple[str, ...] = ("fp32", "tf32", "fp16", "bf16")
 """Matmul precisions of the tiled path (TileConfig.precision)."""
+
+LOW_PRECISIONS: tuple[str, ...] = ("fp16", "bf16")
+"""The precisions whose matmul inputs (weights, normalized inputs, activations) are stored in 16 bits."""
+
+
+def storage_dtype(precision: str):
+    """The Warp dtype the tiled rollout stores matmul inputs in at ``precision``: wp.float16,
+    wp.bfloat16, or float32 (fp32, tf32)."""
+    return {"fp16": wp.float16, "bf16": wp.bfloat16}.get(precision, wp.float32)
 
 MEMBER_MODES: tuple[str, ...] = ("fixed", "random")
 """How sequences meet members: every member for every sequence, or one seeded member per sequence."""
@@ -51,9 +60,10 @@ def _stage_rows_from_env() -> int:
 GEMMS: tuple[str, ...] = ("auto", "scalar", "mathdx")
 """How the tiled path's matmuls run on CUDA (TileConfig.gemm, default ``WARPMB_GEMM``): "scalar", Warp's
 register-blocked scalar GEMM (module option ``enable_mathdx_gemm=False``; what the CPU always runs; an
-sm_90 variant compiled in 2-7 s on the 2-core development CPU against 8-38 s with cuBLASDx),
-"mathdx", Warp's cuBLASDx GEMM (LTO; the only one with TF32), or "auto" (the default): scalar for fp32,
-cuBLASDx for TF32 (gemm_for). Measured on an H200 (2026-12-16, bench, auto tiling, fp32): scalar against
+sm_90 variant compiled in 2-7 s on the 2-core development CPU against 8-38 s with cuBLASDx; with fp16 or
+bf16 inputs it converts them to fp32 and uses no tensor cores), "mathdx", Warp's cuBLASDx GEMM (LTO; the
+only one with TF32, and the one with tensor cores for fp16/bf16 inputs and fp32 accumulation), or
+"auto" (the default): scalar for fp32, cuBLASDx for TF32, fp16 and bf16 (gemm_for). Measured on an H200 (2026-12-16, bench, auto tiling, fp32): scalar against
 cuBLASDx walker B = 1/16/64 4.28/16.62/64.61 ms against 4.67/19.09/74.50, cartpole 1.95/6.28/24.53
 against 1.94/6.85/26.12: cuBLASDx reads and writes the whole (rows x H) accumulator in shared memory
 for every (rows x chunk)(chunk x H) product."""
@@ -72,10 +82,10 @@ def _min_blocks_from_env() -> int:
 def gemm_for(precision: str, gemm: str | None = None) -> str:
     """The GEMM ("scalar" or "mathdx") the tiled rollout uses at ``precision`` under ``gemm`` (one of
     GEMMS; None: WARPMB_GEMM's, read now); ValueError for TF32 with the scalar GEMM (it would compute in
-    fp32)."""
+    fp32). fp16 and bf16 run on either (the scalar GEMM accumulates their products in fp32 too)."""
     gemm = _gemm_from_env() if gemm is None else gemm
     if gemm == "auto":
-        return "mathdx" if precision == "tf32" else "scalar"
+        return "scalar" if precision == "fp32" else "mathdx"
     if precision == "tf32" and gemm != "mathdx":
         raise ValueError(f"precision 'tf32' needs WARPMB_GEMM=mathdx or auto (the scalar GEMM computes in fp32), "
                          f"got {gemm!r}")
@@ -126,9 +136,13 @@ class TileConfig:
         chunk: weight rows streamed through shared memory per matmul; must divide the hidden width.
         block_dim: threads per block on CUDA (Warp runs 1 per block on the CPU unless
             wp.config.enable_cpu_blocks is set).
-        precision: "fp32", or "tf32": the matmuls take TF32 inputs with fp32 accumulation (tensor
-            cores; Warp's cuBLASDx GEMM on compute capability >= 8.0, elsewhere fp32 with a warning
-            at compile time). Storage, activations, the Euler step and the rewards stay fp32.
+        precision: one of PRECISIONS. "fp32"; "tf32": the matmuls take TF32 inputs with fp32
+            accumulation (tensor cores; Warp's cuBLASDx GEMM on compute capability >= 8.0, elsewhere
+            fp32 with a warning at compile time), storage stays fp32; "fp16" or "bf16" (mixed
+            precision): the matmul inputs -- weights (rounded from the fp32 parameters before every
+            launch), normalized inputs and activations -- are stored in 16 bits and multiplied with
+            fp32 accumulation, which holds the pre-activations. The state, the biases, the Euler step
+            and the rewards stay fp32 in every precision.
         gemm: how the matmuls run on CUDA, one of GEMMS (gemm_for); default ``WARPMB_GEMM``, else "auto".
         stage_rows: weight rows per register tile on the way from global to shared memory (0: the
             whole chunk at once, as before 2026-12-16; stage_rows_for makes it divide each chunk);
@@ -178,7 +192,7 @@ class TileConfig:
 
     @classmethod
     def parse(cls, text: str) -> "TileConfig":
-        """``"rows,chunk,block_dim[,precision]"`` (e.g. ``"16,32,128"``, ``"8,32,128,tf32"``) ->
+        """``"rows,chunk,block_dim[,precision]"`` (e.g. ``"16,32,128"``, ``"8,32,128,fp16"``) ->
         TileConfig (the other fields at their defaults); ValueError names the text."""
         parts = text.replace("x", ",").replace("-", ",").split(",")
         precision = parts.pop() if len(parts) == 4 else "fp32"
@@ -202,7 +216,7 @@ AUTO_ROWS: tuple[int, ...] = (64, 32, 16, 8)
 
 def auto_tiling(params: EnsembleMLPParams, seqs_per_member: int, precision: str = "fp32") -> TileConfig:
     """Tile sizes for a rollout of ``seqs_per_member`` sequences per ensemble member, with matmuls in
-    ``precision`` (TileConfig.precision; it does not change the choice).
+    ``precision`` (TileConfig.precision; fp16/bf16's smaller tiles can let larger blocks fit).
 
     On CUDA: the largest rows of AUTO_ROWS whose E * ceil(seqs / rows) blocks still cover every SM and
     whose block fits the shared memory (chunk 32, or 16 where 32 does not divide the width;
@@ -219,17 +233,18 @@ def auto_tiling(params: EnsembleMLPParams, seqs_per_member: int, precision: str 
     device = wp.get_device(params.device)
     if not device.is_cuda:
         return TileConfig(precision=precision)
-    return dataclasses.replace(pick_tiling(params, seqs_per_member, device.sm_count), precision=precision)
+    return pick_tiling(params, seqs_per_member, device.sm_count, precision=precision)
 
 
-def pick_tiling(params: EnsembleMLPParams, seqs_per_member: int, n_sm: int, limit_bytes: int | None = None) -> TileConfig:
+def pick_tiling(params: EnsembleMLPParams, seqs_per_member: int, n_sm: int, limit_bytes: int | None = None,
+                precision: str = "fp32") -> TileConfig:
     """auto_tiling's rule for a device of ``n_sm`` SMs and ``limit_bytes`` of shared memory per block
-    (default: params.device's)."""
+    (default: params.device's), at ``precision``."""
     width = params.hidden_widths[0]
     chunk = 32 if width % 32 == 0 else 16
     fitting = []
     for rows in AUTO_ROWS:
-        tiling = TileConfig(rows, chunk, 256)
+        tiling = TileConfig(rows, chunk, 256, precision)
         try:
             check_rollout_tiled(params, tiling, limit_bytes)
         except ValueError:
@@ -237,7 +252,22 @@ def pick_tiling(params: EnsembleMLPParams, seqs_per_member: int, n_sm: int, limi
         fitting.append(tiling)
         if params.ensemble_size * -(-seqs_per_member // rows) >= n_sm:
             return tiling
-    return fitting[-1] if fitting else TileConfig()
+    return fitting[-1] if fitting else TileConfig(precision=precision)
+
+
+def tilings_that_fit(params: EnsembleMLPParams, tiling: TileConfig, limit_bytes: int | None = None) -> list[TileConfig]:
+    """``tiling`` with each rows of AUTO_ROWS and 4, then with chunk 16, whose block fits ``limit_bytes``
+    (default: params.device's shared memory per block): what to offer when ``tiling`` does not."""
+    out = []
+    for chunk in dict.fromkeys((tiling.chunk, 16)):
+        for rows in (*AUTO_ROWS, 4):
+            cand = dataclasses.replace(tiling, rows=rows, chunk=chunk)
+            try:
+                check_rollout_tiled(params, cand, limit_bytes)
+            except ValueError:
+                continue
+            out.append(cand)
+    return out
 
 
 def input_chunk(chunk: int) -> int:
@@ -253,9 +283,10 @@ def rollout_shared_bytes(params: EnsembleMLPParams, tiling: TileConfig | None = 
     Warp reserves shared memory for every shared tile expression of a kernel, each rounded up to 16
     bytes: the int row tiles (rows,) x 3 (sequence, environment, output row); the state (rows, D),
     actions (rows, A) and padded input (rows, P) with P = D + A rounded up to input_chunk(chunk);
-    h_a, h_b (rows, H); the weight chunk (chunk, H), and the input layer's (input_chunk, H) when that
-    is smaller; the head accumulator (rows, O) and weight chunk
-    (chunk, O) with O = D or 2 D; the broadcast sources (normalization vectors, four hidden biases
+    the pre-activations (rows, H) and the activations (rows, H); the weight chunk (chunk, H), and the
+    input layer's (input_chunk, H) when that is smaller; the head accumulator (rows, O) and weight
+    chunk (chunk, O) with O = D or 2 D; the padded input, the activations and the weight chunks in 2
+    bytes per entry at fp16/bf16 (storage_dtype), everything else in 4; the broadcast sources (normalization vectors, four hidden biases
     -- unused ones are still loaded -- and the head bias); for the Gaussian head the noise tile and
     noise keys (rows, D), the noise row tile (rows,) and the column index (D,); views (the
     reshaped sequence tile) and register tiles take none. Matches Warp 1.19's own count byte for
@@ -266,13 +297,14 @@ def rollout_shared_bytes(params: EnsembleMLPParams, tiling: TileConfig | None = 
     d, a = params.obs_dim, params.act_dim
     h = params.hidden_widths[0]
     out = params.weights[-1].shape[2]
+    lo = 2 if tiling.precision in LOW_PRECISIONS else 4  # bytes per stored matmul input
     total = 3 * _tile_bytes(rows)
     in_chunk = input_chunk(chunk)
-    total += _tile_bytes(rows, d) + _tile_bytes(rows, a) + _tile_bytes(rows, _round_up(d + a, in_chunk))
-    total += 2 * _tile_bytes(rows, h) + _tile_bytes(chunk, h)
+    total += _tile_bytes(rows, d) + _tile_bytes(rows, a) + _tile_bytes(rows, _round_up(d + a, in_chunk), itemsize=lo)
+    total += _tile_bytes(rows, h) + _tile_bytes(rows, h, itemsize=lo) + _tile_bytes(chunk, h, itemsize=lo)
     if in_chunk != chunk:
-        total += _tile_bytes(in_chunk, h)
-    total += _tile_bytes(rows, out) + _tile_bytes(chunk, out)
+        total += _tile_bytes(in_chunk, h, itemsize=lo)
+    total += _tile_bytes(rows, out) + _tile_bytes(chunk, out, itemsize=lo)
     total += 2 * _tile_bytes(d) + 2 * _tile_bytes(a) + 2 * _tile_bytes(d)  # normalization
     total += 4 * _tile_bytes(h) + _tile_bytes(out)  # biases
     if params.gaussian:
@@ -321,6 +353,9 @@ class RolloutWorkspace:
         slots: (E, N) int32 sequence of each slot (random mode), else a (E, 1) placeholder.
         members: (N,) int32 member of each sequence (random mode), else a (1,) placeholder.
         fallback: per-step buffers of the fallback (obs_a, obs_b, act, xi, hidden scratch), or None.
+        low_weights: the tiled path at fp16/bf16: one array per weight of params.weights, same shape,
+            in storage_dtype(tiling.precision), refreshed from the fp32 weights before every launch;
+            else None. (The fallback computes in fp32 at every precision.)
         placeholder_f2: (1, 1) float32 stand-in for absent 2-D inputs and outputs.
         placeholder_seed: (1,) int32 stand-in for an absent seed.
     """
@@ -336,6 +371,7 @@ class RolloutWorkspace:
     slots: wp.array
     members: wp.array
     fallback: tuple | None
+    low_weights: tuple | None
     placeholder_f2: wp.array
     placeholder_seed: wp.array
 
@@ -396,6 +432,10 @@ def allocate_rollout_workspace(
             wp.zeros((e, n, d), dtype=wp.float32, device=device),
             allocate_scratch(params, n),
         )
+    low_weights = None
+    if tiled and tiling.precision in LOW_PRECISIONS:
+        dtype = storage_dtype(tiling.precision)
+        low_weights = tuple(wp.zeros(w.shape, dtype=dtype, device=device) for w in params.weights)
     return RolloutWorkspace(
         n_envs=n_envs,
         n_particles=n_particles,
@@ -408,6 +448,7 @@ def allocate_rollout_workspace(
         slots=slots,
         members=members,
         fallback=fallback,
+        low_weights=low_weights,
         placeholder_f2=wp.zeros((1, 1), dtype=wp.float32, device=device),
         placeholder_seed=wp.zeros(1, dtype=wp.int32, device=device),
     )

@@ -5,9 +5,13 @@
 # TF32 (bench_tf32) and the A/Bs of its build: cuBLASDx instead of the scalar GEMM for fp32
 # (bench_mathdx), whole-chunk weight staging (bench_stage0), Warp's own CUDA output instead of cubins
 # (bench_auto); and "true model" (NVIDIA H100, 2026-12-13): mujoco-warp on every task at B = 5
-# (bench_true_model). Each folder holds bench.json and bench.md. About 15 minutes on one H100 or H200,
-# most of it compiling (torch.compile's shapes, each tiling and build of the fused rollout). Run it on
-# a quiet GPU: nothing else should share it while it times.
+# (bench_true_model). Beside them: mixed precision, fp16 and bf16 matmul inputs with fp32 accumulation
+# in the Warp rollout and in torch alike, with fp32 in the same run (bench_mixed), and the true model's
+# GPU peers on walker-walk and humanoid-stand at B = 1, 16, 64: mujoco-warp against MJX (true/mjx; needs
+# pip install -e ".[peers]" "jax[cuda12]", else skipped with a notice) and C MuJoCo on 16 threads
+# (bench_true_peers). Each folder holds bench.json and bench.md. About 15 minutes on one H100 or H200
+# before the last two (not timed yet), most of it compiling (torch.compile's shapes, each tiling and
+# build of the fused rollout). Run it on a quiet GPU: nothing else should share it while it times.
 #   bash scripts/bench.sh OUT_DIR
 set -euo pipefail
 dir=${1:?usage: bash scripts/bench.sh OUT_DIR}
@@ -23,3 +27,7 @@ WARPMB_GEMM=mathdx "${bench[@]}" --impls learned/warp-graph --out "$dir/bench_ma
 WARPMB_STAGE_ROWS=0 "${bench[@]}" --impls learned/warp-graph --out "$dir/bench_stage0"
 WARPMB_CUDA_OUTPUT=auto "${bench[@]}" --impls learned/warp-graph --out "$dir/bench_auto"
 python -m warpmb.bench --device cuda --envs 5 --repeats 5 --impls true/mujoco-warp --out "$dir/bench_true_model"
+"${bench[@]}" --precision fp32 fp16 bf16 --impls learned/warp-graph learned/torch-compile learned/torch-graph \
+  --out "$dir/bench_mixed"
+python -m warpmb.bench --device cuda --tasks walker-walk humanoid-stand --envs 1 16 64 --repeats 10 \
+  --impls true/mujoco-warp true/mjx true/mujoco-c --threads 16 --out "$dir/bench_true_peers"

@@ -104,6 +104,11 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
         assert steps["mpc"] == steps["learner"] == steps["mpc-starts"] == 2 * 2 * 100
         ds = {r["setting"]: r["settings"]["dataset"] for r in recs if r["model"] != "true"}
         assert ds["det mpc"] == ds["stoch mpc"] != ds["det learner"] != ds["det mpc-starts"]
+    if name == "precision":  # one model per type, planned at each precision (fp32 left out of the settings)
+        got = {(r["model"], r["settings"]["evaluation"].get("precision", "fp32")) for r in recs}
+        assert got == {("true", "fp32")} | {(m, p) for m in ("det", "stoch") for p in ("fp32", "fp16", "bf16")}
+        assert len({r["model_path"] for r in recs if r["model"] == "det"}) == 1
+        assert len({r["eval_dir"] for r in recs if r["model"] == "det"}) == 3  # the final model at 3 precisions
     # a second run finds every job done and runs nothing
     mtimes = {p: p.stat().st_mtime_ns for p in (store / "records" / name).glob("*/*.json")}
     assert ablate.main([name, "--tasks", *tasks, *COMMON, "--out", str(store)]) == 0
@@ -245,6 +250,7 @@ def test_a_data_root_of_another_task_is_refused(tmp_path, data_root, capsys):
     ("beta-nll", ("det", "stoch beta=0")),
     ("stoch-multistep", ("det", "stoch H=1")),
     ("disagreement-penalty", ("det penalty=0", "stoch penalty=0")),
+    ("precision", ("det fp32", "stoch fp32")),
 ])
 @pytest.mark.parametrize("task", BEYOND_TASKS)
 def test_the_paper_settings_of_later_experiments_reuse_the_det_vs_stoch_models(tmp_path, name, labels, task):
@@ -331,3 +337,16 @@ def test_train_only_trains_every_model_and_the_same_command_evaluates_them(tmp_p
     assert ": model trained (" not in capsys.readouterr().err
     for p, t in models.items():  # the evaluations used the models as trained, not trained again
         assert p.stat().st_mtime_ns == t, p
+
+
+def test_experiments_name_the_sources_and_precisions_the_code_knows():
+    """experiments keeps its own copies (it imports neither collect nor the kernels): they must agree."""
+    from warpmb import collect, experiments
+    from warpmb.backends import learned
+    from warpmb.kernels import rollout
+    assert experiments.DATA_SOURCES == collect.SOURCES
+    assert experiments.PRECISIONS == rollout.PRECISIONS == learned.PRECISIONS
+    with pytest.raises(ValueError, match="precision 'fp16' applies to a learned model"):
+        experiments.Setting("true", "true", precision="fp16")
+    with pytest.raises(ValueError, match="precision 'int8' is not known; allowed: fp32, tf32, fp16, bf16"):
+        experiments.Setting("det int8", "det", precision="int8")

@@ -85,6 +85,21 @@ def test_every_matmul_shape_gets_its_own_gemm():
     assert gemms == {("8", "32", "16", "4", "4"), ("8", "32", "32", "4", "4"), ("8", "5", "32", "4", "4")}
 
 
+def test_mixed_precision_gemms_take_16_bit_inputs_and_accumulate_in_fp32():
+    """fp16 (TileConfig.precision) with auto's GEMM, cuBLASDx: the same three GEMM shapes, each with fp16 A
+    and B and an fp32 C in the sm_90 source (precision codes 3 fp16, 2 bf16, 5 fp32 in the symbols Warp
+    1.20 generates); bf16 with the scalar GEMM compiles without one. One cuBLASDx build, ~45 s here."""
+    params = _small_cartpole_params()
+    assert rollout.gemm_for("fp16", "auto") == "mathdx" and rollout.gemm_for("bf16", "scalar") == "scalar"
+    cubin = rollout.compile_rollout_aot(params, "cartpole-swingup", rollout.TileConfig(8, 32, 128, "fp16"), arch=90)[0]
+    src = (cubin.parent / f"{cubin.parent.name}.cu").read_text()
+    gemms = set(re.findall(r"\bdot_(\d+)_(\d+)_(\d+)_90_128_\d+_\d+_\d+_(\d+)_(\d+)_(\d+)_", src))
+    assert gemms == {("8", "32", "16", "3", "3", "5"), ("8", "32", "32", "3", "3", "5"), ("8", "5", "32", "3", "3", "5")}
+    scalar = rollout.compile_rollout_aot(params, "cartpole-swingup",
+                                         rollout.TileConfig(8, 32, 128, "bf16", gemm="scalar"), arch=90)[0]
+    assert not _has_cublasdx_gemm(scalar) and scalar.stat().st_size > 10_000
+
+
 def _cubin_register_count(path) -> int:
     """Registers per thread of the (single) kernel in an sm_XX cubin: EIATTR_REGCOUNT (0x2f) of its .nv.info."""
     import struct

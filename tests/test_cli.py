@@ -55,7 +55,8 @@ def test_evaluate_writes_summary_and_episodes_and_resumes(tmp_path, capsys):
     (["--task", "walker-walk", "--device", "tpu"], "--device 'tpu' is not valid; allowed: cpu, cuda, cuda:N"),
     (["--task", "walker-walk", "--model", "ckpt.pt"], "--model 'ckpt.pt'"),
     (["--task", "walker-walk", "--precision", "tf32"], "--precision tf32 applies to a learned model"),
-    (["--task", "walker-walk", "--precision", "fp16"], "argument --precision: invalid choice: 'fp16'"),
+    (["--task", "walker-walk", "--precision", "bf16"], "--precision bf16 applies to a learned model"),
+    (["--task", "walker-walk", "--precision", "fp8"], "argument --precision: invalid choice: 'fp8'"),
     (["--task", "walker-walk", "--disagreement-penalty", "1"], "--disagreement-penalty 1.0 applies to a learned ensemble"),
     (["--task", "walker-walk", "--disagreement-penalty", "-1"], "disagreement_penalty=-1.0 must be finite and >= 0"),
     (["--task", "walker-walk", "--gaussian-mean"], "--gaussian-mean applies to a stochastic checkpoint"),
@@ -122,7 +123,22 @@ def test_bench_times_learned_models_at_each_precision(tmp_path):
     got = [(r["impl"], r["precision"], r["tiling"]) for r in data["records"]]
     assert got == [("true/mujoco-c", "fp64", None), ("learned/warp", "fp32", "auto:16x16x128"),
                    ("learned/warp", "tf32", "auto:16x16x128-tf32")]
-    assert "TF32 matmul peak" in (out / "bench.md").read_text()
+    assert "TF32 (torch with TF32 on) matmul peak" in (out / "bench.md").read_text()
+
+
+def test_bench_times_mixed_precision_in_warp_and_torch(tmp_path):
+    """--precision fp16 bf16: the Warp rollout and the torch baseline each at both, their peaks measured."""
+    out = tmp_path / "b"
+    assert bench.main(["--device", "cpu", "--tasks", "cartpole-swingup", "--envs", "1", "--repeats", "1",
+                       "--particles", "4", "--impls", "learned/warp", "learned/torch-eager", "--precision", "fp16",
+                       "bf16", "--out", str(out)]) == 0
+    data = json.loads((out / "bench.json").read_text())
+    assert data["matmul_peak_fp16_tflops"] > 0 and data["matmul_peak_bf16_tflops"] > 0
+    got = [(r["impl"], r["precision"], r["tiling"]) for r in data["records"]]
+    assert got == [("learned/warp", "fp16", "auto:16x16x128-fp16"), ("learned/torch-eager", "fp16", None),
+                   ("learned/warp", "bf16", "auto:16x16x128-bf16"), ("learned/torch-eager", "bf16", None)]
+    md = (out / "bench.md").read_text()
+    assert "fp16 (fp16 operands, fp32 accumulation) matmul peak (measured)" in md and "| learned/warp | bf16 |" in md
 
 
 @pytest.mark.parametrize("argv,message", [
@@ -132,7 +148,14 @@ def test_bench_times_learned_models_at_each_precision(tmp_path):
     (["--tiling", "16,16"], "tiling '16,16' must be three integers"),
     (["--tiling", "16,0,128"], "TileConfig.chunk must be an int >= 1"),
     (["--tiling", "8,32,128,tf32"], "--tiling 8x32x128-tf32: give the precision with --precision tf32"),
-    (["--tiling", "8,32,128,fp16"], "tiling '8,32,128,fp16': TileConfig.precision 'fp16' is not known"),
+    (["--tiling", "8,32,128,fp16"], "--tiling 8x32x128-fp16: give the precision with --precision fp16"),
+    (["--tiling", "8,32,128,fp8"], "tiling '8,32,128,fp8': TileConfig.precision 'fp8' is not known"),
+    (["--precision", "int8"], "argument --precision: invalid choice: 'int8'"),
+    (["--tasks", "walker-walk", "--impls", "learned/warp", "--tiling", "64,128,256"],
+     "--tiling 64x128x256 at fp32: walker-walk's block needs 319344 bytes of shared memory, above the 262144 per "
+     "block of"),
+    (["--tasks", "walker-walk", "--impls", "learned/warp", "--tiling", "64,128,256"],
+     "; these fit: 32x128x256, 16x128x256, 8x128x256, 4x128x256, 64x16x256,"),
 ])
 def test_bench_usage_errors(tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit) as e:

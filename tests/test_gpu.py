@@ -1,6 +1,6 @@
 """GPU checks: mujoco-warp on CUDA (horizon loop in a CUDA graph) agrees with C MuJoCo's rollout; CUDA-graph
 training equals eager training; the fp32 rollout (either GEMM) matches torch, the TF32 one is honoured and
-close to it."""
+close to it, the fp16/bf16 ones match torch at the same precision."""
 
 import numpy as np
 import pytest
@@ -88,7 +88,7 @@ def test_tf32_rollout_is_honoured_and_close_to_torch(tiling):
     params = ensemble_mlp.params_from_torch(model.to("cuda"))
     b, p, t, _ = actions.shape
     got = {}
-    for precision in rollout.PRECISIONS:
+    for precision in ("fp32", "tf32"):
         ws = rollout.allocate_rollout_workspace(params, b, p, t, "fixed", "tiled", rollout.TileConfig(*tiling, precision))
         ret = torch.zeros((b, p), device="cuda")
         obs = torch.zeros((model.ensemble_size, b * p, t, task.obs_dim), device="cuda")
@@ -100,6 +100,57 @@ def test_tf32_rollout_is_honoured_and_close_to_torch(tiling):
     torch.testing.assert_close(got["tf32"]["obs"], ref["obs"], rtol=0, atol=2e-2 * scale)
     torch.testing.assert_close(got["tf32"]["returns"], ref["returns"], rtol=2e-2, atol=2e-2)
     assert float((got["tf32"]["obs"] - got["fp32"]["obs"]).abs().max()) > 1e-6 * scale
+
+
+@pytest.mark.gpu
+@pytest.mark.parametrize("case,tiling", [
+    ("walker-3x256-det", (8, 32, 256)),      # auto at B = 1
+    ("walker-3x256-det", (64, 32, 256)),     # auto at B >= 16
+    ("walker-3x512-gauss", (32, 32, 256)),   # auto at B >= 16 at 16 bits (fp32 fits 16 rows only)
+])
+@pytest.mark.parametrize("precision", ["fp16", "bf16"])
+@pytest.mark.parametrize("gemm", ["mathdx", "scalar"])  # mathdx: auto's choice at 16 bits (tensor cores)
+def test_mixed_precision_rollout_on_cuda_matches_torch_at_that_precision(gemm, precision, case, tiling):
+    """fp16/bf16 matmul inputs with fp32 accumulation on CUDA, either GEMM: the tiled rollout equals the
+    torch loop that rounds the same inputs (on the CPU) over 20 steps to 1e-3 of the observations'
+    scale, is farther from the fp32 loop than that, and torch's own mixed precision on CUDA
+    (TorchEnsembleDynamics, torch.bmm with fp32 output) agrees with both."""
+    import warp as wp
+
+    from warpmb.backends.learned import TorchEnsembleDynamics, torch_matmul_precision
+    from warpmb.backends.protocol import StartStates
+    from warpmb.kernels import ensemble_mlp, rollout
+
+    from .test_kernel_rollout import _actions, _model, _reference, _task_data
+    model, task = _model(case)
+    start, actions = _task_data(task.name)[0], _actions(task, t=20)
+    b, p, t, _ = actions.shape
+    xi = None
+    if model.gaussian:
+        xi = torch.randn(model.ensemble_size, b * p, t, task.obs_dim, generator=torch.Generator().manual_seed(5))
+    ref = _reference(model, task, start, actions, xi=xi, low_weights=model.low_precision_weights(precision))
+    fp32 = _reference(model, task, start, actions, xi=xi)
+    params = ensemble_mlp.params_from_torch(model.to("cuda"))
+    ws = rollout.allocate_rollout_workspace(params, b, p, t, "fixed", "tiled",
+                                            rollout.TileConfig(*tiling, precision, gemm=gemm))
+    ret = torch.zeros((b, p), device="cuda")
+    obs = torch.zeros((model.ensemble_size, b * p, t, task.obs_dim), device="cuda")
+    rollout.ensemble_rollout(params, task.name, wp.from_torch(start.cuda()), wp.from_torch(actions.cuda()),
+                             wp.from_torch(ret), ws, obs_out=wp.from_torch(obs),
+                             xi=wp.from_torch(xi.cuda().contiguous()) if xi is not None else None)
+    scale = float(ref["obs"].abs().max())
+    err = float((obs.cpu() - ref["obs"]).abs().max())
+    print(f"{case} {precision} {gemm} {tiling}: max |obs - torch at {precision}| {err / scale:.2e} x scale, "
+          f"|obs - fp32| {float((obs.cpu() - fp32['obs']).abs().max()) / scale:.2e} x scale")
+    torch.testing.assert_close(obs.cpu(), ref["obs"], rtol=0, atol=1e-3 * scale)
+    torch.testing.assert_close(ret.cpu(), ref["returns"], rtol=0, atol=1e-3 * t)
+    assert float((obs.cpu() - fp32["obs"]).abs().max()) > 2 * err
+    if not model.gaussian:  # (torch draws its own noise)
+        with torch_matmul_precision(precision):
+            out = TorchEnsembleDynamics(model, task, precision=precision).rollout(
+                StartStates(start.cuda(), None, None), actions.cuda(), need_obs=True)
+        mean_ref = ref["obs"].mean(0).reshape(b, p, t, -1)
+        torch.testing.assert_close(out.obs.cpu(), mean_ref, rtol=0, atol=1e-3 * scale)
 
 
 @pytest.mark.gpu

@@ -20,6 +20,7 @@ asserts that members and sequences differ by > 100 tolerances, so a mix-up canno
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import glob
 import json
@@ -97,8 +98,9 @@ def _actions(task, t: int = T, seed: int = 0) -> torch.Tensor:
 
 
 @torch.no_grad()
-def _reference(model, task, start, actions, xi=None, members=None) -> dict[str, torch.Tensor]:
-    """Plain torch loop. xi: (E, N, T, D) or None; members: (B, P) (random mode) or None (fixed)."""
+def _reference(model, task, start, actions, xi=None, members=None, low_weights=None) -> dict[str, torch.Tensor]:
+    """Plain torch loop. xi: (E, N, T, D) or None; members: (B, P) (random mode) or None (fixed);
+    low_weights: mixed precision (EnsembleMLP.forward), None: fp32."""
     e = model.ensemble_size
     b, p, t, a = actions.shape
     n = b * p
@@ -107,7 +109,7 @@ def _reference(model, task, start, actions, xi=None, members=None) -> dict[str, 
     rew, traj = [], []
     for k in range(t):
         u = u_all[:, k][None].expand(e, n, a)
-        x = model.step(x, u, xi[:, :, k] if xi is not None else None)
+        x = model.step(x, u, xi[:, :, k] if xi is not None else None, low_weights=low_weights)
         r = task.reward(x, u)
         rew.append(torch.where(torch.isfinite(x).all(-1), r, torch.full_like(r, float("nan"))))
         traj.append(x)
@@ -489,7 +491,7 @@ def test_tile_config_precision_parses_and_names_itself():
     assert (tc.rows, tc.chunk, tc.block_dim, tc.precision) == (8, 32, 128, "tf32")
     assert str(tc) == "8x32x128-tf32" and rollout.TileConfig.parse(str(tc)) == tc
     assert rollout.TileConfig.parse("8x32x128") == rollout.TileConfig(8, 32, 128, "fp32")
-    with pytest.raises(ValueError, match="TileConfig.precision 'bf8' is not known; allowed: fp32, tf32"):
+    with pytest.raises(ValueError, match="TileConfig.precision 'bf8' is not known; allowed: fp32, tf32, fp16, bf16"):
         rollout.TileConfig.parse("8,32,128,bf8")
 
 
@@ -508,6 +510,78 @@ def test_tf32_rollout_compiles_and_on_the_cpu_computes_in_fp32():
     assert rollout.auto_tiling(params, 10, "tf32") == rollout.TileConfig(precision="tf32")
     keys = {k for k in rollout._FUSED_KERNELS if k[1:8] == (task.obs_dim, task.act_dim, 512, 3, True, 16, 16)}
     assert {k[8] for k in keys} == {"fp32", "tf32"}  # two modules: the precision is in the kernel's key
+
+
+LOW_OBS_TOL, LOW_REWARD_TOL, LOW_RETURN_TOL = 5e-5, 1e-5, 5e-5
+"""Mixed precision against the torch reference at the same precision (observations x scale): both
+round the same fp32 quantities to 16 bits and accumulate in fp32 in different orders, so an entry next
+to a rounding boundary can round one 16-bit ulp apart and carry that on. Measured here over 6 steps:
+observations <= 1.3e-5 x scale (walker 3x512 Gaussian, fp16; <= 2e-6 elsewhere), rewards <= 1.8e-6,
+returns <= 1.1e-5; the same rollouts differ from the fp32 reference by 4.6x (that fp16 case) to 500x more."""
+
+
+@pytest.mark.parametrize("precision", rollout.LOW_PRECISIONS)
+@pytest.mark.parametrize("case", ["walker-3x256-det", "walker-3x512-gauss", "cartpole-4x64-det"])
+def test_mixed_precision_rollout_matches_torch_at_that_precision(case, precision):
+    """fp16/bf16 matmul inputs with fp32 accumulation (TileConfig.precision): the tiled rollout equals
+    the torch reference that rounds the same inputs (EnsembleMLP.forward(low_weights=...)), and is
+    farther from the fp32 rollout than from it (the rounding is really done)."""
+    model, task = _model(case)
+    start, actions = _task_data(task.name)[0], _actions(task)
+    xi = None
+    if model.gaussian:
+        xi = torch.randn(model.ensemble_size, B * P, T, task.obs_dim, generator=torch.Generator().manual_seed(5))
+    got, ws = _run(model, task, start, actions, xi=xi, tiling=rollout.TileConfig(8, 32 if case != "cartpole-4x64-det" else 16,
+                                                                                 precision=precision))
+    assert ws.tiled and ws.low_weights is not None and ws.low_weights[0].dtype == rollout.storage_dtype(precision)
+    ref = _reference(model, task, start, actions, xi=xi, low_weights=model.low_precision_weights(precision))
+    fp32 = _reference(model, task, start, actions, xi=xi)
+    scale = _scale(ref["obs"])
+    torch.testing.assert_close(got["obs"], ref["obs"], rtol=0.0, atol=LOW_OBS_TOL * scale, equal_nan=True)
+    torch.testing.assert_close(got["rewards"], ref["rewards"], rtol=0.0, atol=LOW_REWARD_TOL, equal_nan=True)
+    torch.testing.assert_close(got["member_returns"], ref["member_returns"], rtol=0.0, atol=LOW_RETURN_TOL, equal_nan=True)
+    err = float((got["obs"] - ref["obs"]).abs().max())
+    assert float((got["obs"] - fp32["obs"]).abs().max()) > max(3 * err, 2e-6 * scale)
+
+
+def test_mixed_precision_sees_weight_updates_and_fits_where_fp32_does_not():
+    """The 16-bit weights are rounded from the fp32 parameters before every launch (an in-place update
+    shows in the next rollout), and the smaller tiles (rollout_shared_bytes, Warp's own count) fit a
+    block that fp32's do not."""
+    model, task = _model("walker-3x256-det")
+    start, actions = _task_data(task.name)[0], _actions(task)
+    params = ensemble_mlp.params_from_torch(model)
+    tiling = rollout.TileConfig(8, 32, precision="fp16")
+    ws = rollout.allocate_rollout_workspace(params, B, P, T, "fixed", "tiled", tiling)
+    ret = torch.zeros(B, P)
+    dev = lambda x: wp.from_torch(x.contiguous())  # noqa: E731
+    rollout.ensemble_rollout(params, task.name, dev(start), dev(actions), wp.from_torch(ret), ws)
+    first = ret.clone()
+    with torch.no_grad():
+        model.biases[-1].add_(0.5)  # in place: the zero-copy views see it
+    rollout.ensemble_rollout(params, task.name, dev(start), dev(actions), wp.from_torch(ret), ws)
+    ref = _reference(model, task, start, actions, low_weights=model.low_precision_weights("fp16"))
+    torch.testing.assert_close(ret, ref["returns"], rtol=0.0, atol=LOW_RETURN_TOL)
+    assert float((ret - first).abs().max()) > 0.01
+    with torch.no_grad():
+        model.weights[1].mul_(-1.0)  # the weights too: the 16-bit copies are refreshed, not kept
+    rollout.ensemble_rollout(params, task.name, dev(start), dev(actions), wp.from_torch(ret), ws)
+    ref = _reference(model, task, start, actions, low_weights=model.low_precision_weights("fp16"))
+    torch.testing.assert_close(ret, ref["returns"], rtol=0.0, atol=LOW_RETURN_TOL)
+    for precision in rollout.LOW_PRECISIONS:
+        fn, _ = rewards.task_reward_func(task.name)
+        tl = rollout.TileConfig(8, 64, precision=precision)
+        kernel = rollout._fused_kernel(fn, task.obs_dim, task.act_dim, 256, 3, False, tl.rows, tl.chunk, precision)
+        rollout.warm_up_rollout(params, task.name, "tiled", tl)
+        kernel.module.load(wp.get_device("cpu"), block_dim=1)
+        assert rollout.rollout_shared_bytes(params, tl) == _warp_shared_bytes(kernel)
+    big = rollout.TileConfig(64, 32, 256)
+    need32 = rollout.rollout_shared_bytes(params, big)
+    need16 = rollout.rollout_shared_bytes(params, dataclasses.replace(big, precision="bf16"))
+    assert need16 < 0.75 * need32
+    with pytest.raises(ValueError, match="needs .* bytes of shared memory"):
+        rollout.check_rollout_tiled(params, big, limit_bytes=need16 + 16)
+    rollout.check_rollout_tiled(params, dataclasses.replace(big, precision="bf16"), limit_bytes=need16 + 16)
 
 
 def test_import_reads_no_environment_and_leaves_warp_uninitialised():

@@ -164,3 +164,49 @@ def test_compiled_steps_equal_eager():
                         activation="swish", head="gaussian", dt=0.01)
     with pytest.raises(ValueError, match="deterministic head only"):
         TorchEnsembleDynamics(gauss, task, compile=True)
+
+
+def _rounded_step(model, x, a, dtype):
+    """One Euler step by hand in float64, every matmul input (normalized input, weights, activations)
+    rounded to ``dtype`` first: what fp32 accumulation of 16-bit products computes, to fp32's rounding."""
+    r = lambda t: t.to(dtype).double()  # noqa: E731
+    h = (torch.cat((x, a), -1).double() - model.in_mean.double()) / model.in_std.double()
+    for i, (w, b) in enumerate(zip(model.weights, model.biases)):
+        h = b.double().unsqueeze(1) + torch.bmm(r(h), r(w.detach()))
+        if i < len(model.weights) - 1:
+            h = torch.nn.functional.silu(h)
+    return (x.double() + model.dt * (h * model.out_std.double() + model.out_mean.double())).float()
+
+
+@pytest.mark.parametrize("precision,dtype", [("fp16", torch.float16), ("bf16", torch.bfloat16)])
+def test_mixed_precision_rounds_matmul_inputs_and_accumulates_in_fp32(precision, dtype):
+    """precision fp16/bf16: every layer's input and weights rounded to 16 bits, products summed in fp32
+    (against a float64 loop over the rounded values, 1e-5 x scale); far from the fp32 rollout; the
+    16-bit weights follow in-place updates of the parameters; torch.compile computes the same."""
+    task = get_task("cartpole-swingup")
+    model = _model(task, 2, units=64)
+    start = _start(task, 2)
+    acts = torch.rand(2, 3, 5, task.act_dim, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    dyn = TorchEnsembleDynamics(model, task, precision=precision)
+    out = dyn.rollout(start, acts, need_obs=True)
+    x = start.obs.repeat_interleave(3, 0)[None].expand(2, -1, -1)
+    u = acts.reshape(1, 6, 5, -1).expand(2, -1, -1, -1)
+    ref = []
+    for k in range(5):
+        x = _rounded_step(model, x, u[:, :, k], dtype)
+        ref.append(x)
+    ref_obs = torch.stack(ref, 2).mean(0).reshape(2, 3, 5, -1)
+    scale = max(1.0, float(ref_obs.abs().max()))
+    torch.testing.assert_close(out.obs, ref_obs, rtol=0, atol=1e-5 * scale)
+    fp32 = TorchEnsembleDynamics(model, task).rollout(start, acts, need_obs=True)
+    assert float((out.obs - fp32.obs).abs().max()) > 10 * float((out.obs - ref_obs).abs().max())
+    compiled = TorchEnsembleDynamics(model, task, precision=precision, compile=True).rollout(start, acts)
+    torch.testing.assert_close(compiled.rewards, out.rewards, rtol=1e-5, atol=1e-6)
+    with torch.no_grad():
+        model.weights[0].mul_(-1.0)
+    again = dyn.rollout(start, acts, need_obs=True)
+    assert float((again.obs - out.obs).abs().max()) > 1e-3
+    flipped = TorchEnsembleDynamics(model, task, precision=precision).rollout(start, acts, need_obs=True)
+    torch.testing.assert_close(again.obs, flipped.obs, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="precision='fp8' is not known; allowed: fp32, tf32, fp16, bf16"):
+        TorchEnsembleDynamics(model, task, precision="fp8")

@@ -16,16 +16,18 @@ under a CUDA graph (``learned/torch-graph``), and with each step fused by torch.
 horizon under a CUDA graph (``learned/torch-compile``, the strongest torch baseline; its first
 compile per shape takes tens of seconds, outside the timing). Each record's ``warmup_s`` is what came
 before the timing: building the implementation, its compiles and the warm-up planning steps.
-``--precision fp32 tf32`` times the learned models with TF32 matmuls too (Warp's tile matmuls and
-torch's alike; the true model runs once). Results go to ``OUT/bench.json`` (one record per
+``--precision fp32 tf32 fp16 bf16`` times the learned models with TF32 matmuls and with mixed precision
+too (16-bit matmul inputs, fp32 accumulation; Warp's tile matmuls and torch's alike; the true model runs
+once). Results go to ``OUT/bench.json`` (one record per
 measurement, with its precision) and ``OUT/bench.md`` (a table with the device, versions and date);
-the device's measured fp32 matmul peak, and with TF32 its TF32 peak, are recorded beside them.
+the device's measured matmul peak at each precision timed is recorded beside them.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import functools
 import statistics
 import sys
@@ -39,7 +41,8 @@ from tqdm import tqdm
 from . import storage
 from .agent import MPCAgent
 from .backends import PEER_BACKENDS, TRUE_BACKENDS, Dynamics, make_true_dynamics
-from .backends.learned import TorchEnsembleDynamics
+from .backends.learned import TorchEnsembleDynamics, torch_matmul_precision
+from .ensemble import LOW_PRECISION_DTYPES
 from .backends.mujoco_c import default_threads
 from .config import default_elites, paper_model, paper_planner
 from .ensemble import paper_ensemble
@@ -75,17 +78,6 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-@contextlib.contextmanager
-def torch_matmul_precision(precision: str):
-    """torch's CUDA matmuls in ``precision`` ("fp32": TF32 off, "tf32": on) inside the block."""
-    prev = torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32
-    torch.backends.cuda.matmul.allow_tf32 = torch.backends.cudnn.allow_tf32 = precision == "tf32"
-    try:
-        yield
-    finally:
-        torch.backends.cuda.matmul.allow_tf32, torch.backends.cudnn.allow_tf32 = prev
-
-
 PEAK_SAMPLES = 7
 PEAK_SAMPLE_S = 0.1
 """The matmul peak is the best of PEAK_SAMPLES timings, each of enough products to last PEAK_SAMPLE_S
@@ -94,13 +86,14 @@ seconds: one short timing on a busy CPU read half the peak, and a learned model 
 
 def matmul_peak_flops(device: torch.device, n: int | None = None, repeats: int | None = None,
                       precision: str = "fp32", samples: int = PEAK_SAMPLES) -> float:
-    """Measured matmul throughput [FLOP/s] of an n x n fp32 product on ``device``, with TF32 off
-    (``precision`` "fp32") or on ("tf32"): the best of ``samples`` timings of ``repeats`` products each
-    (default: as many as last PEAK_SAMPLE_S seconds)."""
+    """Measured matmul throughput [FLOP/s] of an n x n product on ``device`` at ``precision``: fp32
+    with TF32 off ("fp32") or on ("tf32"), or fp16/bf16 operands with fp32 accumulation: the best of
+    ``samples`` timings of ``repeats`` products each (default: as many as last PEAK_SAMPLE_S seconds)."""
     n = n or (8192 if device.type == "cuda" else 1024)
     with torch_matmul_precision(precision):
-        a = torch.randn(n, n, device=device)
-        b = torch.randn(n, n, device=device)
+        dtype = LOW_PRECISION_DTYPES.get(precision, torch.float32)
+        a = torch.randn(n, n, device=device).to(dtype)
+        b = torch.randn(n, n, device=device).to(dtype)
 
         def timed(k: int) -> float:
             _sync(device)
@@ -128,6 +121,30 @@ def share_of_peak(flop_per_s: float, peak_tflops: float) -> str:
     return f"{tf:.3g} ({100 * tf / peak_tflops:.3g}%)"
 
 
+def check_tilings_fit(tasks: list[str], tilings: list[TileConfig], precisions: list[str], device: torch.device) -> None:
+    """ValueError naming the task, tiling and precision whose block of the fused rollout (the paper's
+    deterministic network) does not fit ``device``'s shared memory per block, and the tilings that do."""
+    import warp as wp
+
+    from . import kernels
+    from .kernels import ensemble_mlp, rollout
+    if not tilings:
+        return
+    kernels.init_warp()
+    wp_device = wp.get_device("cpu" if device.type == "cpu" else f"cuda:{device.index or 0}")
+    limit = ensemble_mlp.shared_limit_bytes(wp_device)
+    for t in tasks:
+        params = ensemble_mlp.params_from_torch(paper_ensemble(t, "cpu"))
+        for tl in tilings:
+            for pr in precisions:
+                cand = dataclasses.replace(tl, precision=pr)
+                need = rollout.rollout_shared_bytes(params, cand)
+                if need > limit:
+                    fits = ", ".join(str(f) for f in rollout.tilings_that_fit(params, cand, limit)) or "none"
+                    raise ValueError(f"--tiling {tl} at {pr}: {t}'s block needs {need} bytes of shared memory, "
+                                     f"above the {limit} per block of {device_name(device)}; these fit: {fits}")
+
+
 def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,
               tiling: TileConfig | None = None, precision: str = "fp32",
               threads: int | None = None) -> tuple[Dynamics, torch.device]:
@@ -146,7 +163,7 @@ def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,
         torch._dynamo.reset()  # a fresh recompile budget per configuration (tasks x batch sizes exceed it)
     if impl in ("learned/torch-eager", "learned/torch-graph", "learned/torch-compile"):
         return TorchEnsembleDynamics(model, task, cuda_graph=impl != "learned/torch-eager",
-                                     compile=impl == "learned/torch-compile"), device
+                                     compile=impl == "learned/torch-compile", precision=precision), device
     raise ValueError(f"unknown implementation {impl!r}; known: {', '.join(IMPLS)}")
 
 
@@ -164,7 +181,7 @@ def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.dev
                        warmup: int = 2, particles: int | None = None, tiling: TileConfig | None = None,
                        precision: str = "fp32", threads: int | None = None) -> dict:
     """Times ``repeats`` planning steps of ``impl`` for ``n_envs`` environments (paper MPC settings);
-    ``tiling`` applies to the Warp implementations, ``precision`` ("fp32" or "tf32") to the learned
+    ``tiling`` applies to the Warp implementations, ``precision`` (one of PRECISIONS) to the learned
     models' matmuls, ``threads`` to true/mujoco-c (None: every core). The record's ``warmup_s`` is the
     time from building the implementation to the end of its ``warmup`` untimed planning steps."""
     with torch_matmul_precision(precision):
@@ -272,14 +289,25 @@ def _gemm_text(rollout) -> str:
     return f"{rollout.GEMM} ({', '.join(f'{p} {one(p)}' for p in rollout.PRECISIONS)})"
 
 
+def peak_key(precision: str) -> str:
+    """The bench header's key of the measured matmul peak at ``precision`` [TFLOP/s]."""
+    return "matmul_peak_tflops" if precision == "fp32" else f"matmul_peak_{precision}_tflops"
+
+
+PEAK_WORDS = {"tf32": "TF32 (torch with TF32 on)", "fp16": "fp16 (fp16 operands, fp32 accumulation)",
+              "bf16": "bf16 (bf16 operands, fp32 accumulation)"}
+
+
 def to_markdown(records: list[dict], header: dict) -> str:
-    peaks = {"fp32": header["matmul_peak_tflops"], "tf32": header.get("matmul_peak_tf32_tflops")}
+    peaks = {p: header.get(peak_key(p)) for p in PRECISIONS}
     lines = [f"# warpmb bench: {header['device_name']} ({header['date']})", "",
              f"fp32 matmul peak (measured, TF32 off, best of {header.get('peak_samples', 1)} timings): "
              f"{peaks['fp32']:.3g} TFLOP/s  "]
-    if peaks["tf32"]:
-        lines.append(f"TF32 matmul peak (measured, torch with TF32 on): {peaks['tf32']:.3g} TFLOP/s; a learned "
-                     "model's % is of the peak at its precision  ")
+    others = [p for p in PRECISIONS if p != "fp32" and peaks[p]]
+    for p in others:
+        lines.append(f"{PEAK_WORDS[p]} matmul peak (measured): {peaks[p]:.3g} TFLOP/s  ")
+    if others:
+        lines.append("a learned model's % is of the peak at its precision  ")
     lines += ["versions: " + ", ".join(f"{k} {v}" for k, v in header["versions"].items())
               + f"; Warp CUDA output: {header.get('warp_cuda_output', 'auto')} (WARPMB_CUDA_OUTPUT), CUDA driver "
               f"{header.get('cuda_driver')}, Warp's toolkit {header.get('warp_cuda_toolkit')}; weight staging rows "
@@ -324,7 +352,9 @@ def main(argv: list[str] | None = None) -> int:
                         "or auto (default: auto, kernels.rollout.auto_tiling per batch shape)")
     p.add_argument("--precision", nargs="+", default=["fp32"], choices=PRECISIONS,
                    help="matmul precisions of the learned models to time (default fp32): tf32 gives the Warp "
-                        "rollout TF32 tile matmuls and torch TF32 matmuls; the true model runs once")
+                        "rollout TF32 tile matmuls and torch TF32 matmuls; fp16 and bf16 mixed precision in "
+                        "both (16-bit weights, inputs and activations, fp32 accumulation, state and rewards); "
+                        "the true model runs once")
     p.add_argument("--out", type=Path, default=Path("runs/bench"))
     args = p.parse_args(argv)
     try:
@@ -343,6 +373,9 @@ def main(argv: list[str] | None = None) -> int:
             if tl is not None and tl.precision != "fp32":
                 raise ValueError(f"--tiling {tl}: give the precision with --precision {tl.precision} (it applies "
                                  "to torch too), not in the tiling")
+        if any(i in WARP_IMPLS for i in (args.impls or default_impls(device))):
+            check_tilings_fit(tasks, [tl for tl in tilings if tl is not None], list(dict.fromkeys(args.precision)),
+                              device)
         threads = args.threads or default_threads()
         for name, vals in (("--envs", envs), ("--repeats", [repeats]), ("--particles", [particles or 1]),
                            ("--threads", [1 if args.threads is None else args.threads])):
@@ -365,11 +398,12 @@ def main(argv: list[str] | None = None) -> int:
     header = dict(device=str(device), device_name=device_name(device), date=time.strftime("%Y-%m-%d"),
                   versions=_versions(impls), matmul_peak_tflops=matmul_peak_flops(device) / 1e12,
                   peak_samples=PEAK_SAMPLES, threads=threads, **build)
-    if "tf32" in precisions:
-        header["matmul_peak_tf32_tflops"] = matmul_peak_flops(device, precision="tf32") / 1e12
-    print(f"warpmb bench on {header['device_name']}: fp32 matmul peak {header['matmul_peak_tflops']:.3g} TFLOP/s"
-          + (f", TF32 {header['matmul_peak_tf32_tflops']:.3g}" if "matmul_peak_tf32_tflops" in header else ""),
-          file=sys.stderr)
+    for pr in precisions:
+        if pr != "fp32":
+            header[peak_key(pr)] = matmul_peak_flops(device, precision=pr) / 1e12
+    print(f"warpmb bench on {header['device_name']}: matmul peak " + ", ".join(
+        f"{pr} {header[peak_key(pr)]:.3g}" for pr in PRECISIONS if peak_key(pr) in header) + " TFLOP/s",
+        file=sys.stderr)
     records = []
     jobs = [(t, i, b, tl, pr) for t in tasks for pr in precisions for i in impls for b in envs
             for tl in (tilings if i in WARP_IMPLS else [None])

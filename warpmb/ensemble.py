@@ -33,6 +33,32 @@ HIDDEN_UNITS_RANGE: tuple[int, int] = (8, 2048)
 wide ones for the fixed-compute ablation)."""
 
 
+LOW_PRECISION_DTYPES: dict[str, torch.dtype] = {"fp16": torch.float16, "bf16": torch.bfloat16}
+"""Mixed precision: matmul inputs (weights, normalized inputs, activations) stored in these 16-bit
+types, products accumulated in fp32 (the same rule as the Warp rollout's TileConfig.precision)."""
+
+_FP32_OUT_BMM: dict[str, bool] = {}
+"""Whether torch.bmm(..., out_dtype=torch.float32) runs on a device type (probed once)."""
+
+
+def matmul_fp32_accumulate(h: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """(E, N, K) @ (E, K, M) of 16-bit operands, accumulated and returned in fp32, (E, N, M).
+
+    On CUDA torch.bmm(out_dtype=float32) (cuBLAS, fp32 accumulation); where that overload is missing
+    (the CPU) the operands are widened to fp32 first, which computes the same products exactly."""
+    kind = h.device.type
+    if kind not in _FP32_OUT_BMM:
+        try:
+            one = torch.ones(1, 1, 1, dtype=h.dtype, device=h.device)
+            torch.bmm(one, one, out_dtype=torch.float32)
+            _FP32_OUT_BMM[kind] = True
+        except (RuntimeError, NotImplementedError, TypeError):
+            _FP32_OUT_BMM[kind] = False
+    if _FP32_OUT_BMM[kind]:
+        return torch.bmm(h, w, out_dtype=torch.float32)
+    return torch.bmm(h.float(), w.float())
+
+
 def _activate(x: torch.Tensor, name: str) -> torch.Tensor:
     if name == "swish":
         return F.silu(x)
@@ -193,12 +219,23 @@ class EnsembleMLP(nn.Module):
         if act.shape != (e, obs.shape[1], self.act_dim):
             raise ValueError(f"act must have shape ({e}, {obs.shape[1]}, {self.act_dim}), got {tuple(act.shape)}")
 
-    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def low_precision_weights(self, precision: str) -> tuple[torch.Tensor, ...]:
+        """The weights rounded to LOW_PRECISION_DTYPES[precision] ("fp16" or "bf16"), detached copies
+        of the same shapes, for forward(low_weights=...)."""
+        if precision not in LOW_PRECISION_DTYPES:
+            raise ValueError(f"precision={precision!r} has no 16-bit weights; allowed: {', '.join(LOW_PRECISION_DTYPES)}")
+        return tuple(w.detach().to(LOW_PRECISION_DTYPES[precision]) for w in self.weights)
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor,
+                low_weights: tuple[torch.Tensor, ...] | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
         """De-normalized derivative prediction.
 
         Args:
             obs: (E, N, obs_dim) observations, member e sees obs[e].
             act: (E, N, act_dim) actions.
+            low_weights: mixed precision: 16-bit copies of the weights (low_precision_weights); each
+                layer's input is rounded to their dtype and multiplied with fp32 accumulation, the
+                biases, activations and outputs stay fp32. None: fp32 throughout.
 
         Returns:
             mean: (E, N, obs_dim) f(x, u) (deterministic) or mu(x, u) (Gaussian), physical units / s.
@@ -208,7 +245,11 @@ class EnsembleMLP(nn.Module):
         h = (torch.cat((obs, act), dim=-1) - self.in_mean) / self.in_std
         last = len(self.weights) - 1
         for layer, (w, b) in enumerate(zip(self.weights, self.biases)):
-            h = torch.baddbmm(b.unsqueeze(1), h, w)  # (E, N, out_l) = b + h @ w, per member
+            if low_weights is None:
+                h = torch.baddbmm(b.unsqueeze(1), h, w)  # (E, N, out_l) = b + h @ w, per member
+            else:
+                lw = low_weights[layer]
+                h = b.unsqueeze(1) + matmul_fp32_accumulate(h.to(lw.dtype), lw)
             if layer < last:
                 h = _activate(h, self.activation)
         if not self.gaussian:
@@ -241,6 +282,7 @@ class EnsembleMLP(nn.Module):
         act: torch.Tensor,
         xi: torch.Tensor | None = None,
         generator: torch.Generator | None = None,
+        low_weights: tuple[torch.Tensor, ...] | None = None,
     ) -> torch.Tensor:
         """One explicit Euler step of every member.
 
@@ -250,11 +292,12 @@ class EnsembleMLP(nn.Module):
             xi: (E, N, obs_dim) standard normal noise of the Gaussian head; drawn with ``generator``
                 when None. Must be None for the deterministic head.
             generator: torch random generator used to draw xi when it is None.
+            low_weights: mixed precision (see forward); None: fp32.
 
         Returns:
             next_obs: (E, N, obs_dim), x + dt * f (deterministic) or x + dt * (mu + sigma * xi).
         """
-        mean, std = self(obs, act)
+        mean, std = self(obs, act, low_weights)
         if std is None:
             if xi is not None:
                 raise ValueError("xi must be None for the deterministic head")

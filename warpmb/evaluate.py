@@ -23,6 +23,7 @@ import torch
 from . import storage
 from .agent import MPCAgent
 from .backends import LEARNED_IMPLS, TRUE_BACKENDS, default_true_backend, make_learned_dynamics, make_true_dynamics
+from .backends.learned import torch_matmul_precision
 from .config import EXECUTE_MODES, PlannerConfig, default_elites, paper_planner
 from .devices import device_name, resolve_device
 from .episodes import run_episodes
@@ -208,7 +209,8 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
     sampled noise in the rollouts); it is part of the settings.
 
     ``precision`` "tf32" plans with TF32 matmuls (a learned model: the Warp rollout's tile matmuls,
-    torch's with ``allow_tf32``); it is part of the settings.
+    torch's with ``allow_tf32``), "fp16"/"bf16" with mixed precision (16-bit matmul inputs, fp32
+    accumulation, state and rewards; both backends); it is part of the settings.
 
     ``transfer=True`` lets a checkpoint trained on another task of the same domain (same observation
     and action layout, e.g. walker-walk for walker-run) plan on ``task``, with ``task``'s reward; the
@@ -282,13 +284,9 @@ def evaluate(task: Task, cfg: PlannerConfig, *, episodes: int, n_envs: int, seed
         if true_prefix:
             true_cfg = cfg.replace(plan_dt=paper_planner(task.domain).plan_dt, disagreement_penalty=0.0)
             prefix = (true_prefix, true_cfg, make_true_dynamics(true_backend, task, true_cfg.plan_dt, device))
-    tf32 = torch.backends.cuda.matmul.allow_tf32
-    torch.backends.cuda.matmul.allow_tf32 = precision == "tf32"
-    try:
+    with torch_matmul_precision(precision):
         _run_batches(task, cfg, todo, done, stored, n_envs, seed, max_steps, device, model, dynamics, out, h, progress,
                      prefix)
-    finally:
-        torch.backends.cuda.matmul.allow_tf32 = tf32
     wall, wall_runs = _wall_times(stored.values())
     eps = [done[i] for i in range(episodes)]
     norm = np.array([e.normalized_reward for e in eps])
@@ -424,7 +422,8 @@ def main(argv: list[str] | None = None) -> int:
                    "(default: the one it was trained on)")
     p.add_argument("--precision", default="fp32", choices=PRECISIONS,
                    help="a learned model's matmul precision (default fp32); tf32: the Warp rollout's tile matmuls "
-                        "and torch's take TF32 inputs")
+                        "and torch's take TF32 inputs; fp16, bf16: mixed precision (16-bit weights, inputs and "
+                        "activations, fp32 accumulation, state and rewards)")
     p.add_argument("--gaussian-mean", action="store_true",
                    help="plan with a stochastic (Gaussian) checkpoint's mean, xi = 0: no sampled noise in the "
                         "planner's rollouts")

@@ -24,6 +24,9 @@ from .tasks import TASK_NAMES, get_task
 MODELS = ("det", "stoch", "true")
 DATA_SOURCES = ("mpc", "learner", "mpc-starts")
 """As warpmb.collect.SOURCES (a test checks they agree; experiments stay free of collect's imports)."""
+PRECISIONS = ("fp32", "tf32", "fp16", "bf16")
+"""As warpmb.kernels.rollout.PRECISIONS (a test checks they agree): a learned model's matmul precision
+when it plans."""
 
 FIVE_DOMAINS = ("cartpole-swingup", "finger-spin", "ball_in_cup-catch", "walker-walk", "humanoid-stand")
 """The paper's five test domains (Fig. 2 and Fig. 6)."""
@@ -70,10 +73,16 @@ class Setting:
     """Where the training data come from (warpmb.collect.SOURCES): 'mpc' (the true model's MPC agent made
     weaker), 'learner' (the learning agent's rounds) or 'mpc-starts' (the mpc levels as 4x the episodes of
     a quarter the length); every source at the scale's transition budget."""
+    precision: str = "fp32"
+    """The learned model's matmul precision when it plans (evaluate's --precision; training is fp32)."""
 
     def __post_init__(self) -> None:
         if self.model not in MODELS:
             raise ValueError(f"model {self.model!r} is not known; allowed: {', '.join(MODELS)}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision {self.precision!r} is not known; allowed: {', '.join(PRECISIONS)}")
+        if self.precision != "fp32" and self.model == "true":
+            raise ValueError(f"precision {self.precision!r} applies to a learned model; the true model plans in fp32/fp64")
         if self.data_source not in DATA_SOURCES:
             raise ValueError(f"data source {self.data_source!r} is not known; allowed: {', '.join(DATA_SOURCES)}")
 
@@ -192,6 +201,12 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
                (Setting("true", "true", x="true"),)
                + tuple(Setting(f"{m} {src}", m, x=src, data_source=src) for src in DATA_SOURCES for m in ("det", "stoch")),
                default_tasks=BEYOND_TASKS, curves=False, plots=("sources",), x_label="data source"),
+    Experiment("precision", "one checkpoint planned with fp32, fp16 and bf16 matmuls (mixed precision: 16-bit "
+               "weights, inputs and activations, fp32 accumulation, state and rewards): det and stoch ensembles, "
+               "the true model for reference (beyond the paper)",
+               (Setting("true", "true", x="true"),)
+               + tuple(Setting(f"{m} {p}", m, x=p, precision=p) for m in ("det", "stoch") for p in ("fp32", "fp16", "bf16")),
+               default_tasks=("cartpole-swingup", "walker-walk"), curves=False, plots=("bars",), x_label="matmul precision"),
     Experiment("fixed-compute", "ensemble size against network width at the FLOPs of 5 members per planning "
                "step (the paper's open question)",
                tuple(Setting(f"{m} E={e}", m, {"ensemble_size": e}, flop_members=5, x=e)

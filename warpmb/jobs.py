@@ -226,8 +226,17 @@ class Job:
         return dict(task=self.task, train_task=self.train_task, model=self.setting.model, seed=self.seed,
                     train=None if tc is None else tc.to_dict(),
                     planner=self.planner_config(None if tc is None else tc.dt).settings(),
-                    evaluation=dict(episodes=sc.eval_episodes, max_steps=sc.eval_max_steps),
+                    evaluation=self.evaluation(),
                     snapshot_every=sc.snapshot_every if self.learned else None, dataset=self.data_id)
+
+    def evaluation(self) -> dict:
+        """How each snapshot is evaluated: episodes, their length and, other than fp32, the planning
+        precision (left out at fp32, so earlier jobs keep their hashes)."""
+        sc = self.scale
+        out = dict(episodes=sc.eval_episodes, max_steps=sc.eval_max_steps)
+        if self.setting.precision != "fp32":
+            out["precision"] = self.setting.precision
+        return out
 
     @property
     def job_hash(self) -> str:
@@ -488,7 +497,7 @@ def _evaluate_checkpoint(job: Job, task: Task, device, updates: int | None, ckpt
                            max_steps=sc.eval_max_steps, device=device,
                            model=ModelChoice(backend, ckpt, None if ckpt is None else Path(job.data_path)),
                            out=out, progress=progress, transfer=job.train_task != job.task,
-                           overwrite=True)  # episodes of another identity (e.g. backend) are not this job's: redone
+                           precision=job.setting.precision, overwrite=True)  # episodes of another identity (e.g. backend) are not this job's: redone
     disc = np.concatenate([np.load(p)["reward_discrepancy"] for p in sorted(out.glob("episode_*.npz"))
                            if int(p.stem.split("_")[1]) < sc.eval_episodes] or [np.zeros(0)])
     finite = disc[np.isfinite(disc)]

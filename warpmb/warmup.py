@@ -114,18 +114,18 @@ def aot_rollouts(task_name: str, kind: str, target: AotTarget, tilings: list[Til
     each in each of ``precisions`` (None: the tiling's own). ValueError if one cannot launch there."""
     params = ensemble_mlp.params_from_torch(paper_ensemble(task_name, "cpu", kind, seed=None))
     particles = paper_planner(get_task(task_name).domain).n_particles
-    picked = []
-    for tl in tilings:
-        picked += [pick_tiling(params, b * particles, target.sms, target.shared_bytes) for b in n_envs] if tl is None \
-            else [tl]
     out = []
-    for tl in dict.fromkeys(picked):
-        try:
-            check_rollout_tiled(params, tl, target.shared_bytes)
-        except ValueError as e:
-            raise ValueError(f"{task_name} {kind} tiling {tl} cannot launch on the --aot GPU "
-                             f"({target.shared_bytes} shared bytes per block): {e}") from None
-        out += [dataclasses.replace(tl, precision=pr) if pr else tl for pr in precisions]
+    for pr in precisions:
+        for tl in tilings:
+            picked = [pick_tiling(params, b * particles, target.sms, target.shared_bytes, pr or "fp32") for b in n_envs] \
+                if tl is None else [dataclasses.replace(tl, precision=pr) if pr else tl]
+            for cand in picked:
+                try:
+                    check_rollout_tiled(params, cand, target.shared_bytes)
+                except ValueError as e:
+                    raise ValueError(f"{task_name} {kind} tiling {cand} cannot launch on the --aot GPU "
+                                     f"({target.shared_bytes} shared bytes per block): {e}") from None
+                out.append(cand)
     return params, list(dict.fromkeys(out))
 
 

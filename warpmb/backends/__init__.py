@@ -47,14 +47,16 @@ def make_learned_dynamics(model, task: Task, impl: str = "warp", member_mode: st
                           precision: str = "fp32") -> Dynamics:
     """A learned ensemble behind the protocol: the fused Warp kernels, or torch (eager / CUDA graph).
 
-    ``precision`` "tf32" gives the Warp rollout TF32 matmuls; torch's follow
-    ``torch.backends.cuda.matmul.allow_tf32``, which the caller sets (it is process-wide)."""
+    ``precision`` (kernels.rollout.PRECISIONS) is the matmuls': "fp16"/"bf16" mixed precision in both;
+    "tf32" gives the Warp rollout TF32 matmuls, torch's follow ``torch.backends.cuda.matmul.allow_tf32``,
+    which the caller sets (learned.torch_matmul_precision; it is process-wide)."""
     if impl in ("warp", "warp-graph"):  # warp-graph differs in the planner (MPCAgent(warp_planner=True))
         from .learned_warp import WarpEnsembleDynamics
         return WarpEnsembleDynamics(model, task, member_mode=member_mode, seed=seed, precision=precision)
     if impl in ("torch", "torch-graph"):
         from .learned import TorchEnsembleDynamics
-        return TorchEnsembleDynamics(model, task, member_mode=member_mode, cuda_graph=impl == "torch-graph", seed=seed)
+        return TorchEnsembleDynamics(model, task, member_mode=member_mode, cuda_graph=impl == "torch-graph", seed=seed,
+                                     precision=precision)
     raise ValueError(f"unknown learned-model implementation {impl!r}; known: {', '.join(LEARNED_IMPLS)}")
 
 

@@ -8,13 +8,37 @@ is taken from the predicted observations, and the per-step rewards are averaged 
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 
-from ..ensemble import EnsembleMLP
+from ..ensemble import LOW_PRECISION_DTYPES, EnsembleMLP, matmul_fp32_accumulate
 from ..tasks import Task
 from .protocol import Rollout, StartStates
 
 MEMBER_MODES: tuple[str, ...] = ("fixed", "random")
+
+PRECISIONS: tuple[str, ...] = ("fp32", "tf32", "fp16", "bf16")
+"""Matmul precisions (the Warp rollout's kernels.rollout.PRECISIONS)."""
+
+
+@contextlib.contextmanager
+def torch_matmul_precision(precision: str):
+    """torch's CUDA matmul flags for ``precision`` inside the block (they are process-wide): TF32 on
+    for "tf32" only, and for every precision no reduced-precision (fp16/bf16) reductions, so that
+    16-bit products accumulate in fp32 as the Warp rollout's do."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision={precision!r} is not known; allowed: {', '.join(PRECISIONS)}")
+    m = torch.backends.cuda.matmul
+    prev = (m.allow_tf32, torch.backends.cudnn.allow_tf32, m.allow_fp16_reduced_precision_reduction,
+            m.allow_bf16_reduced_precision_reduction)
+    m.allow_tf32 = torch.backends.cudnn.allow_tf32 = precision == "tf32"
+    m.allow_fp16_reduced_precision_reduction = m.allow_bf16_reduced_precision_reduction = False
+    try:
+        yield
+    finally:
+        (m.allow_tf32, torch.backends.cudnn.allow_tf32, m.allow_fp16_reduced_precision_reduction,
+         m.allow_bf16_reduced_precision_reduction) = prev
 
 
 class TorchEnsembleDynamics:
@@ -27,14 +51,20 @@ class TorchEnsembleDynamics:
         (inductor; one compile per batch shape, tens of seconds); with ``cuda_graph`` the compiled
         steps are captured too -- the strongest plain-torch baseline.
       seed: seeds the Gaussian head's noise and the random member draw.
+      precision: "fp32" or "tf32" (the same computation: TF32 is torch's global
+        ``torch.backends.cuda.matmul.allow_tf32``, the caller's to set), or "fp16"/"bf16": mixed
+        precision, the matmul inputs rounded to 16 bits (the weights before every rollout, so
+        training updates are seen) and multiplied with fp32 accumulation (EnsembleMLP.forward).
     """
 
     name = "torch"
 
     def __init__(self, model: EnsembleMLP, task: Task, *, member_mode: str = "fixed",
-                 cuda_graph: bool = False, compile: bool = False, seed: int = 0):
+                 cuda_graph: bool = False, compile: bool = False, seed: int = 0, precision: str = "fp32"):
         if member_mode not in MEMBER_MODES:
             raise ValueError(f"member_mode={member_mode!r} must be one of {MEMBER_MODES}")
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision={precision!r} is not known; allowed: {', '.join(PRECISIONS)}")
         if model.obs_dim != task.obs_dim or model.act_dim != task.act_dim:
             raise ValueError(f"model maps obs {model.obs_dim} / act {model.act_dim}, task {task.name} has "
                              f"obs {task.obs_dim} / act {task.act_dim}")
@@ -45,6 +75,12 @@ class TorchEnsembleDynamics:
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(seed)
         self._graphs: dict[tuple[int, ...], tuple] = {}
+        self.precision = precision
+        self._low = None  # 16-bit weights, refreshed in place before every rollout
+        if precision in LOW_PRECISION_DTYPES:
+            self._low = model.low_precision_weights(precision)
+            one = self._low[0][:1, :1, :1]
+            matmul_fp32_accumulate(one, one)  # probe the fp32-output bmm once, eagerly (not while compiling)
         if compile and model.gaussian:
             raise ValueError("compile=True supports the deterministic head only (torch.compile cannot trace "
                              "the Gaussian head's seeded torch.randn(generator=...))")
@@ -60,7 +96,7 @@ class TorchEnsembleDynamics:
 
     def _one_step(self, x: torch.Tensor, a: torch.Tensor, generator=None) -> tuple[torch.Tensor, torch.Tensor]:
         """x (E, N, D), a (E, N, A) -> next x, reward (E, N) (NaN where the prediction is not finite)."""
-        x = self.model.step(x, a, generator=generator)
+        x = self.model.step(x, a, generator=generator, low_weights=self._low)
         r = self.task.reward(x, a)
         # a step whose prediction is not finite scores NaN (as the Warp kernels do), even where the
         # reward would not read the bad entry: divergence is counted, never hidden
@@ -101,6 +137,9 @@ class TorchEnsembleDynamics:
     def rollout(self, start: StartStates, actions: torch.Tensor, *, need_obs: bool = False) -> Rollout:
         b, p, t, a = actions.shape
         e = self.model.ensemble_size
+        if self._low is not None:
+            for low, w in zip(self._low, self.model.weights):
+                low.copy_(w)
         obs0 = start.obs.to(self.device).repeat_interleave(p, 0)[None].expand(e, -1, -1).contiguous()
         acts = actions.reshape(1, b * p, t, a).expand(e, -1, -1, -1).contiguous()
         if self.cuda_graph:
