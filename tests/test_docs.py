@@ -21,7 +21,8 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI_MD = ROOT / "docs" / "cli.md"
-COMMANDS = ("collect", "train", "evaluate", "ablate", "report", "render", "bench", "warmup", "diagnose")
+COMMANDS = ("collect", "train", "evaluate", "ablate", "report", "render", "bench", "warmup", "tiling_table",
+            "diagnose")
 """The entry points, ``python -m warpmb.<name>``, in the order docs/cli.md lists them."""
 HELP_COLUMNS = "100"
 """The terminal width the help is formatted for (argparse reads COLUMNS)."""

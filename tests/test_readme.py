@@ -61,7 +61,7 @@ def test_the_headline_table_is_what_the_published_records_give():
 def test_every_command_of_the_table_answers_help():
     commands = re.findall(r"^\| `python -m warpmb\.(\w+)", _section("Commands"), re.M)
     assert commands == ["collect", "train", "evaluate", "ablate", "report", "render", "bench", "warmup",
-                        "diagnose"]
+                        "tiling_table", "diagnose"]
     for command in commands:
         assert help_text(command).startswith(f"usage: python -m warpmb.{command}"), command
 

@@ -231,6 +231,7 @@ def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, partic
                 n_envs=n_envs, n_particles=cfg.n_particles, n_elites=cfg.n_elites,
                 tiling=(str(dynamics.tiling) if tiling else f"auto:{dynamics.tiling_for(n_envs, cfg.n_particles)}")
                 if warp else None,
+                tiling_source=dynamics.tiling_choice(n_envs, cfg.n_particles)[2] if warp else None,
                 tiled=dynamics.tiled if warp else None,  # False: the network did not fit, the fallback ran
                 threads=dynamics.nthread if impl == "true/mujoco-c" else None,
                 horizon_steps=cfg.n_steps, repeats=repeats, warmup_steps=warmup, warmup_s=warmup_s,
@@ -412,8 +413,9 @@ def main(argv: list[str] | None = None) -> int:
         r = time_planning_step(t, impl, b, device, repeats, particles=particles, tiling=tl, precision=pr,
                                threads=threads)
         records.append(r)
+        src = f" [{r['tiling_source']}]" if r.get("tiling_source") not in (None, "given") else ""
         tqdm.write(f"{t:18s} {r['impl']:20s} {r['tiling'] or '':11s} B={b:3d}  {r['latency_ms']:9.2f} ms  "
-                   f"{r['steps_per_s']:8.1f} plans/s  (warm-up {r['warmup_s']:.1f} s)", file=sys.stderr)
+                   f"{r['steps_per_s']:8.1f} plans/s  (warm-up {r['warmup_s']:.1f} s){src}", file=sys.stderr)
         storage.write_json(args.out / "bench.json", dict(header, records=records))  # partial results survive
     md = to_markdown(records, header)
     storage.write_text(args.out / "bench.md", md)

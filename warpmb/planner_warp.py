@@ -211,8 +211,9 @@ class WarpCEMPlanner:
         entry = self._rollouts.get(id(dyn))
         if entry is None or entry.params is not dyn._params:  # new dynamics, or refresh() rebound its views
             cfg = self.cfg
+            tiling, path, _ = dyn.tiling_choice(self.n_envs, cfg.n_particles)
             ws = allocate_rollout_workspace(dyn._params, self.n_envs, cfg.n_particles, cfg.n_steps,
-                                            dyn.member_mode, dyn.path, dyn.tiling_for(self.n_envs, cfg.n_particles))
+                                            dyn.member_mode, path, tiling)
             buf = torch.zeros(self.n_envs, dyn.model.obs_dim, dtype=torch.float32, device=self.device)
             entry = _WarpRollout(dyn._params, ws, buf, wp.from_torch(buf))
             if cfg.disagreement_penalty > 0:  # (check_plan_inputs refused member_mode 'random')

@@ -38,6 +38,7 @@ from ..kernels.rollout import (
     TileConfig,
     allocate_rollout_workspace,
     auto_tiling,
+    check_rollout_tiled,
     ensemble_rollout,
     warm_up_rollout,
 )
@@ -71,9 +72,11 @@ class WarpEnsembleDynamics:
       path: "auto" (tiled when it fits, else the per-step fallback), "tiled" (ValueError when the
         block does not fit the device's shared memory) or "fallback".
       tiling: tile sizes of the tiled path (each distinct TileConfig compiles its own module), or
-        "auto": kernels.rollout.auto_tiling per batch shape (on the CPU always TileConfig()).
-      precision: the tiled path's matmul precision, "fp32" or "tf32" (TileConfig.precision); None
-        keeps a given TileConfig's and is fp32 with "auto".
+        "auto": per batch shape, the fastest tiling (or the fallback, with path "auto") measured on
+        this GPU (warpmb.tiling_table, for this network, precision and build), else
+        kernels.rollout.auto_tiling's rule (on the CPU always TileConfig()); tiling_choice says which.
+      precision: the tiled path's matmul precision, one of kernels.rollout.PRECISIONS
+        (TileConfig.precision); None keeps a given TileConfig's and is fp32 with "auto".
     """
 
     name = "warp"
@@ -116,18 +119,51 @@ class WarpEnsembleDynamics:
 
     def tiling_for(self, n_envs: int, n_particles: int) -> TileConfig:
         """The tile sizes a rollout of n_envs x n_particles sequences runs with."""
+        return self.tiling_choice(n_envs, n_particles)[0]
+
+    def tiling_choice(self, n_envs: int, n_particles: int) -> tuple[TileConfig, str, str]:
+        """(tile sizes, path, source) of a rollout of n_envs x n_particles sequences: source "given"
+        (a TileConfig), "table <file>" (measured on this GPU, warpmb.tiling_table) or "rule"
+        (kernels.rollout.auto_tiling); path is self.path, or "fallback" where the table measured the
+        fallback fastest."""
         if isinstance(self.tiling, TileConfig):
-            return self.tiling
+            return self.tiling, self.path, "given"
         per_member = n_envs * n_particles
         if self.member_mode == "random":
             per_member = -(-per_member // self.model.ensemble_size)
-        return auto_tiling(self._params, per_member, self.precision)
+        if self.device.type == "cuda":
+            picked = self._table_choice(per_member)
+            if picked is not None:
+                return picked
+        return auto_tiling(self._params, per_member, self.precision), self.path, "rule"
+
+    def _table_choice(self, per_member: int) -> tuple[TileConfig, str, str] | None:
+        from .. import tiling_table
+        from ..devices import device_name
+        table = tiling_table.load_table(device_name(self.device))
+        if table is None:
+            return None
+        text = table.choose(tiling_table.params_key(self._params), self.precision, per_member,
+                            tiling_table.current_build(self.precision))
+        source = f"table {tiling_table.table_path(table.device_name).name}"
+        rule = auto_tiling(self._params, per_member, self.precision)
+        if text == tiling_table.FALLBACK and self.path == "auto":
+            return rule, "fallback", source
+        if text is None or text == tiling_table.FALLBACK:
+            return None
+        tl = dataclasses.replace(TileConfig.parse(text), precision=self.precision)
+        try:
+            check_rollout_tiled(self._params, tl)
+        except ValueError:
+            return None  # (measured with other limits: the rule's choice fits)
+        return tl, self.path, source
 
     def warm_up(self, n_envs: int = 1, n_particles: int = 1) -> bool:
         """Compile or load the kernels of an n_envs x n_particles rollout now (outside any timed
         region); returns whether the tiled path runs. A first CUDA compile takes minutes per tiling;
         Warp's kernel cache keeps it."""
-        return warm_up_rollout(self._params, self.task.name, self.path, self.tiling_for(n_envs, n_particles))
+        tiling, path, _ = self.tiling_choice(n_envs, n_particles)
+        return warm_up_rollout(self._params, self.task.name, path, tiling)
 
     @property
     def tiled(self) -> bool | None:
@@ -139,7 +175,8 @@ class WarpEnsembleDynamics:
         if key not in self._buffers:
             e, d = self.model.ensemble_size, self.model.obs_dim
             planes = e if self.member_mode == "fixed" else 1
-            ws = allocate_rollout_workspace(self._params, b, p, t, self.member_mode, self.path, self.tiling_for(b, p))
+            tiling, path, _ = self.tiling_choice(b, p)
+            ws = allocate_rollout_workspace(self._params, b, p, t, self.member_mode, path, tiling)
             z = lambda *shape: torch.empty(shape, dtype=torch.float32, device=self.device)  # noqa: E731
             returns, rewards = z(b, p), z(b, p, t)
             member_returns = z(e, b, p) if self.member_mode == "fixed" else None

@@ -1,0 +1,105 @@
+"""warpmb.tiling_table: measured tilings for ``tiling="auto"``, read from bench runs; the choice is a pure
+function of the table (nearest batch by ratio, then the fastest; ties broken the same way every time)."""
+
+import json
+
+import pytest
+
+from warpmb import tiling_table as T
+from warpmb.backends.learned_warp import WarpEnsembleDynamics
+from warpmb.ensemble import paper_ensemble
+from warpmb.kernels import ensemble_mlp, rollout
+from warpmb.tasks import get_task
+
+BUILD = ("scalar", 8, 1)
+WALKER = "E5-31-256x3-det"
+
+
+def _table(*rows):
+    return T.TilingTable("NVIDIA H200", tuple(T.Entry(n, p, s, tl, ms, *b) for n, p, s, tl, ms, b in rows))
+
+
+def test_choice_takes_the_nearest_batch_then_the_fastest_tiling():
+    t = _table((WALKER, "fp32", 200, "8x32x256", 3.2, BUILD), (WALKER, "fp32", 200, "8x32x512", 3.0, BUILD),
+               (WALKER, "fp32", 3200, "64x32x256", 16.6, BUILD), (WALKER, "fp32", 3200, "32x32x256", 21.0, BUILD),
+               (WALKER, "fp32", 12800, "64x32x256", 64.6, BUILD), (WALKER, "fp32", 12800, "fallback", 60.0, BUILD),
+               (WALKER, "fp16", 200, "8x32x128", 2.0, BUILD), (WALKER, "fp32", 200, "16x32x128", 1.0, ("mathdx", 8, 1)))
+    assert t.choose(WALKER, "fp32", 200, BUILD) == "8x32x512"
+    assert t.choose(WALKER, "fp32", 100, BUILD) == "8x32x512"  # below every batch: the smallest
+    assert t.choose(WALKER, "fp32", 1000, BUILD) == "64x32x256"  # 3200/1000 < 1000/200
+    assert t.choose(WALKER, "fp32", 800, BUILD) == "8x32x512"  # 800/200 = 3200/800: the tie goes to the smaller batch
+    assert t.choose(WALKER, "fp32", 50000, BUILD) == "fallback"  # measured fastest there
+    assert t.choose(WALKER, "fp16", 3200, BUILD) == "8x32x128"  # its own precision's entries only
+    assert t.choose(WALKER, "fp32", 200, ("mathdx", 8, 1)) == "16x32x128"  # its own build's
+    assert t.choose(WALKER, "bf16", 200, BUILD) is None and t.choose("E5-6-128x2-det", "fp32", 200, BUILD) is None
+    tie = _table((WALKER, "fp32", 200, "8x32x512", 3.0, BUILD), (WALKER, "fp32", 200, "8x16x256", 3.0, BUILD))
+    assert tie.choose(WALKER, "fp32", 200, BUILD) == "8x16x256"  # equal latencies: the name that sorts first
+    assert T.TilingTable.from_dict(json.loads(json.dumps(t.to_dict()))) == _table(*sorted(
+        [(e.network, e.precision, e.seqs_per_member, e.tiling, e.latency_ms, (e.gemm, e.stage_rows, e.min_blocks))
+         for e in t.entries], key=lambda r: (r[0], r[1], r[2], r[4], r[3])))
+
+
+def _bench(path, device_name, records, **header):
+    path.write_text(json.dumps(dict(device_name=device_name, records=records, **header)))
+    return path
+
+
+def _rec(task, impl, b, tiling, ms, precision="fp32", tiled=True):
+    return dict(task=task, impl=impl, n_envs=b, n_particles=200, tiling=tiling, latency_ms=ms, precision=precision,
+                tiled=tiled)
+
+
+def test_table_from_bench_runs(tmp_path, capsys):
+    """Only the Warp records; 'auto:' and the precision suffix dropped; a fallback record is 'fallback'; the
+    fastest of repeated measurements kept; each header's build read in both of bench's formats."""
+    new = _bench(tmp_path / "a.json", "NVIDIA H200", [
+        _rec("walker-walk", "learned/warp-graph", 1, "auto:8x32x128", 4.1),
+        _rec("walker-walk", "learned/warp", 1, "8x32x512", 3.1),
+        _rec("walker-run", "learned/warp-graph", 1, "8x32x512", 3.0),  # the same network as walker-walk
+        _rec("walker-walk", "learned/torch-graph", 1, None, 2.0),
+        _rec("cartpole-swingup", "learned/warp-graph", 64, "auto:64x32x256-fp16", 9.0, "fp16"),
+        _rec("cartpole-swingup", "learned/warp-graph", 16, "auto:16x16x128", 7.0, tiled=False),
+    ], gemm="auto (fp32 scalar, tf32 mathdx, fp16 mathdx, bf16 mathdx)", stage_rows=8, min_blocks=1)
+    old = _bench(tmp_path / "b.json", "NVIDIA H200", [_rec("walker-walk", "learned/warp-graph", 1, "8x32x256", 3.4)],
+                 gemm="scalar", stage_rows=8)
+    t = T.from_bench([new, old])
+    cart = T.params_key(ensemble_mlp.params_from_torch(paper_ensemble("cartpole-swingup", "cpu")))
+    got = {(e.network, e.precision, e.seqs_per_member, e.tiling, e.latency_ms, e.gemm) for e in t.entries}
+    assert got == {(WALKER, "fp32", 200, "8x32x128", 4.1, "scalar"), (WALKER, "fp32", 200, "8x32x512", 3.0, "scalar"),
+                   (WALKER, "fp32", 200, "8x32x256", 3.4, "scalar"), (cart, "fp16", 12800, "64x32x256", 9.0, "mathdx"),
+                   (cart, "fp32", 3200, "fallback", 7.0, "scalar")}
+    assert t.device_name == "NVIDIA H200" and t.choose(WALKER, "fp32", 200, BUILD) == "8x32x512"
+    other = _bench(tmp_path / "c.json", "NVIDIA H100 80GB HBM3", [_rec("walker-walk", "learned/warp", 1, "8x32x256", 3)])
+    with pytest.raises(ValueError, match="the bench runs name 2 GPUs"):
+        T.from_bench([new, other])
+    assert T.main([str(new), str(old), "--out", str(tmp_path / "t.json")]) == 0
+    assert T.TilingTable.from_dict(json.loads((tmp_path / "t.json").read_text())) == t
+    with pytest.raises(SystemExit) as e:
+        T.main([str(tmp_path / "missing.json")])
+    assert e.value.code == 2 and "missing.json is not a file" in capsys.readouterr().err
+
+
+def test_the_shipped_h200_table_picks_what_was_measured_fastest():
+    """warpmb's table of the H200 (its bench runs of 2026-12-16 with today's build: scalar GEMM, 8 staging
+    rows): walker-walk's network at B = 1 in 8x32x512 (3.05 ms; the rule's 8x32x256 took 3.22), at B = 16
+    and 64 in the rule's 64x32x256."""
+    t = T.load_table("NVIDIA H200")
+    assert t is not None and T.load_table("NVIDIA A100-SXM4-80GB") is None
+    assert t.choose(WALKER, "fp32", 200, BUILD) == "8x32x512"
+    assert t.choose(WALKER, "fp32", 3200, BUILD) == "64x32x256" and t.choose(WALKER, "fp32", 12800, BUILD) == "64x32x256"
+
+
+def test_auto_tiling_of_the_backend_says_where_its_choice_comes_from(monkeypatch):
+    """On the CPU the rule (TileConfig()); where a table holds the network (here one made up for this
+    device) its tiling, or the fallback path; a given TileConfig is 'given'."""
+    task = get_task("walker-walk")
+    dyn = WarpEnsembleDynamics(paper_ensemble(task.name, "cpu"), task)
+    assert dyn.tiling_choice(1, 200) == (rollout.TileConfig(), "auto", "rule")
+    table = _table((WALKER, "fp32", 200, "8x32x512", 3.0, T.current_build("fp32")),
+                   (WALKER, "fp32", 12800, "fallback", 1.0, T.current_build("fp32")))
+    monkeypatch.setattr(T, "load_table", lambda name: table)
+    assert dyn._table_choice(200) == (rollout.TileConfig(8, 32, 512), "auto", "table nvidia-h200.json")
+    tiling, path, _ = dyn._table_choice(12800)
+    assert path == "fallback"
+    given = WarpEnsembleDynamics(paper_ensemble(task.name, "cpu"), task, tiling=rollout.TileConfig(16, 16, 128))
+    assert given.tiling_choice(1, 200)[2] == "given"
