@@ -19,19 +19,27 @@ def _table(*rows):
     return T.TilingTable("NVIDIA H200", tuple(T.Entry(n, p, s, tl, ms, *b) for n, p, s, tl, ms, b in rows))
 
 
-def test_choice_takes_the_nearest_batch_then_the_fastest_tiling():
+def test_choice_takes_the_nearest_compared_batch_then_the_fastest_tiling():
+    """The nearest batch within a factor MAX_BATCH_RATIO (2) where two tilings or more were timed, then the
+    fastest there; no entry of the network, precision and build, or none near enough: None (the rule)."""
     t = _table((WALKER, "fp32", 200, "8x32x256", 3.2, BUILD), (WALKER, "fp32", 200, "8x32x512", 3.0, BUILD),
-               (WALKER, "fp32", 3200, "64x32x256", 16.6, BUILD), (WALKER, "fp32", 3200, "32x32x256", 21.0, BUILD),
+               (WALKER, "fp32", 1600, "64x32x256", 16.6, BUILD), (WALKER, "fp32", 1600, "32x32x256", 21.0, BUILD),
                (WALKER, "fp32", 12800, "64x32x256", 64.6, BUILD), (WALKER, "fp32", 12800, "fallback", 60.0, BUILD),
-               (WALKER, "fp16", 200, "8x32x128", 2.0, BUILD), (WALKER, "fp32", 200, "16x32x128", 1.0, ("mathdx", 8, 1)))
+               (WALKER, "fp32", 6400, "32x32x256", 9.0, BUILD),  # one tiling only: nothing was compared there
+               (WALKER, "fp16", 200, "8x32x128", 2.0, BUILD), (WALKER, "fp16", 200, "8x32x256", 2.5, BUILD),
+               (WALKER, "fp32", 200, "16x32x128", 1.0, ("mathdx", 8, 1)), (WALKER, "fp32", 200, "8x32x128", 1.1, ("mathdx", 8, 1)))
     assert t.choose(WALKER, "fp32", 200, BUILD) == "8x32x512"
-    assert t.choose(WALKER, "fp32", 100, BUILD) == "8x32x512"  # below every batch: the smallest
-    assert t.choose(WALKER, "fp32", 1000, BUILD) == "64x32x256"  # 3200/1000 < 1000/200
-    assert t.choose(WALKER, "fp32", 800, BUILD) == "8x32x512"  # 800/200 = 3200/800: the tie goes to the smaller batch
-    assert t.choose(WALKER, "fp32", 50000, BUILD) == "fallback"  # measured fastest there
-    assert t.choose(WALKER, "fp16", 3200, BUILD) == "8x32x128"  # its own precision's entries only
+    assert t.choose(WALKER, "fp32", 100, BUILD) == "8x32x512"  # half the smallest batch: still within 2x
+    assert t.choose(WALKER, "fp32", 99, BUILD) is None and t.choose(WALKER, "fp32", 700, BUILD) is None  # too far
+    assert t.choose(WALKER, "fp32", 400, BUILD) == "8x32x512"  # 2x of 200, 4x of 1600
+    assert t.choose(WALKER, "fp32", 3200, BUILD) == "64x32x256"  # 1600 and 6400 are 2x off; 6400 compared none
+    assert t.choose(WALKER, "fp32", 20000, BUILD) == "fallback"  # measured fastest at 12800
+    assert t.choose(WALKER, "fp16", 300, BUILD) == "8x32x128"  # its own precision's entries only
     assert t.choose(WALKER, "fp32", 200, ("mathdx", 8, 1)) == "16x32x128"  # its own build's
     assert t.choose(WALKER, "bf16", 200, BUILD) is None and t.choose("E5-6-128x2-det", "fp32", 200, BUILD) is None
+    assert _table((WALKER, "fp32", 1600, "64x32x256", 16.6, BUILD), (WALKER, "fp32", 1600, "32x32x256", 21.0, BUILD),
+                  (WALKER, "fp32", 6400, "64x32x256", 60.0, BUILD), (WALKER, "fp32", 6400, "32x32x256", 59.0, BUILD)
+                  ).choose(WALKER, "fp32", 3200, BUILD) == "64x32x256"  # equally far: the smaller batch
     tie = _table((WALKER, "fp32", 200, "8x32x512", 3.0, BUILD), (WALKER, "fp32", 200, "8x16x256", 3.0, BUILD))
     assert tie.choose(WALKER, "fp32", 200, BUILD) == "8x16x256"  # equal latencies: the name that sorts first
     assert T.TilingTable.from_dict(json.loads(json.dumps(t.to_dict()))) == _table(*sorted(
@@ -69,6 +77,7 @@ def test_table_from_bench_runs(tmp_path, capsys):
                    (WALKER, "fp32", 200, "8x32x256", 3.4, "scalar"), (cart, "fp16", 12800, "64x32x256", 9.0, "mathdx"),
                    (cart, "fp32", 3200, "fallback", 7.0, "scalar")}
     assert t.device_name == "NVIDIA H200" and t.choose(WALKER, "fp32", 200, BUILD) == "8x32x512"
+    assert t.choose(cart, "fp16", 12800, BUILD) is None  # one tiling timed there: nothing compared
     other = _bench(tmp_path / "c.json", "NVIDIA H100 80GB HBM3", [_rec("walker-walk", "learned/warp", 1, "8x32x256", 3)])
     with pytest.raises(ValueError, match="the bench runs name 2 GPUs"):
         T.from_bench([new, other])
@@ -81,12 +90,14 @@ def test_table_from_bench_runs(tmp_path, capsys):
 
 def test_the_shipped_h200_table_picks_what_was_measured_fastest():
     """warpmb's table of the H200 (its bench runs of 2026-12-16 with today's build: scalar GEMM, 8 staging
-    rows): walker-walk's network at B = 1 in 8x32x512 (3.05 ms; the rule's 8x32x256 took 3.22), at B = 16
-    and 64 in the rule's 64x32x256."""
+    rows): walker-walk's network at B = 1 and 2 in 8x32x512 (3.05 ms at B = 1; the rule's 8x32x256 took 3.22),
+    at B = 16 and 64 in the rule's 64x32x256; TF32 (one tiling timed per batch) keeps the rule."""
     t = T.load_table("NVIDIA H200")
     assert t is not None and T.load_table("NVIDIA A100-SXM4-80GB") is None
-    assert t.choose(WALKER, "fp32", 200, BUILD) == "8x32x512"
+    assert t.choose(WALKER, "fp32", 200, BUILD) == "8x32x512" and t.choose(WALKER, "fp32", 400, BUILD) == "8x32x512"
+    assert t.choose(WALKER, "fp32", 800, BUILD) is None  # B = 4: no batch timed within 2x
     assert t.choose(WALKER, "fp32", 3200, BUILD) == "64x32x256" and t.choose(WALKER, "fp32", 12800, BUILD) == "64x32x256"
+    assert t.choose(WALKER, "tf32", 200, ("mathdx", 8, 1)) is None
 
 
 def test_auto_tiling_of_the_backend_says_where_its_choice_comes_from(monkeypatch):
@@ -95,11 +106,34 @@ def test_auto_tiling_of_the_backend_says_where_its_choice_comes_from(monkeypatch
     task = get_task("walker-walk")
     dyn = WarpEnsembleDynamics(paper_ensemble(task.name, "cpu"), task)
     assert dyn.tiling_choice(1, 200) == (rollout.TileConfig(), "auto", "rule")
-    table = _table((WALKER, "fp32", 200, "8x32x512", 3.0, T.current_build("fp32")),
-                   (WALKER, "fp32", 12800, "fallback", 1.0, T.current_build("fp32")))
+    b = T.current_build("fp32")
+    table = _table((WALKER, "fp32", 200, "8x32x512", 3.0, b), (WALKER, "fp32", 200, "8x32x256", 3.2, b),
+                   (WALKER, "fp32", 12800, "fallback", 1.0, b), (WALKER, "fp32", 12800, "64x32x256", 2.0, b),
+                   (WALKER, "fp16", 12800, "fallback", 1.0, b), (WALKER, "fp16", 12800, "64x32x256", 2.0, b))
     monkeypatch.setattr(T, "load_table", lambda name: table)
     assert dyn._table_choice(200) == (rollout.TileConfig(8, 32, 512), "auto", "table nvidia-h200.json")
-    tiling, path, _ = dyn._table_choice(12800)
-    assert path == "fallback"
+    assert dyn._table_choice(12800)[1] == "fallback"
+    tiled = WarpEnsembleDynamics(paper_ensemble(task.name, "cpu"), task, path="tiled")
+    assert tiled._table_choice(12800) is None  # the path was given: the rule's tiling for it
+    half = WarpEnsembleDynamics(paper_ensemble(task.name, "cpu"), task, precision="fp16")
+    assert half._table_choice(12800) is None  # the fallback computes in fp32 only: never at 16 bits
+    with pytest.raises(ValueError, match="precision='fp16' needs the tiled path"):
+        WarpEnsembleDynamics(paper_ensemble(task.name, "cpu"), task, precision="fp16", path="fallback")
+    big = WarpEnsembleDynamics(paper_ensemble(task.name, "cpu"), task, tiling=rollout.TileConfig(256, 256, 256),
+                               precision="bf16")
+    with pytest.raises(ValueError, match="does not fit the device in tiling 256x256x256-bf16, and the per-step "
+                                         "fallback computes in fp32 only"):
+        big._get_buffers(1, 2, 3, False)  # (what rollout() allocates first)
     given = WarpEnsembleDynamics(paper_ensemble(task.name, "cpu"), task, tiling=rollout.TileConfig(16, 16, 128))
     assert given.tiling_choice(1, 200)[2] == "given"
+
+
+def test_aot_compiles_the_tilings_auto_takes_on_the_named_gpu():
+    """warmup --aot --gpu-name NAME: the table's tilings where it has them (walker B = 1 on an H200), the
+    rule's elsewhere; without a name the rule's only."""
+    from warpmb import warmup
+    _, got = warmup.aot_rollouts("walker-walk", "det", warmup.AotTarget(gpu_name="NVIDIA H200"), [None], [1, 16],
+                                 ["fp32", "fp16"])
+    assert [str(t) for t in got] == ["8x32x512", "64x32x256", "8x32x256-fp16", "64x32x256-fp16"]
+    _, got = warmup.aot_rollouts("walker-walk", "det", warmup.AotTarget(), [None], [1], ["fp32"])
+    assert [str(t) for t in got] == ["8x32x256"]

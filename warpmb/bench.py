@@ -140,7 +140,8 @@ def check_tilings_fit(tasks: list[str], tilings: list[TileConfig], precisions: l
                 cand = dataclasses.replace(tl, precision=pr)
                 need = rollout.rollout_shared_bytes(params, cand)
                 if need > limit:
-                    fits = ", ".join(str(f) for f in rollout.tilings_that_fit(params, cand, limit)) or "none"
+                    fits = ", ".join(str(dataclasses.replace(f, precision="fp32"))  # (as --tiling takes them)
+                                     for f in rollout.tilings_that_fit(params, cand, limit)) or "none"
                     raise ValueError(f"--tiling {tl} at {pr}: {t}'s block needs {need} bytes of shared memory, "
                                      f"above the {limit} per block of {device_name(device)}; these fit: {fits}")
 

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from .backends.learned_warp import WarpEnsembleDynamics
+from .backends.learned_warp import WarpEnsembleDynamics, check_precision_ran
 from .backends.protocol import Dynamics, StartStates
 from .colored_noise import colored_noise_matrix
 from .config import PlannerConfig
@@ -214,6 +214,7 @@ class WarpCEMPlanner:
             tiling, path, _ = dyn.tiling_choice(self.n_envs, cfg.n_particles)
             ws = allocate_rollout_workspace(dyn._params, self.n_envs, cfg.n_particles, cfg.n_steps,
                                             dyn.member_mode, path, tiling)
+            check_precision_ran(ws, dyn.precision)
             buf = torch.zeros(self.n_envs, dyn.model.obs_dim, dtype=torch.float32, device=self.device)
             entry = _WarpRollout(dyn._params, ws, buf, wp.from_torch(buf))
             if cfg.disagreement_penalty > 0:  # (check_plan_inputs refused member_mode 'random')

@@ -6,9 +6,10 @@ network (network_key), the matmul precision, the sequences per ensemble member (
 paper's fixed member mode), the build the kernel ran with (GEMM, weight staging rows, blocks per SM
 of the register cap: TileConfig's gemm, stage_rows, min_blocks), the tiling ("64x32x256", or
 "fallback") and the median latency of the planning step. ``choose`` is deterministic: among the
-entries of this network, precision and the current build, the batch nearest the asked one (by
-ratio; a tie goes to the smaller batch), then the fastest of that batch (a tie goes to the name that
-sorts first). Where no entry applies, ``auto`` keeps kernels.rollout.auto_tiling's rule.
+entries of this network, precision and the current build, the batch nearest the asked one by ratio
+(within MAX_BATCH_RATIO; a tie goes to the smaller batch) where at least two tilings were compared,
+then the fastest of that batch (a tie goes to the name that sorts first). Where no entry applies,
+``auto`` keeps kernels.rollout.auto_tiling's rule.
 
 The tables shipped with warpmb are ``warpmb/tiling_tables/*.json``; ``python -m warpmb.tiling_table
 BENCH_JSON ... --out FILE`` writes one from bench runs of a single GPU (their records of learned/warp
@@ -34,6 +35,9 @@ TABLES_DIR = Path(__file__).resolve().parent / "tiling_tables"
 
 FALLBACK = "fallback"
 """An entry's tiling when the per-step fallback ran (it was measured fastest, or nothing else fit)."""
+
+MAX_BATCH_RATIO = 2.0
+"""A measured batch stands for asked ones within this factor of it (the blocks per SM change past it)."""
 
 
 def network_key(ensemble_size: int, obs_dim: int, act_dim: int, hidden_widths, gaussian: bool) -> str:
@@ -77,10 +81,12 @@ class TilingTable:
         sequences per member under ``build`` = (gemm, stage_rows, min_blocks); None: no entry applies."""
         cands = [e for e in self.entries
                  if (e.network, e.precision, (e.gemm, e.stage_rows, e.min_blocks)) == (network, precision, build)]
-        if not cands:
+        compared = sorted(s for s in {e.seqs_per_member for e in cands}
+                          if len({e.tiling for e in cands if e.seqs_per_member == s}) >= 2
+                          and abs(math.log(s / seqs_per_member)) <= math.log(MAX_BATCH_RATIO) + 1e-12)
+        if not compared:
             return None
-        batches = sorted({e.seqs_per_member for e in cands})
-        near = min(batches, key=lambda s: (abs(math.log(s / seqs_per_member)), s))
+        near = min(compared, key=lambda s: (abs(math.log(s / seqs_per_member)), s))
         best = min((e for e in cands if e.seqs_per_member == near), key=lambda e: (e.latency_ms, e.tiling))
         return best.tiling
 
@@ -116,6 +122,31 @@ def load_table(device_name: str, folder: Path = TABLES_DIR) -> TilingTable | Non
     if table.device_name != device_name:
         raise ValueError(f"{path} holds the table of {table.device_name!r}, not {device_name!r}")
     return table
+
+
+def table_tiling(params, seqs_per_member: int, precision: str, device_name: str,
+                 limit_bytes: int | None = None, allow_fallback: bool = True):
+    """What the table of the GPU named ``device_name`` picks for ``params`` (EnsembleMLPParams) at
+    ``precision`` with ``seqs_per_member`` sequences per member under today's build: (TileConfig, path,
+    source) with path "auto" or, where the fallback was measured fastest and ``allow_fallback``,
+    "fallback" (the TileConfig then unused); None where no entry applies or its tiling does not fit
+    ``limit_bytes`` (default: params.device's shared memory per block)."""
+    from .kernels import rollout
+    table = load_table(device_name)
+    if table is None:
+        return None
+    text = table.choose(params_key(params), precision, seqs_per_member, current_build(precision))
+    source = f"table {table_path(table.device_name).name}"
+    if text == FALLBACK:
+        return (rollout.TileConfig(precision=precision), "fallback", source) if allow_fallback else None
+    if text is None:
+        return None
+    tl = dataclasses.replace(rollout.TileConfig.parse(text), precision=precision)
+    try:
+        rollout.check_rollout_tiled(params, tl, limit_bytes)
+    except ValueError:
+        return None  # (measured with other limits: the rule's choice fits)
+    return tl, "auto", source
 
 
 def current_build(precision: str) -> tuple[str, int, int]:
@@ -170,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bench", nargs="+", type=Path, help="bench.json files of one GPU")
     p.add_argument("--out", type=Path, default=None,
-                   help=f"the table to write (default: warpmb's own for that GPU, under {TABLES_DIR})")
+                   help="the table to write (default: warpmb's own for that GPU, in warpmb/tiling_tables/)")
     args = p.parse_args(argv)
     try:
         for f in args.bench:

@@ -14,7 +14,8 @@ capability ``--arch`` (no GPU needed) into the Warp kernel cache folder DIR (und
 version>/, one folder per module, named by its content hash and block_dim, as a CUDA launch looks it
 up). Run the GPU machine with ``WARP_CACHE_PATH=DIR`` (or copy DIR's contents into its cache folder)
 and the same warp-lang version, and it loads these cubins instead of compiling them. The fused
-rollouts are compiled in the tilings ``auto`` picks on the target GPU (``--sms``, ``--shared-bytes``:
+rollouts are compiled in the tilings ``auto`` picks on the target GPU (its measured tiling table with
+``--gpu-name``, else the rule for ``--sms`` and ``--shared-bytes``:
 an H100's or H200's by default) for each of ``--envs`` environments of the task's paper particles, or
 in the ``--tiling`` given; the GPU machine must load cubins (``WARPMB_CUDA_OUTPUT=cubin``, the
 default; ``--ptx-arch 75`` also writes the PTX that Warp's own choice loads there). mujoco-warp's
@@ -47,6 +48,7 @@ from .kernels import ensemble_mlp
 from .kernels.rollout import (PRECISIONS, TileConfig, check_rollout_tiled, compile_rollout_aot,
                               pick_tiling)
 from .tasks import TASK_NAMES, get_task
+from .tiling_table import table_tiling
 
 H100_ARCH = 90
 H100_SMS = 132
@@ -105,19 +107,29 @@ class AotTarget:
     sms: int = H100_SMS
     shared_bytes: int = H100_SHARED_BYTES
     ptx_arch: int | None = None
+    gpu_name: str | None = None
+    """Its device name (as bench records it): where warpmb has its tiling table (warpmb.tiling_table),
+    ``auto`` takes the table's tilings there, so these are compiled; None: the rule's only."""
 
 
 def aot_rollouts(task_name: str, kind: str, target: AotTarget, tilings: list[TileConfig | None],
                  n_envs: list[int], precisions: list[str | None]):
     """The paper ``kind`` network's parameters for the task and the tilings to compile for ``target``:
-    ``auto`` (None) is the tiling auto_tiling picks there for each of ``n_envs`` x the paper's particles,
+    ``auto`` (None) is the tiling ``auto`` picks there (its table's, else auto_tiling's rule) for each of
+    ``n_envs`` x the paper's particles,
     each in each of ``precisions`` (None: the tiling's own). ValueError if one cannot launch there."""
     params = ensemble_mlp.params_from_torch(paper_ensemble(task_name, "cpu", kind, seed=None))
     particles = paper_planner(get_task(task_name).domain).n_particles
+    def auto(seqs: int, precision: str) -> TileConfig:
+        chosen = None
+        if target.gpu_name is not None:
+            chosen = table_tiling(params, seqs, precision, target.gpu_name, target.shared_bytes, allow_fallback=False)
+        return chosen[0] if chosen else pick_tiling(params, seqs, target.sms, target.shared_bytes, precision)
+
     out = []
     for pr in precisions:
         for tl in tilings:
-            picked = [pick_tiling(params, b * particles, target.sms, target.shared_bytes, pr or "fp32") for b in n_envs] \
+            picked = [auto(b * particles, pr or "fp32") for b in n_envs] \
                 if tl is None else [dataclasses.replace(tl, precision=pr) if pr else tl]
             for cand in picked:
                 try:
@@ -172,12 +184,15 @@ def main(argv: list[str] | None = None) -> int:
                      help=f"with --aot: its SM count, for the auto tilings (default {H100_SMS})")
     aot.add_argument("--shared-bytes", type=int, default=None,
                      help=f"with --aot: its opt-in shared memory per block (default {H100_SHARED_BYTES})")
+    aot.add_argument("--gpu-name", default=None, metavar="NAME",
+                     help="with --aot: its device name, e.g. 'NVIDIA H200', for the tilings auto takes there from "
+                          "warpmb's measured tiling table (default: the rule's tilings only)")
     aot.add_argument("--ptx-arch", type=int, default=None,
                      help="with --aot: also PTX of the rollouts for this arch (75: what Warp's own CUDA output "
                           "choice loads on newer drivers)")
     args = p.parse_args(argv)
     target_args = {"--arch": args.arch, "--sms": args.sms, "--shared-bytes": args.shared_bytes,
-                   "--ptx-arch": args.ptx_arch}
+                   "--ptx-arch": args.ptx_arch, "--gpu-name": args.gpu_name}
     try:
         if args.aot is None:
             given = [k for k, v in target_args.items() if v is not None]
@@ -198,7 +213,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.aot is not None:
             d = AotTarget()
             target = AotTarget(d.arch if args.arch is None else args.arch, d.sms if args.sms is None else args.sms,
-                               d.shared_bytes if args.shared_bytes is None else args.shared_bytes, args.ptx_arch)
+                               d.shared_bytes if args.shared_bytes is None else args.shared_bytes, args.ptx_arch,
+                               args.gpu_name)
             for name, v in (("--arch", target.arch), ("--sms", target.sms), ("--shared-bytes", target.shared_bytes),
                             ("--ptx-arch", target.ptx_arch)):
                 if v is not None and v < 1:

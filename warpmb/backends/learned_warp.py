@@ -37,8 +37,8 @@ from ..kernels.rollout import (
     PRECISIONS,
     TileConfig,
     allocate_rollout_workspace,
+    LOW_PRECISIONS,
     auto_tiling,
-    check_rollout_tiled,
     ensemble_rollout,
     warm_up_rollout,
 )
@@ -56,6 +56,15 @@ class _Buffers:
     rewards: torch.Tensor
     obs: torch.Tensor | None
     views: dict
+
+
+def check_precision_ran(workspace, precision: str) -> None:
+    """ValueError where a 16-bit ``precision`` was asked but the workspace runs the per-step fallback
+    (fp32 only): the network's block does not fit the device at any tiling tried."""
+    if precision in LOW_PRECISIONS and not workspace.tiled:
+        raise ValueError(f"precision={precision!r}: this network's fused rollout does not fit the device in tiling "
+                         f"{workspace.tiling}, and the per-step fallback computes in fp32 only; give a tiling that "
+                         "fits (kernels.rollout.tilings_that_fit)")
 
 
 class WarpEnsembleDynamics:
@@ -97,6 +106,9 @@ class WarpEnsembleDynamics:
         if precision is not None and isinstance(tiling, TileConfig):
             tiling = dataclasses.replace(tiling, precision=precision)
         self.precision = precision or (tiling.precision if isinstance(tiling, TileConfig) else "fp32")
+        if self.precision in LOW_PRECISIONS and path == "fallback":
+            raise ValueError(f"precision={self.precision!r} needs the tiled path: the per-step fallback computes in "
+                             "fp32 only")
         check_task_arrays(task.name, model.obs_dim, model.act_dim)
         self.model, self.task, self.member_mode = model, task, member_mode
         self.path, self.tiling = path, tiling
@@ -138,25 +150,14 @@ class WarpEnsembleDynamics:
         return auto_tiling(self._params, per_member, self.precision), self.path, "rule"
 
     def _table_choice(self, per_member: int) -> tuple[TileConfig, str, str] | None:
-        from .. import tiling_table
         from ..devices import device_name
-        table = tiling_table.load_table(device_name(self.device))
-        if table is None:
+        from ..tiling_table import table_tiling
+        picked = table_tiling(self._params, per_member, self.precision, device_name(self.device),
+                              allow_fallback=self.path == "auto" and self.precision not in LOW_PRECISIONS)
+        if picked is None:
             return None
-        text = table.choose(tiling_table.params_key(self._params), self.precision, per_member,
-                            tiling_table.current_build(self.precision))
-        source = f"table {tiling_table.table_path(table.device_name).name}"
-        rule = auto_tiling(self._params, per_member, self.precision)
-        if text == tiling_table.FALLBACK and self.path == "auto":
-            return rule, "fallback", source
-        if text is None or text == tiling_table.FALLBACK:
-            return None
-        tl = dataclasses.replace(TileConfig.parse(text), precision=self.precision)
-        try:
-            check_rollout_tiled(self._params, tl)
-        except ValueError:
-            return None  # (measured with other limits: the rule's choice fits)
-        return tl, self.path, source
+        tiling, path, source = picked
+        return tiling, (self.path if path == "auto" else path), source
 
     def warm_up(self, n_envs: int = 1, n_particles: int = 1) -> bool:
         """Compile or load the kernels of an n_envs x n_particles rollout now (outside any timed
@@ -177,6 +178,7 @@ class WarpEnsembleDynamics:
             planes = e if self.member_mode == "fixed" else 1
             tiling, path, _ = self.tiling_choice(b, p)
             ws = allocate_rollout_workspace(self._params, b, p, t, self.member_mode, path, tiling)
+            check_precision_ran(ws, self.precision)
             z = lambda *shape: torch.empty(shape, dtype=torch.float32, device=self.device)  # noqa: E731
             returns, rewards = z(b, p), z(b, p, t)
             member_returns = z(e, b, p) if self.member_mode == "fixed" else None
