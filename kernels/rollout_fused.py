@@ -45,6 +45,15 @@ from .rollout_tiling import (
 
 wp.set_module_options({"enable_backward": False})
 
+ACT_ROWS = 8
+"""At most this many rows of the pre-activations are activated at a time (act_rows_for): a register tile
+of (ACT_ROWS x H) per block instead of (rows x H), which spills less (docs/performance.md)."""
+
+
+def act_rows_for(rows: int) -> int:
+    """Rows activated at a time in a block of ``rows``: the largest divisor of rows <= ACT_ROWS."""
+    return stage_rows_for(ACT_ROWS, rows)
+
 _FUSED_KERNELS: dict[tuple, wp.Kernel] = {}
 """Built kernels by (reward_fn.key, D, A, H, depth, gaussian, rows, chunk, precision, max_registers,
 staging rows of the hidden and of the input layer's chunks)."""
@@ -83,6 +92,7 @@ def _fused_kernel(
     tf32 = precision == "tf32"  # a bool: Warp hashes no str constants
     low = precision in LOW_PRECISIONS  # matmul inputs in 16 bits, fp32 accumulation
     wdt = storage_dtype(precision)
+    act_rows = act_rows_for(rows)
     in_pad = _round_up(d + a, in_chunk)
     out = 2 * d if gaussian else d
 
@@ -119,6 +129,7 @@ def _fused_kernel(
         consts: wp.vec3,  # (dt, s_min, s_max)
         n_in_chunks: int,  # run-time loop counts keep Warp from unrolling (and duplicating) tiles
         n_h_chunks: int,
+        n_act_blocks: int,  # rows // act_rows
         # Out:
         step_rewards_out: wp.array3d(dtype=float),
         obs_out: wp.array2d(dtype=float),
@@ -208,10 +219,12 @@ def _fused_kernel(
                         wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, acc, precision="tf32")
                     else:
                         wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, acc)
-            if wp.static(low):
-                wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, acc, activation), wdt))
-            else:
-                wp.tile_assign(hid, wp.tile_map(_activate, acc, activation))
+            for q in range(n_act_blocks):  # act_rows rows at a time: a small register tile
+                pre = wp.tile_view(acc, offset=(q * act_rows, 0), shape=(act_rows, h))
+                if wp.static(low):
+                    wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, pre, activation), wdt), offset=(q * act_rows, 0))
+                else:
+                    wp.tile_assign(hid, wp.tile_map(_activate, pre, activation), offset=(q * act_rows, 0))
 
             # Layer 1: hid -> acc -> hid.
             wp.tile_assign(acc, bias1)
@@ -222,10 +235,12 @@ def _fused_kernel(
                     wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc, precision="tf32")
                 else:
                     wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
-            if wp.static(low):
-                wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, acc, activation), wdt))
-            else:
-                wp.tile_assign(hid, wp.tile_map(_activate, acc, activation))
+            for q in range(n_act_blocks):  # act_rows rows at a time: a small register tile
+                pre = wp.tile_view(acc, offset=(q * act_rows, 0), shape=(act_rows, h))
+                if wp.static(low):
+                    wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, pre, activation), wdt), offset=(q * act_rows, 0))
+                else:
+                    wp.tile_assign(hid, wp.tile_map(_activate, pre, activation), offset=(q * act_rows, 0))
 
             if wp.static(depth >= 3):  # layer 2
                 wp.tile_assign(acc, bias2)
@@ -236,10 +251,12 @@ def _fused_kernel(
                         wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc, precision="tf32")
                     else:
                         wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
-                if wp.static(low):
-                    wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, acc, activation), wdt))
-                else:
-                    wp.tile_assign(hid, wp.tile_map(_activate, acc, activation))
+                for q in range(n_act_blocks):  # act_rows rows at a time: a small register tile
+                    pre = wp.tile_view(acc, offset=(q * act_rows, 0), shape=(act_rows, h))
+                    if wp.static(low):
+                        wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, pre, activation), wdt), offset=(q * act_rows, 0))
+                    else:
+                        wp.tile_assign(hid, wp.tile_map(_activate, pre, activation), offset=(q * act_rows, 0))
             if wp.static(depth >= 4):  # layer 3
                 wp.tile_assign(acc, bias3)
                 for c in range(n_h_chunks):
@@ -249,10 +266,12 @@ def _fused_kernel(
                         wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc, precision="tf32")
                     else:
                         wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
-                if wp.static(low):
-                    wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, acc, activation), wdt))
-                else:
-                    wp.tile_assign(hid, wp.tile_map(_activate, acc, activation))
+                for q in range(n_act_blocks):  # act_rows rows at a time: a small register tile
+                    pre = wp.tile_view(acc, offset=(q * act_rows, 0), shape=(act_rows, h))
+                    if wp.static(low):
+                        wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, pre, activation), wdt), offset=(q * act_rows, 0))
+                    else:
+                        wp.tile_assign(hid, wp.tile_map(_activate, pre, activation), offset=(q * act_rows, 0))
 
             # Head: hid -> acc_head.
             wp.tile_assign(acc_head, bias_head)
@@ -398,6 +417,7 @@ def launch_tiled(
             wp.vec3(params.dt, params.s_min, params.s_max),
             _round_up(params.obs_dim + params.act_dim, input_chunk(tiling.chunk)) // input_chunk(tiling.chunk),
             h // tiling.chunk,
+            tiling.rows // act_rows_for(tiling.rows),
         ],
         outputs=[ws.step_rewards, obs2],
         block_dim=tiling.block_dim,

@@ -415,12 +415,15 @@ def test_weight_staging_rows_do_not_change_the_result(name, chunk, stage_rows, s
     assert rollout.stage_rows_for(12, 32) == 8 and rollout.stage_rows_for(0, 32) == 32 and rollout.stage_rows_for(48, 32) == 32
 
 
-def test_four_row_tiles_match_the_reference():
-    """rows = 4 (below the 8 rows auto takes, for more blocks at B = 1) gives the reference's rollout."""
+@pytest.mark.parametrize("rows,act_rows", [(4, 4), (12, 6)])
+def test_row_counts_below_and_off_eight_match_the_reference(rows, act_rows):
+    """rows = 4 (below the 8 rows auto takes, for more blocks at B = 1) and 12 (activated 6 rows at a time:
+    the largest divisor <= ACT_ROWS) give the reference's rollout."""
+    from warpmb.kernels.rollout_fused import act_rows_for
     model, task = _model("walker-3x256-det")
     start, actions = _task_data(task.name)[0], _actions(task)
-    got, ws = _run(model, task, start, actions, "fixed", "tiled", tiling=rollout.TileConfig(rows=4, chunk=32))
-    assert ws.tiled and ws.tiling.rows == 4
+    got, ws = _run(model, task, start, actions, "fixed", "tiled", tiling=rollout.TileConfig(rows=rows, chunk=32))
+    assert ws.tiled and ws.tiling.rows == rows and act_rows_for(rows) == act_rows
     _assert_matches(got, _reference(model, task, start, actions))
 
 
