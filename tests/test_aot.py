@@ -124,8 +124,9 @@ def _cubin_register_count(path) -> int:
 
 def test_blocks_over_256_threads_get_a_register_cap(monkeypatch):
     """A 512-thread block launches only with <= 128 registers per thread (64K per SM): register_cap puts
-    that limit into the cubin. Without it this small network's 512-thread kernel takes 143 (2026-12-16),
-    too many to launch; up to 256 threads the compiler keeps its own limit."""
+    that limit into the cubin. Without it the paper walker network's 512-thread kernel takes 164 registers
+    (2026-12-22; the small cartpole network's took 143 on 2026-12-16, 127 since its activations run 8 rows at
+    a time), too many to launch; up to 256 threads the compiler keeps its own limit."""
     assert rollout.register_cap(128) is None and rollout.register_cap(256) is None
     assert rollout.register_cap(512) == 128 and rollout.register_cap(1024) == 64
     assert rollout.register_cap(288) == 224 and rollout.register_cap(384) == 168  # whole warps, 8 at a time
@@ -133,12 +134,12 @@ def test_blocks_over_256_threads_get_a_register_cap(monkeypatch):
     with pytest.raises(ValueError, match="3 block\\(s\\) of 1024 threads per SM .* are 96 warps; an SM holds 64"):
         rollout.register_cap(1024, min_blocks=3)
     assert rollout.TileConfig(8, 32, 256, min_blocks=2).max_registers == 128  # the cap is the config's
-    params = _small_cartpole_params()
+    params = ensemble_mlp.params_from_torch(paper_ensemble("walker-walk", "cpu", "det"))
     tiling = rollout.TileConfig(8, 32, 512, min_blocks=1)
     assert tiling.max_registers == 128
-    capped = _cubin_register_count(rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0])
+    capped = _cubin_register_count(rollout.compile_rollout_aot(params, "walker-walk", tiling, arch=90)[0])
     monkeypatch.setattr(rollout.TileConfig, "max_registers", property(lambda self: None))
-    free = _cubin_register_count(rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0])
+    free = _cubin_register_count(rollout.compile_rollout_aot(params, "walker-walk", tiling, arch=90)[0])
     assert 0 < capped <= 128 < free
 
 

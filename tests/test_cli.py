@@ -152,7 +152,7 @@ def test_bench_times_mixed_precision_in_warp_and_torch(tmp_path):
     (["--tiling", "8,32,128,fp8"], "tiling '8,32,128,fp8': TileConfig.precision 'fp8' is not known"),
     (["--precision", "int8"], "argument --precision: invalid choice: 'int8'"),
     (["--tasks", "walker-walk", "--impls", "learned/warp", "--tiling", "64,128,256"],
-     "--tiling 64x128x256 at fp32: walker-walk's block needs 319344 bytes of shared memory, above the 262144 per "
+     "--tiling 64x128x256 at fp32: walker-walk's det block needs 319344 bytes of shared memory, above the 262144 per "
      "block of"),
     (["--tasks", "walker-walk", "--impls", "learned/warp", "--tiling", "64,128,256"],
      "; these fit: 32x128x256, 16x128x256, 8x128x256, 4x128x256, 64x16x256,"),

@@ -137,3 +137,14 @@ def test_aot_compiles_the_tilings_auto_takes_on_the_named_gpu():
     assert [str(t) for t in got] == ["8x32x512", "64x32x256", "8x32x256-fp16", "64x32x256-fp16"]
     _, got = warmup.aot_rollouts("walker-walk", "det", warmup.AotTarget(), [None], [1], ["fp32"])
     assert [str(t) for t in got] == ["8x32x256"]
+
+
+def test_warmup_refuses_a_tiling_that_does_not_fit_and_names_those_that_do(capsys):
+    from warpmb import warmup
+    with pytest.raises(SystemExit) as e:
+        warmup.main(["--device", "cpu", "--tasks", "walker-walk", "--models", "stoch", "--no-true",
+                     "--tiling", "64,128,256"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2
+    assert ("--tiling 64x128x256 at fp32: walker-walk's stoch block needs 634432 bytes of shared memory, above the "
+            "262144 per block of CPU" in err and "; these fit: 32x16x256, 16x16x256, 8x16x256, 4x16x256" in err)

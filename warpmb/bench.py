@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import functools
 import statistics
 import sys
@@ -51,6 +50,7 @@ from .evaluate import episode_seed
 from .kernels.rollout import PRECISIONS, TileConfig
 from .progress import progress_bar
 from .tasks import TASK_NAMES, get_task
+from .tiling_table import check_tilings_fit
 
 QUICK_TASKS = ("cartpole-swingup", "walker-walk")
 LEARNED_IMPLS = ("learned/warp-graph", "learned/warp", "learned/torch-eager", "learned/torch-graph",
@@ -119,31 +119,6 @@ def share_of_peak(flop_per_s: float, peak_tflops: float) -> str:
     if tf > peak_tflops:
         return f"{tf:.3g} (above the measured peak {peak_tflops:.3g}: a measurement error)"
     return f"{tf:.3g} ({100 * tf / peak_tflops:.3g}%)"
-
-
-def check_tilings_fit(tasks: list[str], tilings: list[TileConfig], precisions: list[str], device: torch.device) -> None:
-    """ValueError naming the task, tiling and precision whose block of the fused rollout (the paper's
-    deterministic network) does not fit ``device``'s shared memory per block, and the tilings that do."""
-    import warp as wp
-
-    from . import kernels
-    from .kernels import ensemble_mlp, rollout
-    if not tilings:
-        return
-    kernels.init_warp()
-    wp_device = wp.get_device("cpu" if device.type == "cpu" else f"cuda:{device.index or 0}")
-    limit = ensemble_mlp.shared_limit_bytes(wp_device)
-    for t in tasks:
-        params = ensemble_mlp.params_from_torch(paper_ensemble(t, "cpu"))
-        for tl in tilings:
-            for pr in precisions:
-                cand = dataclasses.replace(tl, precision=pr)
-                need = rollout.rollout_shared_bytes(params, cand)
-                if need > limit:
-                    fits = ", ".join(str(dataclasses.replace(f, precision="fp32"))  # (as --tiling takes them)
-                                     for f in rollout.tilings_that_fit(params, cand, limit)) or "none"
-                    raise ValueError(f"--tiling {tl} at {pr}: {t}'s block needs {need} bytes of shared memory, "
-                                     f"above the {limit} per block of {device_name(device)}; these fit: {fits}")
 
 
 def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,
@@ -376,8 +351,8 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"--tiling {tl}: give the precision with --precision {tl.precision} (it applies "
                                  "to torch too), not in the tiling")
         if any(i in WARP_IMPLS for i in (args.impls or default_impls(device))):
-            check_tilings_fit(tasks, [tl for tl in tilings if tl is not None], list(dict.fromkeys(args.precision)),
-                              device)
+            check_tilings_fit(tasks, ["det"], [tl for tl in tilings if tl is not None],
+                              list(dict.fromkeys(args.precision)), device)
         threads = args.threads or default_threads()
         for name, vals in (("--envs", envs), ("--repeats", [repeats]), ("--particles", [particles or 1]),
                            ("--threads", [1 if args.threads is None else args.threads])):

@@ -149,6 +149,36 @@ def table_tiling(params, seqs_per_member: int, precision: str, device_name: str,
     return tl, "auto", source
 
 
+def check_tilings_fit(tasks: list[str], kinds: list[str], tilings: list, precisions: list[str], device) -> None:
+    """ValueError naming the task, network, tiling and precision whose block of the fused rollout (the
+    paper's ``kinds`` networks, "det" / "stoch") does not fit ``device``'s (torch device) shared memory
+    per block, and the tilings that do (as --tiling takes them)."""
+    import warp as wp
+
+    from . import kernels
+    from .devices import device_name
+    from .ensemble import paper_ensemble
+    from .kernels import ensemble_mlp, rollout
+    if not tilings:
+        return
+    kernels.init_warp()
+    wp_device = wp.get_device("cpu" if device.type == "cpu" else f"cuda:{device.index or 0}")
+    limit = ensemble_mlp.shared_limit_bytes(wp_device)
+    for t in tasks:
+        for kind in kinds:
+            params = ensemble_mlp.params_from_torch(paper_ensemble(t, "cpu", kind))
+            for tl in tilings:
+                for pr in precisions:
+                    cand = dataclasses.replace(tl, precision=pr)
+                    need = rollout.rollout_shared_bytes(params, cand)
+                    if need > limit:
+                        fits = ", ".join(str(dataclasses.replace(f, precision="fp32"))
+                                         for f in rollout.tilings_that_fit(params, cand, limit)) or "none"
+                        raise ValueError(f"--tiling {tl} at {pr}: {t}'s {kind} block needs {need} bytes of shared "
+                                         f"memory, above the {limit} per block of {device_name(device)}; these fit: "
+                                         f"{fits}")
+
+
 def current_build(precision: str) -> tuple[str, int, int]:
     """(GEMM, weight staging rows, blocks per SM) a TileConfig made now at ``precision`` compiles with."""
     from .kernels import rollout

@@ -46,9 +46,9 @@ from .devices import resolve_device
 from .ensemble import paper_ensemble
 from .kernels import ensemble_mlp
 from .kernels.rollout import (PRECISIONS, TileConfig, check_rollout_tiled, compile_rollout_aot,
-                              pick_tiling)
+                              pick_tiling, tilings_that_fit)
 from .tasks import TASK_NAMES, get_task
-from .tiling_table import table_tiling
+from .tiling_table import check_tilings_fit, table_tiling
 
 H100_ARCH = 90
 H100_SMS = 132
@@ -135,8 +135,10 @@ def aot_rollouts(task_name: str, kind: str, target: AotTarget, tilings: list[Til
                 try:
                     check_rollout_tiled(params, cand, target.shared_bytes)
                 except ValueError as e:
+                    fits = ", ".join(str(dataclasses.replace(f, precision="fp32"))
+                                     for f in tilings_that_fit(params, cand, target.shared_bytes)) or "none"
                     raise ValueError(f"{task_name} {kind} tiling {cand} cannot launch on the --aot GPU "
-                                     f"({target.shared_bytes} shared bytes per block): {e}") from None
+                                     f"({target.shared_bytes} shared bytes per block): {e}; these fit: {fits}") from None
                 out.append(cand)
     return params, list(dict.fromkeys(out))
 
@@ -210,6 +212,10 @@ def main(argv: list[str] | None = None) -> int:
         if min(args.envs) < 1:
             raise ValueError(f"--envs {args.envs} must be >= 1")
         precisions = list(dict.fromkeys(args.precision)) if args.precision else [None]
+        if args.aot is None:
+            for tl in (tl for tl in tilings if tl is not None):
+                check_tilings_fit(args.tasks, args.models, [tl], precisions if args.precision else [tl.precision],
+                                  device)
         if args.aot is not None:
             d = AotTarget()
             target = AotTarget(d.arch if args.arch is None else args.arch, d.sms if args.sms is None else args.sms,
