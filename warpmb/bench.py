@@ -203,11 +203,11 @@ def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, partic
     else:
         extra = dict(flop_per_s=None, physics_steps_per_s=rows * task.substeps(cfg.plan_dt) / lat,
                      precision=getattr(dynamics, "precision", "fp32" if impl == "true/mujoco-warp" else "fp64"))
+    chosen, _, source = dynamics.tiling_choice(n_envs, cfg.n_particles) if warp else (None, None, None)
     return dict(task=task_name, impl=impl, device=str(dyn_device), device_name=device_name(dyn_device),
                 n_envs=n_envs, n_particles=cfg.n_particles, n_elites=cfg.n_elites,
-                tiling=(str(dynamics.tiling) if tiling else f"auto:{dynamics.tiling_for(n_envs, cfg.n_particles)}")
-                if warp else None,
-                tiling_source=dynamics.tiling_choice(n_envs, cfg.n_particles)[2] if warp else None,
+                tiling=(str(chosen) if tiling else f"auto:{chosen}") if warp else None,
+                tiling_source=source,
                 tiled=dynamics.tiled if warp else None,  # False: the network did not fit, the fallback ran
                 threads=dynamics.nthread if impl == "true/mujoco-c" else None,
                 horizon_steps=cfg.n_steps, repeats=repeats, warmup_steps=warmup, warmup_s=warmup_s,

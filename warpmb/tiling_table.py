@@ -149,6 +149,14 @@ def table_tiling(params, seqs_per_member: int, precision: str, device_name: str,
     return tl, "auto", source
 
 
+def fitting_tilings_text(params, tiling, limit_bytes: int | None = None) -> str:
+    """kernels.rollout.tilings_that_fit of ``tiling`` as --tiling takes them ("32x32x256, 16x32x256", no
+    precision suffix), or "none": what an error offers instead of a tiling that does not fit."""
+    from .kernels import rollout
+    return ", ".join(str(dataclasses.replace(f, precision="fp32"))
+                     for f in rollout.tilings_that_fit(params, tiling, limit_bytes)) or "none"
+
+
 def check_tilings_fit(tasks: list[str], kinds: list[str], tilings: list, precisions: list[str], device) -> None:
     """ValueError naming the task, network, tiling and precision whose block of the fused rollout (the
     paper's ``kinds`` networks, "det" / "stoch") does not fit ``device``'s (torch device) shared memory
@@ -172,8 +180,7 @@ def check_tilings_fit(tasks: list[str], kinds: list[str], tilings: list, precisi
                     cand = dataclasses.replace(tl, precision=pr)
                     need = rollout.rollout_shared_bytes(params, cand)
                     if need > limit:
-                        fits = ", ".join(str(dataclasses.replace(f, precision="fp32"))
-                                         for f in rollout.tilings_that_fit(params, cand, limit)) or "none"
+                        fits = fitting_tilings_text(params, cand, limit)
                         raise ValueError(f"--tiling {tl} at {pr}: {t}'s {kind} block needs {need} bytes of shared "
                                          f"memory, above the {limit} per block of {device_name(device)}; these fit: "
                                          f"{fits}")

@@ -46,9 +46,9 @@ from .devices import resolve_device
 from .ensemble import paper_ensemble
 from .kernels import ensemble_mlp
 from .kernels.rollout import (PRECISIONS, TileConfig, check_rollout_tiled, compile_rollout_aot,
-                              pick_tiling, tilings_that_fit)
+                              pick_tiling)
 from .tasks import TASK_NAMES, get_task
-from .tiling_table import check_tilings_fit, table_tiling
+from .tiling_table import check_tilings_fit, fitting_tilings_text, table_tiling
 
 H100_ARCH = 90
 H100_SMS = 132
@@ -135,8 +135,7 @@ def aot_rollouts(task_name: str, kind: str, target: AotTarget, tilings: list[Til
                 try:
                     check_rollout_tiled(params, cand, target.shared_bytes)
                 except ValueError as e:
-                    fits = ", ".join(str(dataclasses.replace(f, precision="fp32"))
-                                     for f in tilings_that_fit(params, cand, target.shared_bytes)) or "none"
+                    fits = fitting_tilings_text(params, cand, target.shared_bytes)
                     raise ValueError(f"{task_name} {kind} tiling {cand} cannot launch on the --aot GPU "
                                      f"({target.shared_bytes} shared bytes per block): {e}; these fit: {fits}") from None
                 out.append(cand)
