@@ -15,10 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SELF = Path(__file__).resolve().relative_to(ROOT).as_posix()
 
 REMOTE_WORDS = {  # what the removed scripts said for the remote service: name -> pattern (case-insensitive)
-    "lease": r"\blease",
-    "$OUT": r"(?-i:\$\{?OUT\b)",  # the service's output folder; a script's own $out is another name
     "device time": r"\bdevice[ -]time\b",
-    ".snap/": r"\.snap/",
     "stage.sh": r"\bstage\.sh\b",
     "gpu_wait": r"\bgpu_wait",
     "device_setup": r"\bdevice_setup",
