@@ -280,3 +280,26 @@ def test_export_takes_the_stores_dataset_levels_and_a_study_figure_draws_them(st
         "| cartpole-swingup | 2 x 100 | 0.0 / 0.0 / 0.0 | 10.0 / 15.0 / 20.0 |"
     (path,) = published.draw_figures(study)
     assert path.name == "level_returns.png" and path.stat().st_size > 5000
+
+
+def test_a_study_with_dataset_levels_merges_with_a_store(store, tmp_path):
+    """A published study's level rows are no job's records: exporting it together with another store
+    (--export STORE results/OLD) keeps its jobs and its levels once each, and the report reads it."""
+    meta = {"task": "cartpole-swingup", "levels": {"0": dict(
+        task="cartpole-swingup", level=0, n_episodes=2, max_steps=100, returns=[1.0, 3.0],
+        return_min=1.0, return_mean=2.0, return_max=3.0, device_name="CPU: test", date="2026-12-13")}}
+    (store / "data" / "cartpole-swingup-smoke-seed0").mkdir(parents=True)
+    (store / "data" / "cartpole-swingup-smoke-seed0" / "meta.json").write_text(json.dumps(meta))
+    published.export([store], tmp_path / "old")
+    other = tmp_path / "other"
+    (other / "records").mkdir(parents=True)  # a store without records of its own, with one dataset
+    (other / "data" / "cartpole-swingup-smoke-seed0-learner").mkdir(parents=True)
+    meta["levels"]["0"].update(returns=[4.0, 6.0], return_min=4.0, return_mean=5.0, return_max=6.0)
+    (other / "data" / "cartpole-swingup-smoke-seed0-learner" / "meta.json").write_text(json.dumps(meta))
+    published.export([other, tmp_path / "old"], tmp_path / "new")
+    old, new = (published.Study.load(tmp_path / n).records for n in ("old", "new"))
+    jobs = [r for r in new if "kind" not in r]
+    assert jobs == [r for r in old if "kind" not in r] and len(jobs) == 38
+    assert [(r["dataset"], r["return_mean"]) for r in new if r.get("kind") == "level"] == [
+        ("cartpole-swingup-smoke-seed0-learner", 5.0), ("cartpole-swingup-smoke-seed0", 2.0)]
+    assert report.report(tmp_path / "new", tmp_path / "rep").is_file()

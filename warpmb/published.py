@@ -116,9 +116,13 @@ def level_row(level_meta: dict, dataset: str) -> dict:
 
 def dataset_level_rows(roots: Sequence[Path]) -> list[dict]:
     """The levels of every dataset the stores ``roots`` collected (``data/*/meta.json``) as rows of kind
-    "level" (level_row), by store, dataset folder and level."""
+    "level" (level_row), by store, dataset folder and level; a published study folder among ``roots``
+    gives its own rows of kind "level"."""
     rows = []
     for root in roots:
+        if (Path(root) / RECORDS_FILE).is_file():
+            rows += [r for r in read_records(root) if r.get("kind") == "level"]
+            continue
         for meta in sorted(Path(root).glob("data/*/meta.json")):
             levels = json.loads(meta.read_text()).get("levels", {})
             rows += [level_row(m, meta.parent.name) for _, m in sorted(levels.items(), key=lambda kv: int(kv[0]))]

@@ -179,7 +179,8 @@ def merged_records(roots: Sequence[Path]) -> tuple[dict[str, list[dict]], dict[P
     setting, task, seed) found under different job ids in different stores (e.g. runs at other
     --snapshot-every), whose records are then pooled as separate seeds' would be."""
     owner: dict[tuple[str, str], tuple[int, str | None]] = {}  # job -> (first store with it, its job_hash)
-    per_store = [read_records(root) for root in roots]
+    # (a published study's rows of other kinds, e.g. its datasets' levels, are no job's records)
+    per_store = [[r for r in read_records(root) if "kind" not in r] for root in roots]
     for i, recs in enumerate(per_store):
         for rec in recs:
             owner.setdefault((rec["experiment"], rec["job_id"]), (i, rec.get("job_hash")))
