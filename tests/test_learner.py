@@ -78,6 +78,37 @@ def test_learner_collects_rounds_resumes_after_a_kill_and_records_its_models(tmp
     assert [p.name for p in (b / "learner").iterdir()] == [meta_c["levels"]["1"]["model"].split("/")[1]]
 
 
+def test_learner_precision_is_how_the_rounds_plan_not_what_the_data_are(tmp_path, capsys, monkeypatch):
+    """--learner-precision: each round's planner gets that matmul precision (torch's TF32 flag on during
+    the round only), the level's metadata records it, and the settings hashes are the fp32 run's
+    (an execution option, like --learner-backend)."""
+    import warpmb.backends as backends_mod
+    seen = []
+    real_make, real_collect = backends_mod.make_learned_dynamics, collect.collect_level
+
+    def make(*args, precision="fp32", **kwargs):
+        seen.append(("dynamics", precision))
+        return real_make(*args, precision=precision, **kwargs)
+
+    def collect_level(*args, **kwargs):
+        seen.append(("tf32 flag", torch.backends.cuda.matmul.allow_tf32))
+        return real_collect(*args, **kwargs)
+    monkeypatch.setattr(learner, "make_learned_dynamics", make)
+    monkeypatch.setattr(collect, "collect_level", collect_level)
+    flag = torch.backends.cuda.matmul.allow_tf32
+    assert collect.main([*SMOKE, "--out", str(tmp_path / "f"), "--learner-backend", "torch"]) == 0
+    assert collect.main([*SMOKE, "--out", str(tmp_path / "t"), "--learner-backend", "torch",
+                         "--learner-precision", "tf32"]) == 0
+    capsys.readouterr()
+    assert seen == [("tf32 flag", flag), ("dynamics", "fp32"), ("tf32 flag", False),
+                    ("tf32 flag", flag), ("dynamics", "tf32"), ("tf32 flag", True)]
+    assert torch.backends.cuda.matmul.allow_tf32 == flag  # restored after the round
+    (_, fp32), (_, tf32) = _levels(tmp_path / "f"), _levels(tmp_path / "t")
+    assert fp32["levels"]["1"]["planner_precision"] == "fp32" and tf32["levels"]["1"]["planner_precision"] == "tf32"
+    assert tf32["levels"]["1"]["settings_hash"] == fp32["levels"]["1"]["settings_hash"]
+    assert "precision" not in tf32["learner"]
+
+
 def test_a_diverging_round_exits_1_and_keeps_the_rounds_before_it(tmp_path, capsys, monkeypatch):
     import warpmb.train as train_mod
 
@@ -99,6 +130,8 @@ def test_a_diverging_round_exits_1_and_keeps_the_rounds_before_it(tmp_path, caps
     (["--source", "learner", "--learner-noise", "-0.1"], "--learner-noise -0.1 is not allowed"),
     (["--source", "learner", "--learner-model", "gp"], "--learner-model 'gp' is not known; allowed: det, stoch"),
     (["--source", "learner", "--learner-backend", "jax"], "--learner-backend 'jax' is not known"),
+    (["--source", "learner", "--learner-precision", "fp8"], "--learner-precision 'fp8' is not known; allowed: fp32"),
+    (["--learner-precision", "tf32"], "--learner-precision apply to --source learner, not --source mpc"),
     (["--source", "learner", "--learner-net", "2x"], "give LAYERSxUNITS"),
     (["--learner-updates", "5"], "--learner-updates apply to --source learner, not --source mpc"),
     (["--max-steps", "5000"], "--max-steps 5000 is longer than cartpole-swingup's episode of 1000"),

@@ -234,3 +234,27 @@ def test_a_job_killed_mid_training_resumes_from_its_last_checkpoint(tmp_path, mo
     assert info["updates_done"] == 30 and info["finished"]
     assert "resuming" in Store(job.store).log_path("exp", job.job_id).read_text()
     assert sorted(T.list_snapshots(job.model_path())) == [30]
+
+
+def test_the_learner_precision_reaches_the_rounds_and_leaves_the_job_hashes(tmp_path, monkeypatch):
+    """ablate --learner-precision: an execution option of the learner source's collection (the jobs
+    and their hashes are the fp32 plan's), handed to the rounds' LearnerConfig when the job collects."""
+    import warpmb.collect as collect_mod
+    from warpmb import jobs as jobs_mod
+    exp, sc = get_experiment("data-source"), SCALES["smoke"]
+    fp32 = plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path, "cpu")
+    bf16 = plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path, "cpu", learner_precision="bf16")
+    assert [j.job_hash for j in bf16] == [j.job_hash for j in fp32]
+    job = next(j for j in bf16 if j.setting.data_source == "learner")
+    got = {}
+
+    class Stop(Exception):
+        pass
+
+    def fake_collect(task, path, *, learner=None, **kwargs):
+        got.update(precision=learner.precision, path=path)
+        raise Stop
+    monkeypatch.setattr(collect_mod, "collect_dataset", fake_collect)
+    with pytest.raises(Stop):
+        jobs_mod._train(job, Store(tmp_path), {}, False)
+    assert got["precision"] == "bf16" and str(got["path"]) == job.data_path

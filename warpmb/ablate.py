@@ -34,7 +34,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from .experiments import EXPERIMENTS, SCALES, get_experiment, get_scale
+from .experiments import EXPERIMENTS, PRECISIONS, SCALES, get_experiment, get_scale
 from .progress import progress_bar
 from .tasks import TASK_NAMES
 
@@ -73,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="datasets collected elsewhere: ROOT/<task> (python -m warpmb.collect --out ROOT/<task>)")
     p.add_argument("--learned-backend", default=None, help="learned-model planning backend (default: evaluate's)")
     p.add_argument("--true-backend", default=None, help="true-model planning backend (default: evaluate's)")
+    p.add_argument("--learner-precision", default="fp32",
+                   help="matmul precision the learner source's rounds plan with: fp32, tf32, fp16 or bf16 (default "
+                        "fp32; how the data are collected, not part of the job hash; evaluations stay the setting's)")
     p.add_argument("--settings", nargs="+", default=None, metavar="LABEL",
                    help="run only these settings of the experiment's grid (their labels, as --dry-run lists them)")
     p.add_argument("--dry-run", action="store_true", help="print the jobs and their estimated compute, run nothing")
@@ -131,6 +134,8 @@ def _check(p: argparse.ArgumentParser, args: argparse.Namespace):
         p.error(f"--learned-backend {args.learned_backend!r} is not known; allowed: {', '.join(LEARNED_IMPLS)}")
     if args.true_backend is not None and args.true_backend not in TRUE_BACKENDS:
         p.error(f"--true-backend {args.true_backend!r} is not known; allowed: {', '.join(TRUE_BACKENDS)}")
+    if args.learner_precision not in PRECISIONS:
+        p.error(f"--learner-precision {args.learner_precision!r} is not known; allowed: {', '.join(PRECISIONS)}")
     if args.train_only and args.dry_run:
         p.error("--train-only and --dry-run exclude each other: --dry-run runs nothing")
     from .storage import check_out_folder
@@ -196,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
     from .jobs import plan_jobs
     try:
         jobs = plan_jobs(exp, tasks, args.seeds, scale, args.out, device, args.data_root,
-                         args.learned_backend, args.true_backend, args.train_cuda_graph)
+                         args.learned_backend, args.true_backend, args.train_cuda_graph, args.learner_precision)
     except ValueError as e:
         p.error(str(e))
     if args.settings:

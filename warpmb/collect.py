@@ -476,10 +476,13 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--learner-backend", default=None,
                    help=f"the rounds' learned-model implementation: {', '.join(LEARNED_IMPLS)} "
                         "(default warp-graph on CUDA, torch on the CPU)")
+    g.add_argument("--learner-precision", default=None,
+                   help="the rounds' planning matmul precision: fp32, tf32, fp16 or bf16 (default fp32; training "
+                        "stays fp32; tf32 and 16 bits use a GPU's tensor cores)")
     p.add_argument("--no-progress", action="store_true")
     args = p.parse_args(argv)
     learner_given = [f"--{k.replace('_', '-')}" for k in ("learner_updates", "learner_particles", "learner_net",
-                                                          "learner_backend") if getattr(args, k) is not None]
+                                                          "learner_backend", "learner_precision") if getattr(args, k) is not None]
     learner_given += [f for f, v, d in (("--learner-model", args.learner_model, "det"),
                                         ("--learner-noise", args.learner_noise, 0.0)) if v != d]
     try:
@@ -513,7 +516,7 @@ def main(argv: list[str] | None = None) -> int:
             train = {} if args.learner_net is None else dict(zip(("hidden_layers", "hidden_units"), args.learner_net))
             learner = LearnerConfig(model=args.learner_model, updates=args.learner_updates or LEARNER_UPDATES,
                                     particles=args.learner_particles, noise=args.learner_noise, train=train,
-                                    backend=args.learner_backend)
+                                    backend=args.learner_backend, precision=args.learner_precision or "fp32")
             learner.train_config(task.name, args.seed)  # a network the trainer refuses fails here
         elif learner_given:
             raise ValueError(f"{', '.join(learner_given)} apply to --source learner, not --source {args.source}")

@@ -64,13 +64,14 @@ def dataset_name(task: str, scale: Scale, source: str = "mpc") -> str:
     return f"{task}-{scale.name}-seed{DATA_SEED}" + ("" if source == "mpc" else f"-{source}")
 
 
-def scale_learner(scale: Scale, backend: str | None = None):
+def scale_learner(scale: Scale, backend: str | None = None, precision: str = "fp32"):
     """The learning agent's rounds at ``scale``: its networks and updates, its planner overrides; they plan
-    with the learned-model ``backend`` (None: evaluate's default; not part of any hash)."""
+    with the learned-model ``backend`` (None: evaluate's default) at matmul ``precision`` (neither is
+    part of any hash)."""
     from .learner import LearnerConfig
     planner = dict(scale.planner)
     return LearnerConfig(updates=scale.updates, particles=planner.pop("n_particles", None), train=dict(scale.train),
-                         planner=planner, backend=backend)
+                         planner=planner, backend=backend, precision=precision)
 
 
 def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[int, ...],
@@ -129,9 +130,9 @@ def collected_dataset_identity(task: str, scale: Scale, source: str = "mpc") -> 
 
 
 def ensure_dataset(store: Store, task: str, scale: Scale, device: str, source: str = "mpc",
-                   learned_backend: str | None = None) -> float:
+                   learned_backend: str | None = None, learner_precision: str = "fp32") -> float:
     """Collects the scale's dataset of ``task`` from ``source`` into the store unless it is there (the
-    learner's rounds plan with ``learned_backend``); returns the seconds spent."""
+    learner's rounds plan with ``learned_backend`` at ``learner_precision``); returns the seconds spent."""
     from .collect import collect_dataset
     path = store.root / "data" / dataset_name(task, scale, source)
     t0 = time.perf_counter()
@@ -139,7 +140,7 @@ def ensure_dataset(store: Store, task: str, scale: Scale, device: str, source: s
         collect_dataset(get_task(task), path, levels=list(scale.levels), episodes_per_level=scale.episodes_per_level,
                         source=source, max_steps=scale.max_steps, seed=DATA_SEED, device=resolve_device(device),
                         n_envs=min(scale.episodes_per_level, 100), progress=False,
-                        learner=scale_learner(scale, learned_backend) if source == "learner" else None)
+                        learner=scale_learner(scale, learned_backend, learner_precision) if source == "learner" else None)
     return time.perf_counter() - t0
 
 
@@ -174,6 +175,9 @@ class Job:
     train_cuda_graph: bool = False
     """Replay each training update from a CUDA graph (warpmb.train's cuda_graph; an execution option,
     not part of the job hash)."""
+    learner_precision: str = "fp32"
+    """The matmul precision a learner dataset's rounds plan with (LearnerConfig.precision; an execution
+    option, not part of the job hash)."""
 
     # ------------------------------------------------------------------ what the job is
     @property
@@ -271,7 +275,8 @@ class Job:
 
 def plan_jobs(experiment: Experiment, tasks: tuple[str, ...], seeds: int, scale: Scale, store: Path, device: str,
               data_root: Path | None = None, learned_backend: str | None = None,
-              true_backend: str | None = None, train_cuda_graph: bool = False) -> list[Job]:
+              true_backend: str | None = None, train_cuda_graph: bool = False,
+              learner_precision: str = "fp32") -> list[Job]:
     """The jobs of ``experiment`` over ``tasks`` x seeds 0 .. seeds-1 at ``scale``, in run order.
 
     Settings that train on levels the scale does not collect are left out. Raises ValueError when a
@@ -299,7 +304,7 @@ def plan_jobs(experiment: Experiment, tasks: tuple[str, ...], seeds: int, scale:
                 path, ident, folder_ident = data[(s.train_task or t, s.data_source)]
                 ident = ident if s.train.get("levels") is not None else folder_ident
             jobs.append(Job(experiment.name, s, t, seed, scale, experiment.curves, str(store), device, path, ident,
-                            data_root is None, learned_backend, true_backend, train_cuda_graph))
+                            data_root is None, learned_backend, true_backend, train_cuda_graph, learner_precision))
     for j in jobs:
         j.train_config()  # a setting that does not fit the task fails here, before any job starts
     return jobs
@@ -395,7 +400,7 @@ def _train(job: Job, store: Store, timings: dict, progress: bool) -> str | None:
     lock (a finished model returns at once). Returns the divergence message, or None."""
     if job.collect:
         timings["collect_s"] = ensure_dataset(store, job.train_task, job.scale, job.device, job.setting.data_source,
-                                              job.learned_backend)
+                                              job.learned_backend, job.learner_precision)
     dataset = Dataset.load(job.data_path, task=job.train_task)
     ckpt = job.model_path()
     device = resolve_device(job.device, announce=False)

@@ -33,8 +33,10 @@ import torch
 from . import storage
 from .agent import MPCAgent
 from .backends import LEARNED_IMPLS, make_learned_dynamics
+from .backends.learned import torch_matmul_precision
 from .config import MODEL_TYPES, PlannerConfig, default_elites, paper_planner
 from .data import Dataset, load_level
+from .experiments import PRECISIONS
 from .tasks import Task
 
 LEARNER_UPDATES = 10_000
@@ -60,6 +62,11 @@ class LearnerConfig:
     backend: str | None = None
     """Learned-model implementation the rounds plan with (LEARNED_IMPLS; None: warp-graph on CUDA,
     torch on the CPU). How it runs, not what: not part of the settings hash."""
+    precision: str = "fp32"
+    """Matmul precision the rounds plan with (kernels.rollout.PRECISIONS: tf32, or fp16/bf16 mixed
+    precision, is faster on a GPU's tensor cores for wide networks such as finger's 4 x 512). Training
+    stays fp32. Like ``backend`` how the agent runs, not what it is: not part of the settings hash;
+    each level's metadata records it (``planner_precision``)."""
 
     def __post_init__(self) -> None:
         if self.model not in MODEL_TYPES:
@@ -73,6 +80,8 @@ class LearnerConfig:
             raise ValueError(f"--learner-noise {self.noise!r} is not allowed; it must be a finite number >= 0")
         if self.backend is not None and self.backend not in LEARNED_IMPLS:
             raise ValueError(f"--learner-backend {self.backend!r} is not known; allowed: {', '.join(LEARNED_IMPLS)}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"--learner-precision {self.precision!r} is not known; allowed: {', '.join(PRECISIONS)}")
 
     def settings(self) -> dict:
         """What decides the rounds' data (hashed into every learner level's settings)."""
@@ -136,14 +145,16 @@ def collect_round(task: Task, level: int, n_episodes: int, *, out: Path, seed: i
     net, info = load_checkpoint(ckpt, device)
     impl = learner.backend or ("warp-graph" if device.type == "cuda" else "torch")
     cfg = learner.planner_config(task, float(info["dt"]))
-    dyn = make_learned_dynamics(net, task, impl, seed=seed * 7919 + level)
+    dyn = make_learned_dynamics(net, task, impl, seed=seed * 7919 + level, precision=learner.precision)
 
     def make_agent(n: int, torch_seed: int) -> MPCAgent:
         return MPCAgent(task, cfg, dyn, n, device, seed=torch_seed, warp_planner=impl == "warp-graph")
 
     last = info["history"][-1]["loss"] if info["history"] else None
     extra = dict(model=str(ckpt.relative_to(out)), model_settings_hash=storage.settings_hash(tc.to_dict()),
-                 model_train_time_s=float(info["train_time_s"]), model_final_loss=last, planner_backend=impl)
-    return collect_level(task, level, n_episodes, out=out, seed=seed, max_steps=max_steps, n_envs=n_envs, device=device,
-                         backend="learned", progress=progress, rule=LevelRule(noise=learner.noise), settings=settings,
-                         make_agent=make_agent, extra_meta=extra)
+                 model_train_time_s=float(info["train_time_s"]), model_final_loss=last, planner_backend=impl,
+                 planner_precision=learner.precision)
+    with torch_matmul_precision(learner.precision):  # torch's TF32 flag is process-wide: set for this round only
+        return collect_level(task, level, n_episodes, out=out, seed=seed, max_steps=max_steps, n_envs=n_envs,
+                             device=device, backend="learned", progress=progress, rule=LevelRule(noise=learner.noise),
+                             settings=settings, make_agent=make_agent, extra_meta=extra)
