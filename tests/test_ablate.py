@@ -17,6 +17,7 @@ from warpmb import ablate, report
 from warpmb.experiments import BEYOND_TASKS, EXPERIMENTS, SCALES
 from warpmb.jobs import ensure_dataset, plan_jobs
 from warpmb.results import Store
+from warpmb.tasks import get_task
 
 SMOKE = SCALES["smoke"]
 CARTPOLE = ["--tasks", "cartpole-swingup"]
@@ -104,6 +105,20 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
         assert steps["mpc"] == steps["learner"] == steps["mpc-starts"] == 2 * 2 * 100
         ds = {r["setting"]: r["settings"]["dataset"] for r in recs if r["model"] != "true"}
         assert ds["det mpc"] == ds["stoch mpc"] != ds["det learner"] != ds["det mpc-starts"]
+        # every model's MSE also on the sources' test splits pooled, under their pooled variance: here the
+        # concatenated mpc and learner test episodes (mpc-starts' 25 steps are shorter than 0.5 s)
+        from warpmb.checkpoints import load_checkpoint
+        from warpmb.data import Dataset, Episodes
+        from warpmb.metrics import multistep_mse
+        tests = {src: Dataset.load(store / "data" / f"cartpole-swingup-smoke-seed0{suffix}").split("test")
+                 for src, suffix in (("mpc", ""), ("learner", "-learner"), ("mpc-starts", "-mpc-starts"))}
+        var = np.concatenate([t.obs.reshape(-1, t.obs.shape[-1]).astype(np.float64) for t in tests.values()]).var(0)
+        for r in (r for r in final if r["model"] != "true"):
+            assert set(r["mse_pooled_by_source"]) == {"mpc", "learner"} and set(r["mse_pooled_left_out"]) == {"mpc-starts"}
+            net, _ = load_checkpoint(r["model_path"], "cpu")
+            want = multistep_mse(net, Episodes.concat([tests["mpc"], tests["learner"]]), get_task("cartpole-swingup").base_dt,
+                                 0.5, var)
+            assert r["mse_pooled"] == pytest.approx(want, rel=1e-5)
     if name == "precision":  # one model per type, planned at each precision (fp32 left out of the settings)
         got = {(r["model"], r["settings"]["evaluation"].get("precision", "fp32")) for r in recs}
         assert got == {("true", "fp32")} | {(m, p) for m in ("det", "stoch") for p in ("fp32", "fp16", "bf16")}

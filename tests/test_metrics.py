@@ -126,3 +126,28 @@ def test_horizon_steps_and_bad_input():
         metrics.multistep_mse(model, _still_episodes(), BASE_DT, 0.5, np.ones(4))
     with pytest.raises(ValueError, match="stride=0"):
         metrics.multistep_mse(model, _still_episodes(), BASE_DT, stride=0)
+
+
+def test_pooled_mse_is_every_start_of_every_part_under_one_variance():
+    """pooled_multistep_mse: each part scored with the variance of all parts' observations (computed here
+    with numpy), the pool equal to the MSE of the concatenated episodes where the parts are of one
+    length and to the start-weighted mean where they are not; a part shorter than the horizon is left
+    out and named; none left: ValueError."""
+    torch.manual_seed(0)
+    model = EnsembleMLP(5, 1, ensemble_size=2, hidden_layers=2, hidden_units=16, dt=0.02)
+    a, b = synthetic_episodes(n=3, k=100, seed=1), synthetic_episodes(n=2, k=100, seed=2)
+    short, tiny = synthetic_episodes(n=4, k=60, seed=3), synthetic_episodes(n=2, k=20, seed=4)
+    var = np.concatenate([np.asarray(p.obs, np.float64).reshape(-1, 5) for p in (a, b, short, tiny)]).var(0)
+    np.testing.assert_allclose(metrics.pooled_variance([a, b, short, tiny]), var, rtol=1e-12)
+    r = metrics.pooled_multistep_mse(model, {"a": a, "b": b, "short": short, "tiny": tiny}, BASE_DT, 0.5)
+    assert set(r.by_part) == {"a", "b", "short"} and "only 10" in r.left_out["tiny"]
+    assert r.n_starts == {"a": 3 * 26, "b": 2 * 26, "short": 4 * 6}  # 50 and 30 model steps, 25 predicted
+    for name, eps in (("a", a), ("b", b), ("short", short)):
+        assert r.by_part[name] == pytest.approx(metrics.multistep_mse(model, eps, BASE_DT, 0.5, var), rel=1e-6)
+    same_length = metrics.pooled_multistep_mse(model, {"a": a, "b": b}, BASE_DT, 0.5, var)
+    concat = metrics.multistep_mse(model, Episodes.concat([a, b]), BASE_DT, 0.5, var)
+    assert same_length.mse == pytest.approx(concat, rel=1e-6)
+    weighted = (r.by_part["a"] * 78 + r.by_part["b"] * 52 + r.by_part["short"] * 24) / 154
+    assert r.mse == pytest.approx(weighted, rel=1e-9)
+    with pytest.raises(ValueError, match="no part has a start.*tiny"):
+        metrics.pooled_multistep_mse(model, {"tiny": tiny}, BASE_DT, 0.5)

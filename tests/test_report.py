@@ -110,6 +110,22 @@ def test_reward_axes_span_zero_to_a_thousand_even_when_every_reward_is_zero(tmp_
     assert mse_ax.get_ylim() != figures.REWARD_YLIM
 
 
+def test_the_sources_figure_draws_the_pooled_mse_where_every_model_has_it(tmp_path, monkeypatch):
+    """data-source: the MSE panel shows mse_pooled (one yardstick for every source) when every learned
+    record of the task has it, else each model's own-split mse; bars per source, det beside stoch."""
+    def rec(model, src, mse, pooled):
+        r = _rec("data-source", "walker-walk", f"{model} {src}", model, 0, 100, [100.0], final=True, mse=mse)
+        return dict(r, data_source=src, x=src, **({} if pooled is None else {"mse_pooled": pooled}))
+    figs = []
+    monkeypatch.setattr(figures, "_save", lambda fig, path: figs.append(fig))
+    both = [rec("det", "mpc", 0.3, 0.9), rec("det", "learner", 0.5, 0.4)]
+    figures.plot_sources("data-source", both, tmp_path / "a.png")
+    figures.plot_sources("data-source", [both[0], rec("det", "learner", 0.5, None)], tmp_path / "b.png")
+    (pooled_ax, own_ax) = (f.axes[1] for f in figs)
+    assert [b.get_height() for b in pooled_ax.patches] == [0.9, 0.4] and "all sources" in pooled_ax.get_ylabel()
+    assert [b.get_height() for b in own_ax.patches] == [0.3, 0.5] and "own test split" in own_ax.get_ylabel()
+
+
 def test_the_mse_by_observation_field(tmp_path):
     """Finger's 9 dims are position (4), velocity (3), touch (2): each field's mean over its dims and the
     seeds; records without mse_per_dim (older stores) are left out, and a store of only those gets none."""

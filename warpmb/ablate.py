@@ -201,16 +201,10 @@ def main(argv: list[str] | None = None) -> int:
     from .jobs import plan_jobs
     try:
         jobs = plan_jobs(exp, tasks, args.seeds, scale, args.out, device, args.data_root,
-                         args.learned_backend, args.true_backend, args.train_cuda_graph, args.learner_precision)
+                         args.learned_backend, args.true_backend, args.train_cuda_graph, args.learner_precision,
+                         args.settings)
     except ValueError as e:
         p.error(str(e))
-    if args.settings:
-        labels = list(dict.fromkeys(j.setting.label for j in jobs))
-        unknown = [x for x in args.settings if x not in labels]
-        if unknown:
-            p.error(f"--settings {unknown[0]!r} is not a setting of {exp.name} for these tasks; "
-                    f"allowed: {', '.join(labels)}")
-        jobs = [j for j in jobs if j.setting.label in args.settings]
     todo = [j for j in jobs if not j.done()]
     _print_plan(exp, scale, jobs, todo, device, args.out)
     if args.dry_run:

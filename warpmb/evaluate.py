@@ -176,15 +176,24 @@ def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
     return out
 
 
+def lying_start_mask(task: Task):
+    """For walker and humanoid, a start_mask (warpmb.metrics.multistep_mse_detail) keeping the start states
+    with the torso below 0.8 m (lying or falling: where data from near-expert agents is thin); None for
+    the other domains."""
+    from .coverage import LEGGED_DOMAINS, LYING_HEIGHT, torso_height
+    if task.domain not in LEGGED_DOMAINS:
+        return None
+    sl = task.obs_slice("height") if task.domain == "walker" else None
+    return lambda ep: torso_height(task.domain, ep.obs, ep.qpos, sl) < LYING_HEIGHT
+
+
 def _lying_mse(model, info: dict, task: Task, ds) -> dict:
     """For walker and humanoid, the multi-step MSE from the test split's start states with the torso below
-    0.8 m (lying or falling: where data from near-expert agents is thin) and their share of the starts."""
-    from .coverage import LEGGED_DOMAINS, LYING_HEIGHT, torso_height
+    0.8 m (``lying_start_mask``) and their share of the starts."""
     from .metrics import multistep_mse_detail
-    if task.domain not in LEGGED_DOMAINS:
+    lying = lying_start_mask(task)
+    if lying is None:
         return {}
-    sl = task.obs_slice("height") if task.domain == "walker" else None
-    lying = lambda ep: torso_height(task.domain, ep.obs, ep.qpos, sl) < LYING_HEIGHT  # noqa: E731
     test = ds.split("test")
     try:
         r = multistep_mse_detail(model, test, ds.base_dt, 0.5, info["obs_var"], start_mask=lying)

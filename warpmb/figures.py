@@ -269,7 +269,9 @@ def plot_sources(experiment: str, records: list[dict], path: Path) -> None:
     """The data-source ablation: per task (columns) the final models' reward (top) and 0.5 s multi-step test
     MSE (bottom) per data source, det and stoch side by side (mean over seeds, each seed a dot); for walker
     and humanoid the MSE from lying start states (torso below 0.8 m) hatched beside it. The true model's
-    reward is the dashed line. Each source's MSE is on its own test split."""
+    reward is the dashed line. The MSE is on every source's test split pooled, under their pooled
+    variance (``mse_pooled``: one yardstick for all sources), where every model of the task has it;
+    else each source's MSE on its own test split, normalised by its own training data."""
     plt = _plt()
     final = _final(records)
     tasks = _tasks(final)
@@ -278,6 +280,8 @@ def plot_sources(experiment: str, records: list[dict], path: Path) -> None:
         rec_t = [r for r in final if r["task"] == task]
         sources = list(dict.fromkeys(r.get("data_source", "mpc") for r in rec_t if r["model"] != "true"))
         models = [m for m in ("det", "stoch") if any(r["model"] == m for r in rec_t)]
+        pooled = all(r.get("mse_pooled") is not None for r in rec_t if r["model"] != "true")
+        mse_key, lying_key = ("mse_pooled", "mse_lying_pooled") if pooled else ("mse", "mse_lying")
         width = 0.8 / max(1, len(models))
         top, bottom = axes[0, col], axes[1, col]
         for r in (r for r in rec_t if r["model"] == "true"):
@@ -293,8 +297,8 @@ def plot_sources(experiment: str, records: list[dict], path: Path) -> None:
                 rew = [np.mean(r["episode_rewards"]) for r in rs]
                 top.bar(x, np.mean(rew), width, color=color, alpha=0.8, label=model if i == 0 else None)
                 top.plot([x] * len(rew), rew, "o", color="black", ms=3)
-                mse = [r["mse"] for r in rs if r.get("mse") is not None]
-                lying = [r["mse_lying"] for r in rs if r.get("mse_lying") is not None]
+                mse = [r[mse_key] for r in rs if r.get(mse_key) is not None]
+                lying = [r[lying_key] for r in rs if r.get(lying_key) is not None]
                 if mse:
                     bottom.bar(x - width / 4 if lying else x, np.mean(mse), width / 2 if lying else width, color=color,
                                alpha=0.8, label=model if i == 0 else None)
@@ -306,7 +310,7 @@ def plot_sources(experiment: str, records: list[dict], path: Path) -> None:
         top.set_title(task)
         top.set_ylabel("normalized reward (final model)")
         top.set_ylim(*REWARD_YLIM)
-        bottom.set_ylabel("0.5 s multi-step test MSE")
+        bottom.set_ylabel("0.5 s multi-step MSE, " + ("all sources' test splits" if pooled else "own test split"))
         bottom.set_xlabel("data source")
         heights = [b.get_height() for b in bottom.patches]
         if heights and min(heights) > 0 and max(heights) / min(heights) > 10:  # decades apart: log scale

@@ -20,6 +20,7 @@ import socket
 import sys
 import time
 import traceback
+from collections import defaultdict
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -178,6 +179,10 @@ class Job:
     learner_precision: str = "fp32"
     """The matmul precision a learner dataset's rounds plan with (LearnerConfig.precision; an execution
     option, not part of the job hash)."""
+    test_data: tuple[tuple[str, str], ...] = ()
+    """(source, dataset folder) of every data source this run trains models of the training task on,
+    where there are several (the data-source ablation): the final model's multi-step MSE on their test
+    splits pooled (``mse_pooled``), one yardstick across sources. Not part of the job hash."""
 
     # ------------------------------------------------------------------ what the job is
     @property
@@ -276,14 +281,23 @@ class Job:
 def plan_jobs(experiment: Experiment, tasks: tuple[str, ...], seeds: int, scale: Scale, store: Path, device: str,
               data_root: Path | None = None, learned_backend: str | None = None,
               true_backend: str | None = None, train_cuda_graph: bool = False,
-              learner_precision: str = "fp32") -> list[Job]:
-    """The jobs of ``experiment`` over ``tasks`` x seeds 0 .. seeds-1 at ``scale``, in run order.
+              learner_precision: str = "fp32", settings: list[str] | None = None) -> list[Job]:
+    """The jobs of ``experiment`` over ``tasks`` x seeds 0 .. seeds-1 at ``scale``, in run order; of the
+    setting labels ``settings`` only, if given.
 
     Settings that train on levels the scale does not collect are left out. Raises ValueError when a
-    dataset under ``data_root`` is missing or does not fit (before any job starts).
+    dataset under ``data_root`` is missing or does not fit, or a label is not a setting (before any
+    job starts).
     """
     pairs = [(s, t) for s, t in experiment.grid(tasks)
              if set(s.train.get("levels", ())) <= set(scale.levels)]
+    if settings:
+        labels = list(dict.fromkeys(s.label for s, _ in pairs))
+        unknown = [x for x in settings if x not in labels]
+        if unknown:
+            raise ValueError(f"--settings {unknown[0]!r} is not a setting of {experiment.name} for these tasks; "
+                             f"allowed: {', '.join(labels)}")
+        pairs = [(s, t) for s, t in pairs if s.label in settings]
     # (task, source) -> (path, identity over the scale's levels, over the folder's)
     data: dict[tuple[str, str], tuple[str, dict, dict]] = {}
     for s, t in pairs:
@@ -296,15 +310,20 @@ def plan_jobs(experiment: Experiment, tasks: tuple[str, ...], seeds: int, scale:
         else:
             ident = collected_dataset_identity(key[0], scale, key[1])
             data[key] = (str(Path(store) / "data" / dataset_name(key[0], scale, key[1])), ident, ident)
+    sources: dict[str, tuple[tuple[str, str], ...]] = defaultdict(tuple)  # training task -> (source, folder)
+    for (task, source), (path, _, _) in data.items():
+        sources[task] += ((source, path),)
     jobs = []
     for seed in range(seeds):
         for s, t in pairs:
-            path, ident = None, None
+            path, ident, pooled = None, None, ()
             if s.model != "true":
                 path, ident, folder_ident = data[(s.train_task or t, s.data_source)]
                 ident = ident if s.train.get("levels") is not None else folder_ident
+                pooled = sources[s.train_task or t] if len(sources[s.train_task or t]) > 1 else ()
             jobs.append(Job(experiment.name, s, t, seed, scale, experiment.curves, str(store), device, path, ident,
-                            data_root is None, learned_backend, true_backend, train_cuda_graph, learner_precision))
+                            data_root is None, learned_backend, true_backend, train_cuda_graph, learner_precision,
+                            pooled))
     for j in jobs:
         j.train_config()  # a setting that does not fit the task fails here, before any job starts
     return jobs
@@ -447,6 +466,8 @@ def _run(job: Job, store: Store, t0: float, progress: bool) -> tuple[str, int]:
             info = None if ckpt is None else load_checkpoint(ckpt, "cpu")[1]
             rec.update(_evaluate_checkpoint(job, task, device, updates, ckpt, info, progress))
             rec["timings"] = dict(timings, eval_s=rec.pop("eval_s"), job_wall_s=time.perf_counter() - t0)
+            if info is not None and final and job.test_data:
+                rec.update(_pooled_test_mse(job, store, task, ckpt, device))
             if info is not None:
                 rec["timings"]["train_s"] = float(info["train_time_s"])
                 rec["train_loss"] = info["history"][-1]["loss"] if info["history"] else None
@@ -513,6 +534,37 @@ def _evaluate_checkpoint(job: Job, task: Task, device, updates: int | None, ckpt
                                              n_nonfinite=int(disc.size - finite.size)),
                 backend=backend, planner=dataclasses.asdict(cfg), eval_dir=str(out),
                 model_path=None if ckpt is None else str(ckpt), eval_s=float(summary["wall_time_s"]))
+
+
+def _pooled_test_mse(job: Job, store: Store, task: Task, ckpt: Path, device) -> dict:
+    """The record fields of the model ``ckpt``'s 0.5 s multi-step MSE on the test splits of every dataset in
+    ``job.test_data``, normalised by their pooled variance (warpmb.metrics.pooled_multistep_mse), and for
+    walker and humanoid from their lying start states; the datasets the run collects are collected
+    first where they are not yet (as their own jobs would)."""
+    from .evaluate import lying_start_mask
+    from .metrics import pooled_multistep_mse, pooled_variance
+    if job.collect:
+        for source, _ in job.test_data:
+            ensure_dataset(store, job.train_task, job.scale, job.device, source, job.learned_backend,
+                           job.learner_precision)
+    sets = {source: Dataset.load(path, task=job.train_task) for source, path in job.test_data}
+    tests = {source: ds.split("test") for source, ds in sets.items()}
+    base_dt = next(iter(sets.values())).base_dt
+    net, _ = load_checkpoint(ckpt, device)
+    var = pooled_variance(tests.values())
+    out = {}
+    for key, mask in (("mse_pooled", None), ("mse_lying_pooled", lying_start_mask(task))):
+        if key == "mse_lying_pooled" and mask is None:
+            continue
+        try:
+            r = pooled_multistep_mse(net, tests, base_dt, 0.5, var, start_mask=mask)
+        except ValueError as e:
+            out[f"{key}_error"] = str(e)
+            continue
+        out.update({key: r.mse, f"{key}_by_source": r.by_part, f"{key}_starts": r.n_starts})
+        if r.left_out:
+            out[f"{key}_left_out"] = r.left_out
+    return out
 
 
 def _readable_snapshots(ckpt: Path, wanted: list[int | None]) -> dict[int, Path]:

@@ -158,3 +158,55 @@ def multistep_mse(model, episodes, base_dt: float, horizon_s: float = 0.5, obs_v
     """
     r = multistep_mse_detail(model, episodes, base_dt, horizon_s, obs_var, stride=stride)
     return (r.mse, r.per_step) if return_curve else r.mse
+
+
+@dataclass
+class PooledMSE:
+    """The multi-step MSE of one model on several episode sets, normalised by one variance."""
+
+    mse: float
+    """Over every start of every part: the parts' MSEs weighted by their starts."""
+    by_part: dict
+    """name -> that part's MSE (the same normalisation)."""
+    n_starts: dict
+    """name -> the starts of that part (parts left out have none)."""
+    left_out: dict
+    """name -> why a part is not in the pool (e.g. its episodes are shorter than the horizon)."""
+
+
+def pooled_variance(parts) -> np.ndarray:
+    """(D,) variance of every observation of the episode sets ``parts`` (warpmb.data.Episodes) together."""
+    obs = [np.asarray(p.obs, dtype=np.float64).reshape(-1, np.asarray(p.obs).shape[-1]) for p in parts]
+    return np.concatenate(obs).var(0)
+
+
+@torch.no_grad()
+def pooled_multistep_mse(model, parts, base_dt: float, horizon_s: float = 0.5, obs_var=None, *,
+                         start_mask=None) -> PooledMSE:
+    """The multi-step MSE of ``model`` on each of the episode sets ``parts`` (name -> Episodes, e.g. the test
+    splits of datasets collected by different agents) and on all of them pooled, every part normalised
+    by the same ``obs_var`` (default: ``pooled_variance`` of all parts): unlike each model's own test
+    split and training variance, one yardstick for models trained on different data. The parts may
+    differ in episode length. A part without a start (episodes shorter than the horizon, or none
+    passing ``start_mask``) is left out and named in ``left_out``.
+
+    Raises:
+      ValueError: no part has a start.
+    """
+    parts = dict(parts)
+    if obs_var is None:
+        obs_var = pooled_variance(parts.values())
+    by_part, n_starts, left_out = {}, {}, {}
+    for name, eps in parts.items():
+        try:
+            r = multistep_mse_detail(model, eps, base_dt, horizon_s, obs_var, start_mask=start_mask)
+        except ValueError as e:
+            left_out[name] = str(e)
+            continue
+        by_part[name], n_starts[name] = r.mse, r.n_starts
+    if not by_part:
+        raise ValueError("no part has a start for the multi-step MSE: "
+                         + "; ".join(f"{k}: {v}" for k, v in left_out.items()))
+    total = sum(n_starts.values())
+    mse = float(sum(by_part[k] * n_starts[k] for k in by_part) / total)
+    return PooledMSE(mse=mse, by_part=by_part, n_starts=n_starts, left_out=left_out)

@@ -54,7 +54,8 @@ COMPACT_FIELDS = (
     "checkpoint", "updates", "final", "status", "device_name", "date", "backend",
     "normalized_reward_mean", "normalized_reward_p20", "normalized_reward_p80", "dmc_return_mean",
     "episode_rewards", "reward_discrepancy_mean", "horizon_reward_discrepancy_mean", "n_diverged",
-    "mse", "mse_train", "mse_per_dim", "mse_lying", "mse_lying_starts", "reward_discrepancy_hist", "max_steps",
+    "mse", "mse_train", "mse_per_dim", "mse_lying", "mse_lying_starts", "mse_pooled",
+    "mse_pooled_by_source", "mse_lying_pooled", "mse_lying_pooled_by_source", "reward_discrepancy_hist", "max_steps",
     "wall_time_s")
 """What a published record keeps of a store's record (the settings stay in the store: ``job_hash``
 names them)."""
