@@ -131,6 +131,29 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
     assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
 
 
+def test_a_source_whose_data_cannot_be_had_is_left_out_of_the_pooled_mse(store, monkeypatch, capsys):
+    """The pooled test MSE of a data-source model goes on without a dataset that cannot be collected (a
+    learner round that diverged): that source is named in mse_pooled_missing, the others are pooled."""
+    from warpmb import jobs as jobs_mod
+    from warpmb.train import TrainingDiverged
+    assert ablate.main(["data-source", *CARTPOLE, *COMMON, "--settings", "det mpc", "det learner",
+                        "--out", str(store)]) == 0
+    capsys.readouterr()
+    job = next(j for j in plan_jobs(EXPERIMENTS["data-source"], ("cartpole-swingup",), 1, SMOKE, store, "cpu")
+               if j.setting.label == "det mpc")
+    real = jobs_mod.ensure_dataset
+
+    def ensure(st, task, scale, device, source="mpc", *args):
+        if source == "learner":
+            raise TrainingDiverged("training stopped: non-finite loss at update 3")
+        return real(st, task, scale, device, source, *args)
+    monkeypatch.setattr(jobs_mod, "ensure_dataset", ensure)
+    ckpt = jobs_mod.list_snapshots(job.model_path())[SMOKE.updates]
+    got = jobs_mod._pooled_test_mse(job, Store(store), get_task("cartpole-swingup"), ckpt, "cpu")
+    assert "non-finite loss" in got["mse_pooled_missing"]["learner"]
+    assert set(got["mse_pooled_by_source"]) == {"mpc"} and set(got["mse_pooled_left_out"]) == {"mpc-starts"}
+
+
 def test_the_report_of_the_smoke_store(store):
     """Runs after the experiments (file order): every experiment gets its figures and index entry."""
     if not (store / "records").is_dir():

@@ -540,19 +540,26 @@ def _pooled_test_mse(job: Job, store: Store, task: Task, ckpt: Path, device) -> 
     """The record fields of the model ``ckpt``'s 0.5 s multi-step MSE on the test splits of every dataset in
     ``job.test_data``, normalised by their pooled variance (warpmb.metrics.pooled_multistep_mse), and for
     walker and humanoid from their lying start states; the datasets the run collects are collected
-    first where they are not yet (as their own jobs would)."""
+    first where they are not yet (as their own jobs would). A dataset that cannot be had (e.g. a learner
+    round diverged) is left out and named in ``mse_pooled_missing``."""
     from .evaluate import lying_start_mask
     from .metrics import pooled_multistep_mse, pooled_variance
-    if job.collect:
-        for source, _ in job.test_data:
-            ensure_dataset(store, job.train_task, job.scale, job.device, source, job.learned_backend,
-                           job.learner_precision)
-    sets = {source: Dataset.load(path, task=job.train_task) for source, path in job.test_data}
+    sets, missing = {}, {}
+    for source, path in job.test_data:
+        try:
+            if job.collect:
+                ensure_dataset(store, job.train_task, job.scale, job.device, source, job.learned_backend,
+                               job.learner_precision)
+            sets[source] = Dataset.load(path, task=job.train_task)
+        except (TrainingDiverged, ValueError, OSError) as e:
+            missing[source] = f"{type(e).__name__}: {e}"
+    out: dict[str, Any] = dict(mse_pooled_missing=missing) if missing else {}
+    if len(sets) < 2:
+        return dict(out, mse_pooled_error="fewer than two of the sources' datasets are there")
     tests = {source: ds.split("test") for source, ds in sets.items()}
     base_dt = next(iter(sets.values())).base_dt
     net, _ = load_checkpoint(ckpt, device)
     var = pooled_variance(tests.values())
-    out = {}
     for key, mask in (("mse_pooled", None), ("mse_lying_pooled", lying_start_mask(task))):
         if key == "mse_lying_pooled" and mask is None:
             continue
