@@ -258,3 +258,20 @@ def test_the_learner_precision_reaches_the_rounds_and_leaves_the_job_hashes(tmp_
     with pytest.raises(Stop):
         jobs_mod._train(job, Store(tmp_path), {}, False)
     assert got["precision"] == "bf16" and str(got["path"]) == job.data_path
+
+
+def test_settings_pick_the_jobs_before_their_datasets_are_looked_up(tmp_path):
+    """plan_jobs(settings=...): a --data-root holding the mpc source's dataset alone serves the mpc settings of
+    data-source (the other sources' datasets are not asked for), whose jobs then pool no other source;
+    an unknown label names the allowed ones."""
+    exp, sc = get_experiment("data-source"), SCALES["smoke"]
+    root = _fake_data_root(tmp_path / "r")
+    with pytest.raises(ValueError, match="cartpole-swingup-learner"):
+        plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", data_root=root)
+    jobs = plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", data_root=root,
+                     settings=["det mpc", "stoch mpc"])
+    assert [j.setting.label for j in jobs] == ["det mpc", "stoch mpc"] and all(j.test_data == () for j in jobs)
+    both = plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", settings=["det mpc", "det learner"])
+    assert [s for s, _ in both[0].test_data] == ["mpc", "learner"]
+    with pytest.raises(ValueError, match="--settings 'det mpo' is not a setting of data-source.*allowed: true, det mpc"):
+        plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", settings=["det mpo"])
