@@ -149,9 +149,18 @@ def test_a_source_whose_data_cannot_be_had_is_left_out_of_the_pooled_mse(store, 
         return real(st, task, scale, device, source, *args)
     monkeypatch.setattr(jobs_mod, "ensure_dataset", ensure)
     ckpt = jobs_mod.list_snapshots(job.model_path())[SMOKE.updates]
-    got = jobs_mod._pooled_test_mse(job, Store(store), get_task("cartpole-swingup"), ckpt, "cpu")
+    got = jobs_mod._pooled_test_mse(job, Store(store), ckpt, "cpu")
     assert "non-finite loss" in got["mse_pooled_missing"]["learner"]
     assert set(got["mse_pooled_by_source"]) == {"mpc"} and set(got["mse_pooled_left_out"]) == {"mpc-starts"}
+    assert got["mse_pooled_sources"] == ["mpc", "learner", "mpc-starts"]  # what was planned
+    # any other failure becomes mse_pooled_error (the evaluation's record is still written)
+    import warpmb.metrics as metrics_mod
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("CUDA out of memory")
+    monkeypatch.setattr(metrics_mod, "pooled_multistep_mse", broken)
+    got = jobs_mod._pooled_test_mse(job, Store(store), ckpt, "cpu")
+    assert got["mse_pooled_error"] == "RuntimeError: CUDA out of memory" and "mse_pooled" not in got
 
 
 def test_the_report_of_the_smoke_store(store):

@@ -96,11 +96,16 @@ def test_learner_precision_is_how_the_rounds_plan_not_what_the_data_are(tmp_path
     monkeypatch.setattr(learner, "make_learned_dynamics", make)
     monkeypatch.setattr(collect, "collect_level", collect_level)
     flag = torch.backends.cuda.matmul.allow_tf32
-    assert collect.main([*SMOKE, "--out", str(tmp_path / "f"), "--learner-backend", "torch"]) == 0
+    torch.backends.cuda.matmul.allow_tf32 = True  # the fp32 round must turn it off
+    try:
+        assert collect.main([*SMOKE, "--out", str(tmp_path / "f"), "--learner-backend", "torch"]) == 0
+        assert torch.backends.cuda.matmul.allow_tf32  # and give it back
+    finally:
+        torch.backends.cuda.matmul.allow_tf32 = flag
     assert collect.main([*SMOKE, "--out", str(tmp_path / "t"), "--learner-backend", "torch",
                          "--learner-precision", "tf32"]) == 0
     capsys.readouterr()
-    assert seen == [("tf32 flag", flag), ("dynamics", "fp32"), ("tf32 flag", False),
+    assert seen == [("tf32 flag", True), ("dynamics", "fp32"), ("tf32 flag", False),
                     ("tf32 flag", flag), ("dynamics", "tf32"), ("tf32 flag", True)]
     assert torch.backends.cuda.matmul.allow_tf32 == flag  # restored after the round
     (_, fp32), (_, tf32) = _levels(tmp_path / "f"), _levels(tmp_path / "t")

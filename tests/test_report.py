@@ -113,17 +113,21 @@ def test_reward_axes_span_zero_to_a_thousand_even_when_every_reward_is_zero(tmp_
 def test_the_sources_figure_draws_the_pooled_mse_where_every_model_has_it(tmp_path, monkeypatch):
     """data-source: the MSE panel shows mse_pooled (one yardstick for every source) when every learned
     record of the task has it, else each model's own-split mse; bars per source, det beside stoch."""
-    def rec(model, src, mse, pooled):
+    def rec(model, src, mse, pooled, sources=("mpc", "learner")):
         r = _rec("data-source", "walker-walk", f"{model} {src}", model, 0, 100, [100.0], final=True, mse=mse)
-        return dict(r, data_source=src, x=src, **({} if pooled is None else {"mse_pooled": pooled}))
+        extra = {} if pooled is None else {"mse_pooled": pooled, "mse_pooled_sources": list(sources)}
+        return dict(r, data_source=src, x=src, **extra)
     figs = []
     monkeypatch.setattr(figures, "_save", lambda fig, path: figs.append(fig))
     both = [rec("det", "mpc", 0.3, 0.9), rec("det", "learner", 0.5, 0.4)]
     figures.plot_sources("data-source", both, tmp_path / "a.png")
     figures.plot_sources("data-source", [both[0], rec("det", "learner", 0.5, None)], tmp_path / "b.png")
-    (pooled_ax, own_ax) = (f.axes[1] for f in figs)
+    other_pool = rec("det", "learner", 0.5, 0.4, sources=("mpc", "learner", "mpc-starts"))  # pooled over another set
+    figures.plot_sources("data-source", [both[0], other_pool], tmp_path / "c.png")
+    (pooled_ax, own_ax, mixed_ax) = (f.axes[1] for f in figs)
     assert [b.get_height() for b in pooled_ax.patches] == [0.9, 0.4] and "all sources" in pooled_ax.get_ylabel()
     assert [b.get_height() for b in own_ax.patches] == [0.3, 0.5] and "own test split" in own_ax.get_ylabel()
+    assert [b.get_height() for b in mixed_ax.patches] == [0.3, 0.5]
 
 
 def test_the_mse_by_observation_field(tmp_path):
@@ -319,3 +323,6 @@ def test_a_study_with_dataset_levels_merges_with_a_store(store, tmp_path):
     assert [(r["dataset"], r["return_mean"]) for r in new if r.get("kind") == "level"] == [
         ("cartpole-swingup-smoke-seed0-learner", 5.0), ("cartpole-swingup-smoke-seed0", 2.0)]
     assert report.report(tmp_path / "new", tmp_path / "rep").is_file()
+    published.export([store, tmp_path / "old"], tmp_path / "again")  # a store with its own export: levels once
+    again = published.Study.load(tmp_path / "again").records
+    assert [r["dataset"] for r in again if r.get("kind") == "level"] == ["cartpole-swingup-smoke-seed0"]

@@ -270,8 +270,9 @@ def plot_sources(experiment: str, records: list[dict], path: Path) -> None:
     MSE (bottom) per data source, det and stoch side by side (mean over seeds, each seed a dot); for walker
     and humanoid the MSE from lying start states (torso below 0.8 m) hatched beside it. The true model's
     reward is the dashed line. The MSE is on every source's test split pooled, under their pooled
-    variance (``mse_pooled``: one yardstick for all sources), where every model of the task has it;
-    else each source's MSE on its own test split, normalised by its own training data."""
+    variance (``mse_pooled``: one yardstick for all sources), where every model of the task has it over
+    the same sources (``mse_pooled_sources``: the sources of one run); else each source's MSE on its own
+    test split, normalised by its own training data."""
     plt = _plt()
     final = _final(records)
     tasks = _tasks(final)
@@ -280,7 +281,9 @@ def plot_sources(experiment: str, records: list[dict], path: Path) -> None:
         rec_t = [r for r in final if r["task"] == task]
         sources = list(dict.fromkeys(r.get("data_source", "mpc") for r in rec_t if r["model"] != "true"))
         models = [m for m in ("det", "stoch") if any(r["model"] == m for r in rec_t)]
-        pooled = all(r.get("mse_pooled") is not None for r in rec_t if r["model"] != "true")
+        learned = [r for r in rec_t if r["model"] != "true"]  # pooled over one set of sources, or not at all
+        pooled = (all(r.get("mse_pooled") is not None for r in learned)
+                  and len({tuple(r.get("mse_pooled_sources") or ()) for r in learned}) == 1)
         mse_key, lying_key = ("mse_pooled", "mse_lying_pooled") if pooled else ("mse", "mse_lying")
         width = 0.8 / max(1, len(models))
         top, bottom = axes[0, col], axes[1, col]

@@ -467,7 +467,9 @@ def _run(job: Job, store: Store, t0: float, progress: bool) -> tuple[str, int]:
             rec.update(_evaluate_checkpoint(job, task, device, updates, ckpt, info, progress))
             rec["timings"] = dict(timings, eval_s=rec.pop("eval_s"), job_wall_s=time.perf_counter() - t0)
             if info is not None and final and job.test_data:
-                rec.update(_pooled_test_mse(job, store, task, ckpt, device))
+                t_pooled = time.perf_counter()
+                rec.update(_pooled_test_mse(job, store, ckpt, device))
+                rec["timings"]["pooled_mse_s"] = time.perf_counter() - t_pooled
             if info is not None:
                 rec["timings"]["train_s"] = float(info["train_time_s"])
                 rec["train_loss"] = info["history"][-1]["loss"] if info["history"] else None
@@ -536,12 +538,21 @@ def _evaluate_checkpoint(job: Job, task: Task, device, updates: int | None, ckpt
                 model_path=None if ckpt is None else str(ckpt), eval_s=float(summary["wall_time_s"]))
 
 
-def _pooled_test_mse(job: Job, store: Store, task: Task, ckpt: Path, device) -> dict:
+def _pooled_test_mse(job: Job, store: Store, ckpt: Path, device) -> dict:
     """The record fields of the model ``ckpt``'s 0.5 s multi-step MSE on the test splits of every dataset in
     ``job.test_data``, normalised by their pooled variance (warpmb.metrics.pooled_multistep_mse), and for
     walker and humanoid from their lying start states; the datasets the run collects are collected
-    first where they are not yet (as their own jobs would). A dataset that cannot be had (e.g. a learner
-    round diverged) is left out and named in ``mse_pooled_missing``."""
+    first where they are not yet (as their own jobs would). ``mse_pooled_sources`` names the sources
+    planned: numbers pooled over other sets are not comparable. A dataset that cannot be had (e.g. a
+    learner round diverged) is left out and named in ``mse_pooled_missing``; any other failure is
+    ``mse_pooled_error``, and the job's record is kept."""
+    try:
+        return _pooled_test_mse_fields(job, store, ckpt, device)
+    except Exception as e:  # noqa: BLE001 -- an extra metric: the evaluation before it is not lost
+        return dict(mse_pooled_sources=[s for s, _ in job.test_data], mse_pooled_error=f"{type(e).__name__}: {e}")
+
+
+def _pooled_test_mse_fields(job: Job, store: Store, ckpt: Path, device) -> dict:
     from .evaluate import lying_start_mask
     from .metrics import pooled_multistep_mse, pooled_variance
     sets, missing = {}, {}
@@ -553,14 +564,16 @@ def _pooled_test_mse(job: Job, store: Store, task: Task, ckpt: Path, device) -> 
             sets[source] = Dataset.load(path, task=job.train_task)
         except (TrainingDiverged, ValueError, OSError) as e:
             missing[source] = f"{type(e).__name__}: {e}"
-    out: dict[str, Any] = dict(mse_pooled_missing=missing) if missing else {}
+    out: dict[str, Any] = dict(mse_pooled_sources=[s for s, _ in job.test_data])
+    if missing:
+        out["mse_pooled_missing"] = missing
     if len(sets) < 2:
         return dict(out, mse_pooled_error="fewer than two of the sources' datasets are there")
     tests = {source: ds.split("test") for source, ds in sets.items()}
     base_dt = next(iter(sets.values())).base_dt
     net, _ = load_checkpoint(ckpt, device)
     var = pooled_variance(tests.values())
-    for key, mask in (("mse_pooled", None), ("mse_lying_pooled", lying_start_mask(task))):
+    for key, mask in (("mse_pooled", None), ("mse_lying_pooled", lying_start_mask(get_task(job.train_task)))):
         if key == "mse_lying_pooled" and mask is None:
             continue
         try:

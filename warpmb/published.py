@@ -55,7 +55,8 @@ COMPACT_FIELDS = (
     "normalized_reward_mean", "normalized_reward_p20", "normalized_reward_p80", "dmc_return_mean",
     "episode_rewards", "reward_discrepancy_mean", "horizon_reward_discrepancy_mean", "n_diverged",
     "mse", "mse_train", "mse_per_dim", "mse_lying", "mse_lying_starts", "mse_pooled",
-    "mse_pooled_by_source", "mse_lying_pooled", "mse_lying_pooled_by_source", "reward_discrepancy_hist", "max_steps",
+    "mse_pooled_sources", "mse_pooled_by_source", "mse_pooled_left_out", "mse_pooled_missing", "mse_lying_pooled",
+    "mse_lying_pooled_by_source", "reward_discrepancy_hist", "max_steps",
     "wall_time_s")
 """What a published record keeps of a store's record (the settings stay in the store: ``job_hash``
 names them)."""
@@ -118,16 +119,19 @@ def level_row(level_meta: dict, dataset: str) -> dict:
 def dataset_level_rows(roots: Sequence[Path]) -> list[dict]:
     """The levels of every dataset the stores ``roots`` collected (``data/*/meta.json``) as rows of kind
     "level" (level_row), by store, dataset folder and level; a published study folder among ``roots``
-    gives its own rows of kind "level"."""
-    rows = []
+    gives its own rows of kind "level". A level found in several roots is taken from the first."""
+    rows: dict[tuple, dict] = {}  # (dataset, task, level) -> the first root's row, as jobs are merged
     for root in roots:
         if (Path(root) / RECORDS_FILE).is_file():
-            rows += [r for r in read_records(root) if r.get("kind") == "level"]
-            continue
-        for meta in sorted(Path(root).glob("data/*/meta.json")):
-            levels = json.loads(meta.read_text()).get("levels", {})
-            rows += [level_row(m, meta.parent.name) for _, m in sorted(levels.items(), key=lambda kv: int(kv[0]))]
-    return rows
+            found = [r for r in read_records(root) if r.get("kind") == "level"]
+        else:
+            found = []
+            for meta in sorted(Path(root).glob("data/*/meta.json")):
+                levels = json.loads(meta.read_text()).get("levels", {})
+                found += [level_row(m, meta.parent.name) for _, m in sorted(levels.items(), key=lambda kv: int(kv[0]))]
+        for r in found:
+            rows.setdefault((r["dataset"], r["task"], r["level"]), r)
+    return list(rows.values())
 
 
 def export(roots: Sequence[Path], folder: Path) -> Path:
