@@ -215,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
             for tl in (tl for tl in tilings if tl is not None):
                 check_tilings_fit(args.tasks, args.models, [tl], precisions if args.precision else [tl.precision],
                                   device)
-        if args.aot is not None:
+        else:
             d = AotTarget()
             target = AotTarget(d.arch if args.arch is None else args.arch, d.sms if args.sms is None else args.sms,
                                d.shared_bytes if args.shared_bytes is None else args.shared_bytes, args.ptx_arch,
