@@ -58,6 +58,20 @@ def test_the_headline_table_is_what_the_published_records_give():
     assert "NVIDIA H200, 2026-12-20" in text and "NVIDIA H100, 2026-12-16" in text
 
 
+def test_the_learner_table_is_what_the_medium_studies_give():
+    records = []
+    for name in ("data-source-learner-finger-medium_h100_2026-12-22", "data-source-learner-walker-medium_h100_2026-12-22"):
+        study = published.Study.load(ROOT / "results" / name)
+        records += study.records
+    table = published.table_headline(records, study).splitlines()
+    assert table[0] == "| task | det. ensemble | stoch. ensemble |" and len(table) == 4
+    text = README.read_text()
+    start = text.index("\n".join(table[:2]) + "\n| finger-spin")
+    assert text[start:].splitlines()[:len(table)] == table
+    assert {r["device_name"] for r in records if r.get("final")} == {"NVIDIA H100 80GB HBM3"}
+    assert "walker 25 s; NVIDIA H100, 2026-12-22):" in text[:start]
+
+
 def test_every_command_of_the_table_answers_help():
     commands = re.findall(r"^\| `python -m warpmb\.(\w+)", _section("Commands"), re.M)
     assert commands == ["collect", "train", "evaluate", "ablate", "report", "render", "bench", "warmup",
