@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from warpmb import bench, evaluate
+from warpmb import bench, evaluate, metrics
 from warpmb.devices import resolve_device
 
 TINY = ["--particles", "8", "--horizon", "0.1", "--no-progress"]
@@ -199,20 +199,20 @@ def test_reward_discrepancy_aligns_the_plans_step_with_the_observed_reward():
     rewards = np.array([[0.1, 0.2, 0.3, 0.4, 0.5, 0.6]])  # rewards[:, j] observed at (j + 1) * 0.01 s
     pred = [(k, np.array([1.0])) for k in range(6)]
     # model step = control step: the reward of the planned step itself
-    np.testing.assert_allclose(evaluate.reward_discrepancy(pred, rewards, 0.01, 0.01)[:, 0], 1.0 - rewards[0])
+    np.testing.assert_allclose(metrics.reward_discrepancy(pred, rewards, 0.01, 0.01)[:, 0], 1.0 - rewards[0])
     # 0.04 s: the reward 4 control steps on, for the plans the episode outlasted
-    np.testing.assert_allclose(evaluate.reward_discrepancy(pred, rewards, 0.04, 0.01)[:, 0], 1.0 - rewards[0, 3:])
+    np.testing.assert_allclose(metrics.reward_discrepancy(pred, rewards, 0.04, 0.01)[:, 0], 1.0 - rewards[0, 3:])
     # 0.025 s: halfway between the rewards at 0.02 s and 0.03 s (was rounded to 0.02 s)
-    d = evaluate.reward_discrepancy(pred, rewards, 0.025, 0.01)[:, 0]
+    d = metrics.reward_discrepancy(pred, rewards, 0.025, 0.01)[:, 0]
     np.testing.assert_allclose(d, 1.0 - 0.5 * (rewards[0, 1:5] + rewards[0, 2:6]))
     # a model step finer than the control step: the first control step's reward
-    np.testing.assert_allclose(evaluate.reward_discrepancy(pred, rewards, 0.005, 0.01)[:, 0], 1.0 - rewards[0])
-    assert evaluate.reward_discrepancy([], rewards, 0.01, 0.01).shape == (0, 1)
+    np.testing.assert_allclose(metrics.reward_discrepancy(pred, rewards, 0.005, 0.01)[:, 0], 1.0 - rewards[0])
+    assert metrics.reward_discrepancy([], rewards, 0.01, 0.01).shape == (0, 1)
 
 
 def test_horizon_reward_discrepancy_compares_the_plans_mean_with_the_span_then_observed():
     rewards = np.array([[0.1, 0.2, 0.3, 0.4, 0.5], [1.0, 1.0, 1.0, 1.0, 1.0]])
     pred = [(k, np.array([0.5, 1.0])) for k in range(5)]
-    d = evaluate.horizon_reward_discrepancy(pred, rewards, 0.03, 0.01)  # 3 control steps of horizon
+    d = metrics.horizon_reward_discrepancy(pred, rewards, 0.03, 0.01)  # 3 control steps of horizon
     np.testing.assert_allclose(d, [[0.5 - 0.2, 0.0], [0.5 - 0.3, 0.0], [0.5 - 0.4, 0.0]])  # plans 3, 4 too late
-    assert evaluate.horizon_reward_discrepancy(pred, rewards, 0.1, 0.01).shape == (0, 2)
+    assert metrics.horizon_reward_discrepancy(pred, rewards, 0.1, 0.01).shape == (0, 2)

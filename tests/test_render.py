@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import warpmb
-from warpmb import evaluate, render, video
+from warpmb import evaluate, metrics, render, video
 
 ROOT = Path(__file__).resolve().parents[1]
 W, H = 96, 64  # small pictures: fast on a software renderer
@@ -94,7 +94,7 @@ def test_the_predicted_reward_is_the_discrepancy_plus_the_observed(episodes):
     steps = render.plan_steps(30, 0.01, 0.02)
     assert steps == list(range(0, 30, 2))
     truth = np.random.default_rng(1).uniform(size=len(steps))
-    disc = evaluate.reward_discrepancy([(k, truth[i:i + 1]) for i, k in enumerate(steps)], rewards[None], 0.025, 0.01)
+    disc = metrics.reward_discrepancy([(k, truth[i:i + 1]) for i, k in enumerate(steps)], rewards[None], 0.025, 0.01)
     where, predicted = render.predicted_rewards(disc[:, 0], rewards, dict(planner=planner), 0.01)
     np.testing.assert_allclose(where, np.array(steps[:len(disc)]) + 1.5)  # 2.5 control steps ahead: reward index k + 1.5
     np.testing.assert_allclose(predicted, truth[:len(disc)])

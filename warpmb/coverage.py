@@ -18,8 +18,12 @@ not spread.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .tasks import Task
 
 LYING_HEIGHT = 0.8
 """[m] torso height below which a walker or humanoid counts as lying (or falling) on the ground."""
@@ -136,3 +140,13 @@ def flat_levels(means: dict[int, float], tolerance: float = FLAT_TOLERANCE) -> l
             if big > 0 and abs(means[a] - means[b]) < tolerance * big:
                 out.append((a, b))
     return out
+
+
+def lying_start_mask(task: Task):
+    """For walker and humanoid, a start_mask (warpmb.metrics.multistep_mse_detail) keeping the start states
+    with the torso below 0.8 m (lying or falling: where data from near-expert agents is thin); None for
+    the other domains."""
+    if task.domain not in LEGGED_DOMAINS:
+        return None
+    sl = task.obs_slice("height") if task.domain == "walker" else None
+    return lambda ep: torso_height(task.domain, ep.obs, ep.qpos, sl) < LYING_HEIGHT

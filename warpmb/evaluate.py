@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import math
 import sys
 import time
 from dataclasses import dataclass
@@ -29,6 +28,7 @@ from .devices import device_name, resolve_device
 from .episodes import run_episodes
 from .eval_episodes import Episode, StoredEpisode, batches, clear_folder, episode_path, load_episode, old_identity
 from .kernels.rollout import PRECISIONS
+from .metrics import horizon_reward_discrepancy, reward_discrepancy
 from .tasks import TASK_NAMES, Task, get_task
 
 
@@ -89,38 +89,6 @@ def run_batch(task: Task, agent: MPCAgent, indices: list[int], seed: int, max_st
             for j, i in enumerate(indices)]
 
 
-def reward_discrepancy(predicted: list[tuple[int, np.ndarray]], rewards: np.ndarray, plan_dt: float,
-                       control_dt: float) -> np.ndarray:
-    """(n, B) predicted minus observed reward, one row per plan that the episode outlasted.
-
-    predicted: (control step k of the plan, (B,) reward the plan predicts ``plan_dt`` s after it);
-    rewards: (B, K) observed, rewards[:, j] at (j + 1) * control_dt. When plan_dt is not a multiple of
-    control_dt (walker's stochastic model: 0.025 s against 0.01 s) the observed reward is interpolated
-    linearly in time between the two control steps around plan_dt; a model step shorter than the
-    control step is compared with the first control step's reward.
-    """
-    x = max(0.0, plan_dt / control_dt - 1.0)  # fractional index of the observed reward
-    lo = int(math.floor(x + 1e-9))
-    frac = x - lo if x - lo > 1e-9 else 0.0
-    hi = lo + 1 if frac else lo  # the later of the two control steps (the same one when plan_dt fits)
-    rows = [p - ((1.0 - frac) * rewards[:, k + lo] + frac * rewards[:, k + hi])
-            for k, p in predicted if k + hi < rewards.shape[1]]
-    return np.array(rows, dtype=np.float64).reshape(len(rows), rewards.shape[0])
-
-
-def horizon_reward_discrepancy(predicted: list[tuple[int, np.ndarray]], rewards: np.ndarray, span_s: float,
-                               control_dt: float) -> np.ndarray:
-    """(n, B) predicted minus observed mean per-step reward over each plan's horizon.
-
-    predicted: (control step k of the plan, (B,) its predicted mean per-step reward over ``span_s``
-    seconds); rewards: (B, K) observed. The observed mean is over rewards[:, k : k + n] with
-    n = round(span_s / control_dt); only the plans the episode outlasted by n steps count.
-    """
-    n = max(1, int(round(span_s / control_dt)))
-    rows = [p - rewards[:, k:k + n].mean(1) for k, p in predicted if k + n <= rewards.shape[1]]
-    return np.array(rows, dtype=np.float64).reshape(len(rows), rewards.shape[0])
-
-
 @dataclass(frozen=True)
 class ModelChoice:
     """What the agent plans with: the true simulator, or a trained checkpoint."""
@@ -176,20 +144,10 @@ def _learned_metrics(model, info: dict, task: Task, data: Path | None) -> dict:
     return out
 
 
-def lying_start_mask(task: Task):
-    """For walker and humanoid, a start_mask (warpmb.metrics.multistep_mse_detail) keeping the start states
-    with the torso below 0.8 m (lying or falling: where data from near-expert agents is thin); None for
-    the other domains."""
-    from .coverage import LEGGED_DOMAINS, LYING_HEIGHT, torso_height
-    if task.domain not in LEGGED_DOMAINS:
-        return None
-    sl = task.obs_slice("height") if task.domain == "walker" else None
-    return lambda ep: torso_height(task.domain, ep.obs, ep.qpos, sl) < LYING_HEIGHT
-
-
 def _lying_mse(model, info: dict, task: Task, ds) -> dict:
     """For walker and humanoid, the multi-step MSE from the test split's start states with the torso below
     0.8 m (``lying_start_mask``) and their share of the starts."""
+    from .coverage import lying_start_mask
     from .metrics import multistep_mse_detail
     lying = lying_start_mask(task)
     if lying is None:

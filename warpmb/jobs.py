@@ -553,7 +553,7 @@ def _pooled_test_mse(job: Job, store: Store, ckpt: Path, device) -> dict:
 
 
 def _pooled_test_mse_fields(job: Job, store: Store, ckpt: Path, device) -> dict:
-    from .evaluate import lying_start_mask
+    from .coverage import lying_start_mask
     from .metrics import pooled_multistep_mse, pooled_variance
     sets, missing = {}, {}
     for source, path in job.test_data:

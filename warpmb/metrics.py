@@ -1,4 +1,5 @@
-"""Model metrics: the multi-step MSE of open-loop predictions against recorded trajectories.
+"""Model metrics: the multi-step MSE of open-loop predictions against recorded trajectories, and the
+reward discrepancy of the plans (predicted minus obtained reward, the paper's Fig. 6).
 
 The paper's MSE (Sec. 4.1, appendix): predicted vs observed trajectory of 0.5 s on the test split,
 normalised by the data set variance. Here, for a model with time step dt and T = ceil(0.5 s / dt)
@@ -210,3 +211,35 @@ def pooled_multistep_mse(model, parts, base_dt: float, horizon_s: float = 0.5, o
     total = sum(n_starts.values())
     mse = float(sum(by_part[k] * n_starts[k] for k in by_part) / total)
     return PooledMSE(mse=mse, by_part=by_part, n_starts=n_starts, left_out=left_out)
+
+
+def reward_discrepancy(predicted: list[tuple[int, np.ndarray]], rewards: np.ndarray, plan_dt: float,
+                       control_dt: float) -> np.ndarray:
+    """(n, B) predicted minus observed reward, one row per plan that the episode outlasted.
+
+    predicted: (control step k of the plan, (B,) reward the plan predicts ``plan_dt`` s after it);
+    rewards: (B, K) observed, rewards[:, j] at (j + 1) * control_dt. When plan_dt is not a multiple of
+    control_dt (walker's stochastic model: 0.025 s against 0.01 s) the observed reward is interpolated
+    linearly in time between the two control steps around plan_dt; a model step shorter than the
+    control step is compared with the first control step's reward.
+    """
+    x = max(0.0, plan_dt / control_dt - 1.0)  # fractional index of the observed reward
+    lo = int(math.floor(x + 1e-9))
+    frac = x - lo if x - lo > 1e-9 else 0.0
+    hi = lo + 1 if frac else lo  # the later of the two control steps (the same one when plan_dt fits)
+    rows = [p - ((1.0 - frac) * rewards[:, k + lo] + frac * rewards[:, k + hi])
+            for k, p in predicted if k + hi < rewards.shape[1]]
+    return np.array(rows, dtype=np.float64).reshape(len(rows), rewards.shape[0])
+
+
+def horizon_reward_discrepancy(predicted: list[tuple[int, np.ndarray]], rewards: np.ndarray, span_s: float,
+                               control_dt: float) -> np.ndarray:
+    """(n, B) predicted minus observed mean per-step reward over each plan's horizon.
+
+    predicted: (control step k of the plan, (B,) its predicted mean per-step reward over ``span_s``
+    seconds); rewards: (B, K) observed. The observed mean is over rewards[:, k : k + n] with
+    n = round(span_s / control_dt); only the plans the episode outlasted by n steps count.
+    """
+    n = max(1, int(round(span_s / control_dt)))
+    rows = [p - rewards[:, k:k + n].mean(1) for k, p in predicted if k + n <= rewards.shape[1]]
+    return np.array(rows, dtype=np.float64).reshape(len(rows), rewards.shape[0])

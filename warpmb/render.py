@@ -247,9 +247,9 @@ def plan_steps(n_steps: int, control_dt: float, replan_interval: float, start: i
 def predicted_rewards(discrepancy: np.ndarray, rewards: np.ndarray, summary: dict,
                       control_dt: float) -> tuple[np.ndarray, np.ndarray]:
     """(where, predicted): the planner's predicted reward of each plan, discrepancy + observed (the
-    observed reward interpolated as warpmb.evaluate.reward_discrepancy does), at the fractional reward
+    observed reward interpolated as warpmb.metrics.reward_discrepancy does), at the fractional reward
     index it refers to; empty where the summary lacks the planner or the plans do not match."""
-    from .evaluate import reward_discrepancy
+    from .metrics import reward_discrepancy
     planner = summary.get("planner") or {}
     empty = np.zeros(0), np.zeros(0)
     if not discrepancy.size or "plan_dt" not in planner or "replan_interval" not in planner:
