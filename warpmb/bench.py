@@ -88,10 +88,12 @@ def matmul_peak_flops(device: torch.device, n: int | None = None, repeats: int |
                       precision: str = "fp32", samples: int = PEAK_SAMPLES) -> float:
     """Measured matmul throughput [FLOP/s] of an n x n product on ``device`` at ``precision``: fp32
     with TF32 off ("fp32") or on ("tf32"), or fp16/bf16 operands with fp32 accumulation: the best of
-    ``samples`` timings of ``repeats`` products each (default: as many as last PEAK_SAMPLE_S seconds)."""
-    n = n or (8192 if device.type == "cuda" else 1024)
+    ``samples`` timings of ``repeats`` products each (default: as many as last PEAK_SAMPLE_S seconds).
+    Default n: 8192 on CUDA; on the CPU 1024, and 256 at 16 bits, whose CPU matmul is about 100x slower
+    than fp32's (one 1024 x 1024 product takes seconds and the measurement half a minute)."""
+    dtype = LOW_PRECISION_DTYPES.get(precision, torch.float32)
+    n = n or (8192 if device.type == "cuda" else 256 if dtype != torch.float32 else 1024)
     with torch_matmul_precision(precision):
-        dtype = LOW_PRECISION_DTYPES.get(precision, torch.float32)
         a = torch.randn(n, n, device=device).to(dtype)
         b = torch.randn(n, n, device=device).to(dtype)
 
