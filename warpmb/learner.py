@@ -139,8 +139,9 @@ def collect_round(task: Task, level: int, n_episodes: int, *, out: Path, seed: i
     data = Dataset(task.name, task.base_dt, {j: load_level(out / f"level_{j}.npz", task.name, task.base_dt)
                                              for j in range(level)})
     tc = learner.train_config(task.name, seed)
+    n_train = data.split("train").n_episodes
     print(f"warpmb: learner round {level}: training a {learner.model} ensemble on levels 0-{level - 1} "
-          f"({data.split('train').n_episodes} train episodes, {tc.updates} updates)", file=sys.stderr)
+          f"({n_train} train episode{'s' if n_train != 1 else ''}, {tc.updates} updates)", file=sys.stderr)
     train(tc, data, ckpt, device=device, progress=progress, dataset_path=str(out), cuda_graph=device.type == "cuda")
     net, info = load_checkpoint(ckpt, device)
     impl = learner.backend or ("warp-graph" if device.type == "cuda" else "torch")
