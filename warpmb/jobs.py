@@ -573,9 +573,8 @@ def _pooled_test_mse_fields(job: Job, store: Store, ckpt: Path, device) -> dict:
     base_dt = next(iter(sets.values())).base_dt
     net, _ = load_checkpoint(ckpt, device)
     var = pooled_variance(tests.values())
-    for key, mask in (("mse_pooled", None), ("mse_lying_pooled", lying_start_mask(get_task(job.train_task)))):
-        if key == "mse_lying_pooled" and mask is None:
-            continue
+    lying = lying_start_mask(get_task(job.train_task))
+    for key, mask in [("mse_pooled", None)] + ([("mse_lying_pooled", lying)] if lying is not None else []):
         try:
             r = pooled_multistep_mse(net, tests, base_dt, 0.5, var, start_mask=mask)
         except ValueError as e:
