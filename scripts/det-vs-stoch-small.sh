@@ -2,10 +2,12 @@
 # Reproduces "det-vs-stoch at the small scale, GPU" (README; NVIDIA H200, 2026-12-20): the paper's Fig. 2
 # at a tenth of its data on cartpole-swingup, finger-spin and walker-walk. Collects each task's five
 # levels (20 episodes of 500 steps each), trains the det and stoch ensembles of 3 seeds for 12k updates,
-# plans with each final model on 2 episodes of 1000 steps (Warp planner under a CUDA graph), runs the
-# true model beside them (seed 0) and draws the report. About 20 minutes on one H100 or H200 (collection
-# 2-4 min, the 18 trainings at once 4-5 min, the evaluations 2-5 min), plus several minutes of kernel
-# compiles on a fresh machine (python -m warpmb.warmup beforehand, or --aot on another machine).
+# plans with each final model on 2 full episodes (cartpole 1000, finger 2000, walker 2500 control steps;
+# Warp planner under a CUDA graph), runs the true model beside them (seed 0) and draws the report. The
+# published run (H200, 2026-12-20) planned 1000-step episodes and took about 20 minutes (collection
+# 2-4 min, the 18 trainings at once 4-5 min, the evaluations 2-5 min); full episodes make finger's and
+# walker's evaluations 2-2.5x as long. Add several minutes of kernel compiles on a fresh machine
+# (python -m warpmb.warmup beforehand, or --aot on another machine).
 #   bash scripts/det-vs-stoch-small.sh OUT_DIR     # OUT_DIR/data, OUT_DIR/ablate (records), OUT_DIR/report
 set -euo pipefail
 dir=${1:?usage: bash scripts/det-vs-stoch-small.sh OUT_DIR}

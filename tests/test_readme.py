@@ -35,7 +35,7 @@ def test_readme_agent_example_runs(capsys):
 
 def test_readme_quick_start_has_the_two_commands():
     text = README.read_text()
-    assert "pip install -e . && python -m warpmb.bench" in text
+    assert 'pip install -e ".[report]" && python -m warpmb.bench' in text
     assert 'pip install -e ".[test]" && pytest' in text
     assert 'pip install -e ".[test]" && pytest' in (README.parent / ".ci" / "run").read_text()
 

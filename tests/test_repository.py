@@ -1,6 +1,6 @@
-"""The tracked tree speaks of warpmb alone: no words of the remote GPU-lending setup that the removed
-tools/ scripts were written for, no references to those scripts, and every scripts/*.sh a plain command
-list whose warpmb options exist. This file is the only one that names the words."""
+"""The tracked tree speaks of warpmb alone: none of the words of the removed tools/ scripts and no
+references to those scripts, and every scripts/*.sh a plain command list whose warpmb options exist.
+This file is the only one that names the words."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SELF = Path(__file__).resolve().relative_to(ROOT).as_posix()
 
-REMOTE_WORDS = {  # what the removed scripts said for the remote service: name -> pattern (case-insensitive)
+REMOTE_WORDS = {  # what the removed scripts said: name -> pattern (case-insensitive)
     "device time": r"\bdevice[ -]time\b",
     "stage.sh": r"\bstage\.sh\b",
     "gpu_wait": r"\bgpu_wait",

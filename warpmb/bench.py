@@ -1,7 +1,7 @@
 """The main job: latency and throughput of one planning step, per task, implementation and batch.
 
     python -m warpmb.bench                 # GPU when present, else CPU
-    python -m warpmb.bench --quick         # a few minutes on a 2-core CPU
+    python -m warpmb.bench --quick         # two tasks, small batches: seconds on a CPU
 
 For each task's paper configuration (particles, horizon, control points) it times the planning
 step (sampling, rollout, elite update) of B environments at once: the median latency over
@@ -334,7 +334,8 @@ def main(argv: list[str] | None = None) -> int:
                         "rollout TF32 tile matmuls and torch TF32 matmuls; fp16 and bf16 mixed precision in "
                         "both (16-bit weights, inputs and activations, fp32 accumulation, state and rewards); "
                         "the true model runs once")
-    p.add_argument("--out", type=Path, default=Path("runs/bench"))
+    p.add_argument("--out", type=Path, default=Path("runs/bench"),
+                   help="folder for bench.json and bench.md (default runs/bench)")
     args = p.parse_args(argv)
     try:
         storage.check_out_folder(args.out)
