@@ -4,25 +4,34 @@
 # agent (mpc), the learning agent's rounds (learner) and the mpc levels as 4x the episodes of a quarter
 # the length (mpc-starts); det and stoch ensembles x 3 seeds, 12k updates, each final model planned on 2
 # full episodes with the torch CUDA-graph planner and scored on the test splits of all three sources
-# pooled (mse_pooled); then the report. One ablation command per task, so every model of a task gets
-# the pooled MSE; --workers jobs at a time (default 6: records come in waves, the first seed's early).
+# pooled (mse_pooled), and the true model; then the report. One ablation command per task, so every
+# model of a task gets the pooled MSE; --workers jobs at a time (default 6: records come in waves, the
+# first seed's early). --models det (or stoch) runs one kind of ensemble on the three sources and no
+# true-model rows; the other kind can follow into the same OUT_DIR later, reusing its datasets.
 #
-#   bash scripts/data-source-small.sh OUT_DIR [--workers N] [--learner-precision P] [TASK ...]
-#                                          # default: 6 workers, fp32, cartpole-swingup finger-spin walker-walk
+#   bash scripts/data-source-small.sh OUT_DIR [--workers N] [--learner-precision P] [--models det|stoch] [TASK ...]
+#                                          # default: 6 workers, fp32, every model,
+#                                          # cartpole-swingup finger-spin walker-walk
 #
 # On an NVIDIA H100 (2026-12-22) walker-walk's learner jobs took 6 min and its mpc and mpc-starts jobs
 # 16 min beside another study (the published run went by source, with --settings). Needs one CUDA GPU;
 # every command resumes where it stopped when run again.
 set -euo pipefail
-usage="usage: bash scripts/data-source-small.sh OUT_DIR [--workers N] [--learner-precision P] [TASK ...]"
+usage="usage: bash scripts/data-source-small.sh OUT_DIR [--workers N] [--learner-precision P] [--models det|stoch] [TASK ...]"
 store=${1:?$usage}
 shift
 workers=6
 precision=fp32
+settings=()
 while [ $# -gt 0 ]; do
   case $1 in
     --workers) workers=${2:?--workers needs a number}; shift 2 ;;
     --learner-precision) precision=${2:?--learner-precision needs one of fp32 tf32 fp16 bf16}; shift 2 ;;
+    --models)
+      case ${2:-} in
+        det|stoch) settings=(--settings "$2 mpc" "$2 learner" "$2 mpc-starts"); shift 2 ;;
+        *) echo "$usage" >&2; echo "--models ${2:-(none)} is not allowed; allowed: det, stoch" >&2; exit 2 ;;
+      esac ;;
     --*) echo "$usage" >&2; echo "unknown option $1" >&2; exit 2 ;;
     *) break ;;
   esac
@@ -31,6 +40,7 @@ tasks=("$@")
 [ ${#tasks[@]} -gt 0 ] || tasks=(cartpole-swingup finger-spin walker-walk)
 for task in "${tasks[@]}"; do
   python -m warpmb.ablate data-source --tasks "$task" --seeds 3 --scale small --device cuda --workers "$workers" \
-    --train-cuda-graph --learned-backend torch-graph --learner-precision "$precision" --no-progress --out "$store"
+    --train-cuda-graph --learned-backend torch-graph --learner-precision "$precision" --no-progress --out "$store" \
+    ${settings[@]+"${settings[@]}"}
 done
 python -m warpmb.report "$store"
