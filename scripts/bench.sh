@@ -12,22 +12,35 @@
 # (bench_true_peers). Each folder holds bench.json and bench.md. About 15 minutes on one H100 or H200
 # before the last two (not timed yet), most of it compiling (torch.compile's shapes, each tiling and
 # build of the fused rollout). Run it on a quiet GPU: nothing else should share it while it times.
-#   bash scripts/bench.sh OUT_DIR
+#   bash scripts/bench.sh OUT_DIR [PART ...]     # PART: learned tilings tf32 mathdx stage0 auto true mixed
+#                                                # peers (default: every part, in this order)
 set -euo pipefail
-dir=${1:?usage: bash scripts/bench.sh OUT_DIR}
+usage="usage: bash scripts/bench.sh OUT_DIR [PART ...]  (PART: learned tilings tf32 mathdx stage0 auto true mixed peers)"
+dir=${1:?$usage}
+shift
+all=(learned tilings tf32 mathdx stage0 auto true mixed peers)
+parts=("$@")
+[ ${#parts[@]} -gt 0 ] || parts=("${all[@]}")
+for p in "${parts[@]}"; do
+  case " ${all[*]} " in *" $p "*) ;; *) echo "$usage" >&2; echo "part $p is not known; allowed: ${all[*]}" >&2; exit 2 ;; esac
+done
 tasks=(cartpole-swingup walker-walk)
 bench=(python -m warpmb.bench --device cuda --tasks "${tasks[@]}" --envs 1 16 64)
 
-"${bench[@]}" --impls learned/warp-graph learned/torch-compile learned/torch-graph learned/torch-eager \
-  --out "$dir/bench"
-"${bench[@]}" --tiling 8,32,256 8,32,512 32,32,256 --impls learned/warp-graph --out "$dir/bench_tilings"
-"${bench[@]}" --precision tf32 --impls learned/warp-graph learned/torch-compile learned/torch-graph \
-  --out "$dir/bench_tf32"
-WARPMB_GEMM=mathdx "${bench[@]}" --impls learned/warp-graph --out "$dir/bench_mathdx"
-WARPMB_STAGE_ROWS=0 "${bench[@]}" --impls learned/warp-graph --out "$dir/bench_stage0"
-WARPMB_CUDA_OUTPUT=auto "${bench[@]}" --impls learned/warp-graph --out "$dir/bench_auto"
-python -m warpmb.bench --device cuda --envs 5 --repeats 5 --impls true/mujoco-warp --out "$dir/bench_true_model"
-"${bench[@]}" --precision fp32 fp16 bf16 --impls learned/warp-graph learned/torch-compile learned/torch-graph \
-  --out "$dir/bench_mixed"
-python -m warpmb.bench --device cuda --tasks walker-walk humanoid-stand --envs 1 16 64 --repeats 10 \
-  --impls true/mujoco-warp true/mjx true/mujoco-c --threads 16 --out "$dir/bench_true_peers"
+for p in "${parts[@]}"; do
+  case $p in
+    learned) "${bench[@]}" --impls learned/warp-graph learned/torch-compile learned/torch-graph learned/torch-eager \
+               --out "$dir/bench" ;;
+    tilings) "${bench[@]}" --tiling 8,32,256 8,32,512 32,32,256 --impls learned/warp-graph --out "$dir/bench_tilings" ;;
+    tf32) "${bench[@]}" --precision tf32 --impls learned/warp-graph learned/torch-compile learned/torch-graph \
+            --out "$dir/bench_tf32" ;;
+    mathdx) WARPMB_GEMM=mathdx "${bench[@]}" --impls learned/warp-graph --out "$dir/bench_mathdx" ;;
+    stage0) WARPMB_STAGE_ROWS=0 "${bench[@]}" --impls learned/warp-graph --out "$dir/bench_stage0" ;;
+    auto) WARPMB_CUDA_OUTPUT=auto "${bench[@]}" --impls learned/warp-graph --out "$dir/bench_auto" ;;
+    true) python -m warpmb.bench --device cuda --envs 5 --repeats 5 --impls true/mujoco-warp --out "$dir/bench_true_model" ;;
+    mixed) "${bench[@]}" --precision fp32 fp16 bf16 --impls learned/warp-graph learned/torch-compile learned/torch-graph \
+             --out "$dir/bench_mixed" ;;
+    peers) python -m warpmb.bench --device cuda --tasks walker-walk humanoid-stand --envs 1 16 64 --repeats 10 \
+             --impls true/mujoco-warp true/mjx true/mujoco-c --threads 16 --out "$dir/bench_true_peers" ;;
+  esac
+done
