@@ -360,7 +360,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--standardize", action="store_true",
                    help="det: train on standardised derivative targets instead of the variance-normalised MSE")
     p.add_argument("--s-min", type=float, default=None, help="stoch: lower std bound (normalised units)")
-    p.add_argument("--s-max", type=float, default=None, help="stoch: upper std bound (normalised units)")
+    p.add_argument("--s-max", type=float, default=None, help="stoch: upper std bound (normalised units; the soft clamp's "
+                   "supremum is s_min + softplus(s_max - s_min), never below s_min + log 2)")
     p.add_argument("--nll-beta", type=float, default=None,
                    help="stoch: beta of the beta-NLL in [0, 1] (default 0, the paper's NLL)")
     p.add_argument("--levels", type=_levels, default=None, help="dataset levels, e.g. 0,1,2 (default all)")
