@@ -128,3 +128,17 @@ def test_a_study_script_is_a_plain_command_list(script, capsys):
             helps[module] = _help(module, capsys)
         unknown = [o for o in options if not re.search(rf"(?<![\w-]){re.escape(o)}(?![\w-])", helps[module])]
         assert not unknown, f"{script.name}: python -m warpmb.{module} has no {', '.join(unknown)}"
+
+
+@pytest.mark.parametrize("script, args, message", [
+    ("bench.sh", ["nope"], "part nope is not known; allowed: learned tilings tf32 mathdx stage0 auto true mixed peers"),
+    ("data-source-small.sh", ["--models", "gauss"], "--models gauss is not allowed; allowed: det, stoch"),
+    ("data-source-small.sh", ["--frobnicate"], "unknown option --frobnicate"),
+])
+def test_a_study_script_refuses_a_bad_option_before_running_anything(script, args, message, tmp_path):
+    """Exit code 2 and a line naming the value and what is allowed; nothing is written (no python runs)."""
+    out = tmp_path / "out"
+    r = subprocess.run(["bash", str(ROOT / "scripts" / script), str(out), *args], capture_output=True, text=True,
+                       timeout=30, cwd=ROOT)
+    assert r.returncode == 2 and message in r.stderr and f"usage: bash scripts/{script} OUT_DIR" in r.stderr
+    assert not out.exists()
