@@ -75,10 +75,11 @@ def bound_std(raw: torch.Tensor, s_min: float, s_max: float) -> torch.Tensor:
         u     = s_max - S(s_max - raw)       soft upper bound: u < s_max
         sigma = s_min + S(u - s_min)         soft lower bound: sigma > s_min
 
-    so s_min < sigma < s_min + S(s_max - s_min), which approaches s_max when s_max - s_min >> 1.
-    This is the soft clamp of mbrl-lib / PETS (Chua et al. 2018). The paper prints it as
-    sigma_hat = s_min + S(s_max - s_min + S(s_max - sigma_hat)), which has a sign slip and refers to
-    itself; the two nested softplus terms above are what it means.
+    so s_min < sigma < s_min + S(s_max - s_min), which approaches s_max when s_max - s_min >> 1 and is
+    never below s_min + log 2. This is the soft clamp of mbrl-lib / PETS (Chua et al. 2018), which applies
+    it to the log-variance; here it bounds the std itself, so an upper bound below ~0.7 is not reachable.
+    The paper prints it as sigma_hat = s_min + S(s_max - s_min + S(s_max - sigma_hat)), which has a sign
+    slip and refers to itself; the two nested softplus terms above are what it means.
 
     Args:
         raw: unbounded network output, any shape.
