@@ -15,10 +15,10 @@
 #   bash scripts/bench.sh OUT_DIR [PART ...]     # PART: learned tilings tf32 mathdx stage0 auto true mixed
 #                                                # peers (default: every part, in this order)
 set -euo pipefail
-usage="usage: bash scripts/bench.sh OUT_DIR [PART ...]  (PART: learned tilings tf32 mathdx stage0 auto true mixed peers)"
+all=(learned tilings tf32 mathdx stage0 auto true mixed peers)
+usage="usage: bash scripts/bench.sh OUT_DIR [PART ...]  (PART: ${all[*]})"
 dir=${1:?$usage}
 shift
-all=(learned tilings tf32 mathdx stage0 auto true mixed peers)
 parts=("$@")
 [ ${#parts[@]} -gt 0 ] || parts=("${all[@]}")
 for p in "${parts[@]}"; do
