@@ -54,10 +54,17 @@ def _softplus(x: float) -> float:
 
 
 @wp.func
-def _bound_std(raw: float, s_min: float, s_max: float) -> float:
-    # warpmb.ensemble.bound_std: soft upper bound s_max, then soft lower bound s_min
-    upper = s_max - _softplus(s_max - raw)
-    return s_min + _softplus(upper - s_min)
+def _soft_clamp(raw: float, lo: float, hi: float) -> float:
+    # warpmb.ensemble._soft_clamp: soft upper bound hi, then soft lower bound lo
+    return lo + _softplus(hi - _softplus(hi - raw) - lo)
+
+
+@wp.func
+def _bound_std(raw: float, s_min: float, s_max: float, log_std: int) -> float:
+    # warpmb.ensemble.bound_std: raw bounded as the std (log_std 0) or as its logarithm (log_std 1)
+    if log_std != 0:
+        return wp.exp(_soft_clamp(raw, wp.log(s_min), wp.log(s_max)))
+    return _soft_clamp(raw, s_min, s_max)
 
 
 @wp.func
@@ -89,12 +96,13 @@ def _head_unit(
     n: int,
     j: int,
 ) -> wp.vec2:
-    """De-normalized (mean, std) of output j; std is 0 for the deterministic head."""
+    """De-normalized (mean, std) of output j; std is 0 for the deterministic head (gaussian 0; 1: the
+    Gaussian head bounds the std, 2: its logarithm, EnsembleMLPParams.head_code)."""
     mean = _linear_unit(hidden, weight, bias, e, n, j) * out_std[j] + out_mean[j]
     std = float(0.0)
     if gaussian != 0:
         raw = _linear_unit(hidden, weight, bias, e, n, out_mean.shape[0] + j)
-        std = _bound_std(raw, s_min, s_max) * out_std[j]
+        std = _bound_std(raw, s_min, s_max, int(gaussian == 2)) * out_std[j]
     return wp.vec2(mean, std)
 
 
@@ -209,6 +217,7 @@ class EnsembleMLPParams:
         gaussian: whether the head is Gaussian.
         dt: model time step [s].
         s_min, s_max: std bounds of the Gaussian head, normalized units.
+        std_param: what the Gaussian head's raw std units are (warpmb.ensemble.STD_PARAMS).
     """
 
     weights: tuple[wp.array, ...]
@@ -222,6 +231,17 @@ class EnsembleMLPParams:
     dt: float
     s_min: float
     s_max: float
+    std_param: str = "std"
+
+    @property
+    def head_code(self) -> int:
+        """The kernels' head argument: 0 deterministic, 1 Gaussian bounding the std, 2 its logarithm."""
+        return 0 if not self.gaussian else 2 if self.std_param == "log-std" else 1
+
+    @property
+    def log_std(self) -> int:
+        """1 where the Gaussian head bounds the log-std (the fused rollout's consts[3]), else 0."""
+        return int(self.head_code == 2)
 
     @property
     def ensemble_size(self) -> int:
@@ -270,6 +290,7 @@ def params_from_torch(model: EnsembleMLP) -> EnsembleMLPParams:
         dt=float(model.dt),
         s_min=float(model.s_min),
         s_max=float(model.s_max),
+        std_param=model.std_param,
     )
 
 
@@ -357,7 +378,7 @@ def ensemble_forward(
             params.biases[-1],
             params.out_mean,
             params.out_std,
-            int(params.gaussian),
+            params.head_code,
             params.s_min,
             params.s_max,
         ],
@@ -418,7 +439,7 @@ def ensemble_step(
             obs,
             xi,
             seed_arr,
-            int(params.gaussian),
+            params.head_code,
             int(seed_arr is not None),
             params.dt,
             params.s_min,
@@ -451,9 +472,9 @@ def _det_update(x: float, mu: float, out_std: float, out_mean: float, dt: float)
 
 
 @wp.func
-def _gauss_update(x: float, mu: float, raw: float, out_std: float, out_mean: float, xi: float, c: wp.vec3) -> float:
-    # c = (dt, s_min, s_max)
-    sigma = _bound_std(raw, c[1], c[2])
+def _gauss_update(x: float, mu: float, raw: float, out_std: float, out_mean: float, xi: float, c: wp.vec4) -> float:
+    # c = (dt, s_min, s_max, log_std)
+    sigma = _bound_std(raw, c[1], c[2], int(c[3]))
     return x + c[0] * ((mu * out_std + out_mean) + sigma * out_std * xi)
 
 

@@ -33,7 +33,8 @@ def _tol(ref: torch.Tensor) -> float:
     return REL_TOL * max(1.0, float(ref.abs().max()))
 
 
-def _make_model(hidden_layers, hidden_units, obs_dim, act_dim, activation, head, seed=0, dt=0.05) -> EnsembleMLP:
+def _make_model(hidden_layers, hidden_units, obs_dim, act_dim, activation, head, seed=0, dt=0.05,
+                std_param="std", s_max=0.8) -> EnsembleMLP:
     torch.manual_seed(seed)
     model = EnsembleMLP(
         obs_dim,
@@ -45,7 +46,8 @@ def _make_model(hidden_layers, hidden_units, obs_dim, act_dim, activation, head,
         head=head,
         dt=dt,
         s_min=0.01,
-        s_max=0.8,
+        s_max=s_max,
+        std_param=std_param,
     )
     in_dim = obs_dim + act_dim
     # Non-trivial statistics so that a missing (de-)normalization shows.
@@ -112,12 +114,15 @@ def test_forward_and_step_match_torch(size, head, activation):
     assert float((ref_next - obs).abs().max()) > 100 * _tol(ref_next)
 
 
-def test_std_bound_saturates_like_torch():
-    """Raw std outputs far beyond both bounds exercise both softplus branches."""
-    model = _make_model(2, 128, 5, 1, "elu", "gaussian")
+@pytest.mark.parametrize("std_param,s_max", [("std", 0.8), ("log-std", 0.8), ("log-std", 0.05)])
+def test_std_bound_saturates_like_torch(std_param, s_max):
+    """Raw std outputs far beyond both bounds exercise both softplus branches, for either head (the
+    log-std one at a bound the std head cannot hold, 0.05)."""
+    model = _make_model(2, 128, 5, 1, "elu", "gaussian", std_param=std_param, s_max=s_max)
     with torch.no_grad():
         model.weights[-1].mul_(200.0)  # raw outputs of size ~100, both signs
     params = ensemble_mlp.params_from_torch(model)
+    assert params.head_code == (2 if std_param == "log-std" else 1)
     obs, act = _inputs(model, n=32)
     with torch.no_grad():
         _, ref_std = model(obs, act)
@@ -128,6 +133,28 @@ def test_std_bound_saturates_like_torch():
     assert float(sigma.max()) > 0.9 * model.s_max  # and near the upper bound somewhere
     # Far below, sigma = s_min + exp(-100) rounds to s_min in fp32; allow the division's rounding.
     assert float(sigma.min()) >= model.s_min * (1.0 - 1e-6)
+    if std_param == "log-std":  # its supremum is s_min + s_max
+        assert float(sigma.max()) <= (model.s_min + model.s_max) * (1.0 + 1e-6)
+
+
+@pytest.mark.parametrize("size", SIZES, ids=lambda s: f"{s[0]}x{s[1]}")
+def test_log_std_forward_and_step_match_torch(size):
+    model = _make_model(*size, "swish", "gaussian", std_param="log-std", s_max=0.3)
+    params = ensemble_mlp.params_from_torch(model)
+    obs, act = _inputs(model)
+    xi = torch.randn(obs.shape, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        ref_mean, ref_std = model(obs, act)
+        ref_next = model.step(obs, act, xi)
+        other = _make_model(*size, "swish", "gaussian", std_param="std", s_max=0.3)(obs, act)[1]
+    assert float((ref_std - other).abs().max()) > 100 * _tol(ref_std)  # the two heads differ here
+    mean, std = _kernel_forward(params, obs, act)
+    torch.testing.assert_close(mean, ref_mean, rtol=0.0, atol=_tol(ref_mean))
+    torch.testing.assert_close(std, ref_std, rtol=0.0, atol=_tol(ref_std))
+    nxt = torch.empty_like(obs)
+    ensemble_mlp.ensemble_step(params, wp.from_torch(obs), wp.from_torch(act), wp.from_torch(nxt),
+                               xi=wp.from_torch(xi))
+    torch.testing.assert_close(nxt, ref_next, rtol=0.0, atol=_tol(ref_next))
 
 
 def test_views_alias_torch_parameters():

@@ -80,13 +80,15 @@ def _task_data(name: str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     return start, obs.mean(0), obs.std(0) + 0.05
 
 
-def _model(case: str, ensemble_size: int = 5, seed: int = 0) -> tuple[EnsembleMLP, object]:
+def _model(case: str, ensemble_size: int = 5, seed: int = 0, std_param: str = "std",
+           s_max: float = 0.8) -> tuple[EnsembleMLP, object]:
     name, layers, units, activation, head, dt = CASES[case]
     task = get_task(name)
     _, mean, std = _task_data(name)
     torch.manual_seed(seed)
     model = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=ensemble_size, hidden_layers=layers,
-                        hidden_units=units, activation=activation, head=head, dt=dt, s_min=0.01, s_max=0.8)
+                        hidden_units=units, activation=activation, head=head, dt=dt, s_min=0.01, s_max=s_max,
+                        std_param=std_param)
     # Inputs normalized by the data; each step moves the state by ~dt * 5 data std per second.
     model.set_normalization(torch.cat([mean, torch.zeros(task.act_dim)]), torch.cat([std, torch.ones(task.act_dim)]),
                             torch.zeros(task.obs_dim), 5.0 * std)
@@ -199,6 +201,21 @@ def test_rollout_matches_torch_loop(case, mode, ensemble_size, path):
     _assert_discriminating(_reference(model, task, start, actions, xi=xi))
     if mode == "random":
         assert bool(((got["members"] >= 0) & (got["members"] < ensemble_size)).all())
+
+
+@pytest.mark.parametrize("path", ["tiled", "fallback"])
+def test_log_std_head_rolls_out_like_torch(path):
+    """The Gaussian head bounding the log-std (s_max 0.1, below what the std head can hold), both paths."""
+    model, task = _model("walker-3x512-gauss", std_param="log-std", s_max=0.1)
+    start = _task_data(task.name)[0]
+    actions = _actions(task)
+    xi = torch.randn(5, B * P, T, task.obs_dim, generator=torch.Generator().manual_seed(5))
+    got, ws = _run(model, task, start, actions, "fixed", path, xi=xi)
+    assert ws.tiled == (path == "tiled")
+    ref = _reference(model, task, start, actions, xi=xi)
+    _assert_matches(got, ref)
+    std_head = _reference(_model("walker-3x512-gauss", s_max=0.1)[0], task, start, actions, xi=xi)
+    assert float((std_head["obs"] - ref["obs"]).abs().max()) > 100 * OBS_TOL * _scale(ref["obs"])
 
 
 @pytest.mark.parametrize("path", ["tiled", "fallback"])

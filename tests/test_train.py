@@ -281,6 +281,27 @@ def test_reloaded_checkpoint_predicts_identically(data_dir, tmp_path, model_type
     assert side["history"] == info2["history"] and [r["update"] for r in side["history"]] == [10, 20]
 
 
+def test_a_log_std_head_trains_reloads_and_enters_the_settings(data_dir, tmp_path):
+    """--std-param log-std through the CLI: the checkpoint keeps it (the reloaded model predicts the same
+    stds, all below s_min + s_max = 0.101 in normalised units), and it enters the settings (so the hash)
+    only where it is not the default."""
+    assert T.main(_cli(data_dir, tmp_path, "--model", "stoch", "--horizon", "1", "--std-param", "log-std",
+                       "--s-max", "0.1")) == 0
+    model, info = C.load_checkpoint(tmp_path / "m.pt", "cpu")
+    assert model.std_param == "log-std" and info["model"]["std_param"] == "log-std"
+    assert info["train"]["std_param"] == "log-std"
+    g = torch.Generator().manual_seed(3)
+    obs, act = torch.randn(2, 50, 5, generator=g), torch.randn(2, 50, 1, generator=g)
+    with torch.no_grad():
+        std = model(obs, act)[1] / model.out_std
+    assert float(std.max()) <= 0.101 * (1 + 1e-6)
+    assert "std_param" not in paper_train_config(TASK, "stoch").to_dict()
+    assert paper_train_config(TASK, "stoch", std_param="log-std").to_dict()["std_param"] == "log-std"
+    spec = dict(info["model"])
+    del spec["std_param"]  # as every checkpoint before the option: the std head
+    assert C.build_model(spec).std_param == "std"
+
+
 def test_a_truncated_checkpoint_is_refused(tmp_path, data_dir):
     T.train(tiny(updates=10, checkpoint_every=10), Dataset.load(data_dir), tmp_path / "m.pt", progress=False)
     raw = (tmp_path / "m.pt").read_bytes()
@@ -485,6 +506,8 @@ def test_cli_defaults_come_from_the_paper_table():
     (["--device", "tpu"], "--device 'tpu' is not valid"),
     (["--cuda-graph"], "--cuda-graph needs CUDA; this run is on cpu"),
     (["--window-offsets", "some"], "argument --window-offsets: invalid choice: 'some'"),
+    (["--std-param", "log-std"], "--std-param log-std applies to --model stoch only"),
+    (["--model", "stoch", "--std-param", "var"], "argument --std-param: invalid choice: 'var'"),
 ])
 def test_cli_bad_input_exits_2_naming_the_value(data_dir, tmp_path, capsys, extra, message):
     argv = _cli(data_dir, tmp_path, *extra)

@@ -67,11 +67,12 @@ def read_checkpoint(path: Path | str, device: torch.device | str = "cpu") -> dic
 
 
 def build_model(spec: dict) -> EnsembleMLP:
-    """An EnsembleMLP from a checkpoint's ``model`` entry (its constructor arguments), untrained."""
+    """An EnsembleMLP from a checkpoint's ``model`` entry (its constructor arguments; without a std_param,
+    as every checkpoint written before it existed, the Gaussian head bounds the std), untrained."""
     return EnsembleMLP(spec["obs_dim"], spec["act_dim"], ensemble_size=spec["ensemble_size"],
                        hidden_layers=spec["hidden_layers"], hidden_units=spec["hidden_units"],
                        activation=spec["activation"], head=spec["head"], dt=spec["dt"],
-                       s_min=spec["s_min"], s_max=spec["s_max"])
+                       s_min=spec["s_min"], s_max=spec["s_max"], std_param=spec.get("std_param", "std"))
 
 
 def load_checkpoint(path: Path | str, device: torch.device | str = "cpu") -> tuple[EnsembleMLP, dict]:

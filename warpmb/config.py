@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .data import WINDOW_OFFSETS
-from .ensemble import ACTIVATIONS, HEADS, HIDDEN_LAYERS_RANGE, HIDDEN_UNITS_RANGE
+from .ensemble import ACTIVATIONS, HEADS, HIDDEN_LAYERS_RANGE, HIDDEN_UNITS_RANGE, STD_PARAMS
 from .storage import settings_dict
 from .tasks import TASK_NAMES, get_task
 
@@ -173,6 +173,9 @@ class ModelConfig:
     """Lower std bound of the Gaussian head (normalised output units)."""
     s_max: float = 1.0
     """Upper std bound of the Gaussian head (normalised output units)."""
+    std_param: str = "std"
+    """What the Gaussian head's raw std units are bounded as (warpmb.ensemble.STD_PARAMS): 'std' (the
+    default, every earlier run) or 'log-std' (PETS's)."""
 
     def __post_init__(self) -> None:
         if self.head not in HEADS:
@@ -198,6 +201,11 @@ class ModelConfig:
                 and self.s_max > self.s_min):
             raise ValueError(f"--s-min {self.s_min} / --s-max {self.s_max} are not allowed; they must be "
                              "finite with 0 < s_min < s_max")
+        if self.std_param not in STD_PARAMS:
+            raise ValueError(f"--std-param {self.std_param!r} is not known; allowed: {', '.join(STD_PARAMS)}")
+        if self.std_param != "std" and self.head != "gaussian":
+            raise ValueError(f"--std-param {self.std_param} applies to --model stoch only (the deterministic "
+                             "head has no std)")
 
     @property
     def model_type(self) -> str:
@@ -260,6 +268,7 @@ MODEL_KEYS: dict[str, str] = {
     "hidden_layers": "hidden_layers", "hidden_units": "hidden_units", "activation": "activation", "dt": "dt",
     "learning_rate": "learning_rate", "batch_size": "batch_size", "horizon": "multistep_horizon",
     "ensemble_size": "ensemble_size", "input_noise": "input_noise", "s_min": "s_min", "s_max": "s_max",
+    "std_param": "std_param",
 }
 """A training run's settings are named flat: the keys of ``TrainConfig.to_dict`` (stored in checkpoints,
 hashed into job ids), the overrides of ``paper_train_config`` and ``TrainConfig.replace``, the
@@ -369,7 +378,7 @@ class TrainConfig:
         """The settings as flat JSON values, as stored in checkpoints and hashed into settings hashes.
 
         Options added after results were stored are left out where they keep their old meaning, so those
-        results' hashes and checkpoints stay valid: a zero nll_beta (the paper's NLL), and window_offsets
+        results' hashes and checkpoints stay valid: a zero nll_beta (the paper's NLL), std_param 'std', and window_offsets
         unless it is 'all' at a model step of m > 1 base steps of the task (at m = 1 both choices train on
         the same windows; 'first' is what every earlier run did).
         """
@@ -380,6 +389,8 @@ class TrainConfig:
             horizon=m.multistep_horizon, ensemble_size=m.ensemble_size, input_noise=m.input_noise,
             updates=self.updates, schedule=self.schedule, standardize=self.standardize, seed=self.seed,
             levels=None if self.levels is None else list(self.levels), s_min=m.s_min, s_max=m.s_max)
+        if m.std_param != "std":
+            d["std_param"] = m.std_param
         if self.nll_beta != 0:
             d["nll_beta"] = self.nll_beta
         if self.window_offsets == "all" and round(m.dt / get_task(self.task).base_dt) > 1:

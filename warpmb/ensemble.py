@@ -25,6 +25,10 @@ ACTIVATIONS: tuple[str, ...] = ("swish", "relu", "elu")
 HEADS: tuple[str, ...] = ("deterministic", "gaussian")
 """Allowed output heads."""
 
+STD_PARAMS: tuple[str, ...] = ("std", "log-std")
+"""What the Gaussian head's raw std units are bounded as: the std itself (Hafner et al. 2019; warpmb's
+default, every earlier result) or its logarithm (Chua et al. 2018, PETS); the paper allows either."""
+
 HIDDEN_LAYERS_RANGE: tuple[int, int] = (2, 4)
 """Inclusive range of the number of hidden layers (the paper's networks are 2x128 ... 4x512)."""
 
@@ -67,34 +71,50 @@ def _activate(x: torch.Tensor, name: str) -> torch.Tensor:
     return F.elu(x)  # alpha = 1
 
 
-def bound_std(raw: torch.Tensor, s_min: float, s_max: float) -> torch.Tensor:
+def _soft_clamp(raw: torch.Tensor, lo: float, hi: float) -> torch.Tensor:
+    """hi - S(hi - raw), then lo + S(. - lo): a soft clamp of raw into (lo, lo + S(hi - lo))."""
+    return lo + F.softplus(hi - F.softplus(hi - raw) - lo)
+
+
+def bound_std(raw: torch.Tensor, s_min: float, s_max: float, std_param: str = "std") -> torch.Tensor:
     """Softly bound a raw network output to a standard deviation in about [s_min, s_max].
 
-    With S the softplus, S(z) = log(1 + exp(z)):
+    With S the softplus, S(z) = log(1 + exp(z)), and std_param "std":
 
         u     = s_max - S(s_max - raw)       soft upper bound: u < s_max
         sigma = s_min + S(u - s_min)         soft lower bound: sigma > s_min
 
     so s_min < sigma < s_min + S(s_max - s_min), which approaches s_max when s_max - s_min >> 1 and is
-    never below s_min + log 2. This is the soft clamp of mbrl-lib / PETS (Chua et al. 2018), which applies
-    it to the log-variance; here it bounds the std itself, so an upper bound below ~0.7 is not reachable.
-    The paper prints it as sigma_hat = s_min + S(s_max - s_min + S(s_max - sigma_hat)), which has a sign
-    slip and refers to itself; the two nested softplus terms above are what it means.
+    never below s_min + log 2: an upper bound below ~0.7 is not reachable this way. The paper prints it
+    as sigma_hat = s_min + S(s_max - s_min + S(s_max - sigma_hat)), which has a sign slip and refers to
+    itself; the two nested softplus terms above are what it means.
+
+    With std_param "log-std" raw is the log-std and the same two steps clamp it between log s_min and
+    log s_max (mbrl-lib / PETS, Chua et al. 2018, clamp the log-variance so), sigma = exp(clamped):
+    s_min < sigma < s_min * exp(S(log(s_max / s_min))), which is s_max + s_min, so any s_max > s_min
+    is reachable.
 
     Args:
         raw: unbounded network output, any shape.
         s_min: lower bound, > 0.
         s_max: upper bound, > s_min.
+        std_param: one of STD_PARAMS.
 
     Returns:
         sigma, same shape as raw, strictly greater than s_min.
     """
-    upper = s_max - F.softplus(s_max - raw)
-    return s_min + F.softplus(upper - s_min)
+    if std_param == "std":
+        return _soft_clamp(raw, s_min, s_max)
+    if std_param == "log-std":
+        return torch.exp(_soft_clamp(raw, math.log(s_min), math.log(s_max)))
+    raise ValueError(f"std_param {std_param!r} is not known; allowed: {', '.join(STD_PARAMS)}")
 
 
-def std_supremum(s_min: float, s_max: float) -> float:
-    """The least upper bound of bound_std(raw, s_min, s_max) over raw: s_min + S(s_max - s_min)."""
+def std_supremum(s_min: float, s_max: float, std_param: str = "std") -> float:
+    """The least upper bound of bound_std(raw, s_min, s_max, std_param) over raw: s_min + S(s_max - s_min)
+    for "std", s_min * exp(S(log(s_max / s_min))) = s_min + s_max for "log-std"."""
+    if std_param == "log-std":
+        return s_min + s_max
     return s_min + math.log1p(math.exp(s_max - s_min))
 
 
@@ -120,6 +140,7 @@ class EnsembleMLP(nn.Module):
         dt: model time step [s], > 0.
         s_min: lower std bound of the Gaussian head, in normalized output units, > 0.
         s_max: upper std bound of the Gaussian head, in normalized output units, > s_min.
+        std_param: what the head's raw std units are, one of STD_PARAMS (see bound_std).
     """
 
     def __init__(
@@ -135,6 +156,7 @@ class EnsembleMLP(nn.Module):
         dt: float = 0.01,
         s_min: float = 1e-3,
         s_max: float = 1.0,
+        std_param: str = "std",
     ) -> None:
         super().__init__()
         _check_int("obs_dim", obs_dim, 1, None)
@@ -152,6 +174,8 @@ class EnsembleMLP(nn.Module):
             raise ValueError(f"s_min must be a finite float > 0, got {s_min!r}")
         if not (isinstance(s_max, (int, float)) and math.isfinite(s_max) and s_max > s_min):
             raise ValueError(f"s_max must be a finite float > s_min = {s_min}, got {s_max!r}")
+        if std_param not in STD_PARAMS:
+            raise ValueError(f"std_param must be one of {STD_PARAMS}, got {std_param!r}")
 
         self.obs_dim = obs_dim
         self.act_dim = act_dim
@@ -163,6 +187,7 @@ class EnsembleMLP(nn.Module):
         self.dt = float(dt)
         self.s_min = float(s_min)
         self.s_max = float(s_max)
+        self.std_param = std_param
 
         in_dim = obs_dim + act_dim
         out_units = obs_dim * (2 if head == "gaussian" else 1)
@@ -256,7 +281,7 @@ class EnsembleMLP(nn.Module):
         if not self.gaussian:
             return h * self.out_std + self.out_mean, None
         mean = h[..., : self.obs_dim] * self.out_std + self.out_mean
-        std = bound_std(h[..., self.obs_dim :], self.s_min, self.s_max) * self.out_std
+        std = bound_std(h[..., self.obs_dim :], self.s_min, self.s_max, self.std_param) * self.out_std
         return mean, std
 
     @torch.no_grad()
@@ -269,7 +294,7 @@ class EnsembleMLP(nn.Module):
             det = EnsembleMLP(self.obs_dim, self.act_dim, ensemble_size=self.ensemble_size,
                               hidden_layers=self.hidden_layers, hidden_units=self.hidden_units,
                               activation=self.activation, head="deterministic", dt=self.dt,
-                              s_min=self.s_min, s_max=self.s_max).to(self.in_mean)
+                              s_min=self.s_min, s_max=self.s_max, std_param=self.std_param).to(self.in_mean)
         for mine, theirs in ((det.weights, self.weights), (det.biases, self.biases)):
             for d, g in zip(mine[:-1], theirs[:-1]):
                 d.copy_(g)

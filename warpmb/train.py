@@ -42,7 +42,7 @@ from .checkpoints import (CHECKPOINT_FORMAT, build_model, list_snapshots, load_c
 from .config import DEFAULT_CHECKPOINT_EVERY, DEFAULT_LOG_EVERY, DEFAULT_UPDATES, TrainConfig, paper_train_config
 from .data import WINDOW_OFFSETS, model_step_multiple, step_windows, window_label
 from .devices import device_name, resolve_device
-from .ensemble import ACTIVATIONS, EnsembleMLP
+from .ensemble import ACTIVATIONS, STD_PARAMS, EnsembleMLP
 from .losses import (GraphedUpdate, gather_windows, gradient_update, horizon_at, multistep_loss, sample_input_noise,
                      sample_windows, undone_updates)
 from .metrics import STD_FLOOR
@@ -162,7 +162,7 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
     mc = cfg.model
     spec = dict(obs_dim=d_obs, act_dim=d_act, ensemble_size=mc.ensemble_size, hidden_layers=mc.hidden_layers,
                 hidden_units=mc.hidden_units, activation=mc.activation, head=mc.head, dt=float(mc.dt),
-                s_min=float(mc.s_min), s_max=float(mc.s_max))
+                s_min=float(mc.s_min), s_max=float(mc.s_max), std_param=mc.std_param)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(cfg.seed)
         model = build_model(spec)  # on the CPU: the same init on every device
@@ -360,8 +360,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--standardize", action="store_true",
                    help="det: train on standardised derivative targets instead of the variance-normalised MSE")
     p.add_argument("--s-min", type=float, default=None, help="stoch: lower std bound (normalised units)")
-    p.add_argument("--s-max", type=float, default=None, help="stoch: upper std bound (normalised units; the soft clamp's "
-                   "supremum is s_min + softplus(s_max - s_min), never below s_min + log 2)")
+    p.add_argument("--s-max", type=float, default=None, help="stoch: upper std bound (normalised units; with --std-param std the "
+                   "soft clamp's supremum is s_min + softplus(s_max - s_min), never below s_min + log 2)")
+    p.add_argument("--std-param", default=None, choices=STD_PARAMS,
+                   help="stoch: what the head's std units predict: std (the default; every earlier run) or log-std "
+                        "(PETS's: bounded in log space, so the supremum is s_min + s_max and a tight --s-max holds)")
     p.add_argument("--nll-beta", type=float, default=None,
                    help="stoch: beta of the beta-NLL in [0, 1] (default 0, the paper's NLL)")
     p.add_argument("--levels", type=_levels, default=None, help="dataset levels, e.g. 0,1,2 (default all)")
@@ -392,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
             input_noise=args.noise, dt=args.dt, updates=args.updates, batch_size=args.batch_size,
             learning_rate=args.lr, hidden_layers=args.hidden_layers, hidden_units=args.hidden_units,
             activation=args.activation, standardize=args.standardize, s_min=args.s_min, s_max=args.s_max,
-            nll_beta=args.nll_beta, levels=None if args.levels is None else tuple(args.levels), seed=args.seed,
+            std_param=args.std_param, nll_beta=args.nll_beta, levels=None if args.levels is None else tuple(args.levels), seed=args.seed,
             window_offsets=args.window_offsets, checkpoint_every=ckpt_every, log_every=log_every)
         if args.out.is_dir():
             raise ValueError(f"--out {args.out} is a folder; give the checkpoint's file name, e.g. {args.out / 'model.pt'}")
