@@ -95,6 +95,11 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
     if name == "stoch-multistep":  # H = 1 is the paper's stochastic model, the det-vs-stoch job's
         hs = {(r["model"], (r["settings"]["train"] or {}).get("horizon")) for r in recs}
         assert hs == {("true", None), ("det", 20), ("stoch", 1), ("stoch", 3), ("stoch", 5), ("stoch", 10)}
+    if name == "std-head":  # the std head at the default s_max is the paper's (det-vs-stoch's) model
+        heads = {(r["model"], (r["settings"]["train"] or {}).get("std_param"), (r["settings"]["train"] or {}).get("s_max"))
+                 for r in recs}
+        assert heads == {("true", None, None), ("det", None, 1.0), ("stoch", None, 1.0), ("stoch", "log-std", 1.0),
+                         ("stoch", "log-std", 0.3), ("stoch", "log-std", 0.1)}
     if name == "data-source":  # one dataset per source, each of the scale's transitions
         assert {r["data_source"] for r in recs if r["model"] != "true"} == {"mpc", "learner", "mpc-starts"}
         steps = {}
@@ -298,6 +303,7 @@ def test_a_data_root_of_another_task_is_refused(tmp_path, data_root, capsys):
     ("stoch-multistep", ("det", "stoch H=1")),
     ("disagreement-penalty", ("det penalty=0", "stoch penalty=0")),
     ("precision", ("det fp32", "stoch fp32")),
+    ("std-head", ("det", "stoch std")),
 ])
 @pytest.mark.parametrize("task", BEYOND_TASKS)
 def test_the_paper_settings_of_later_experiments_reuse_the_det_vs_stoch_models(tmp_path, name, labels, task):
