@@ -55,7 +55,8 @@ def test_log_std_bound_reaches_a_tight_s_max():
     assert math.isclose(std_supremum(s_min, s_max, "log-std"), s_min + s_max, rel_tol=1e-15)
     assert math.isclose(float(log_head[-1]), s_min + s_max, rel_tol=1e-9)
     assert math.isclose(float(log_head[0]), s_min, rel_tol=1e-9)
-    assert bool((log_head >= s_min).all()) and bool((log_head <= (s_min + s_max) * (1 + 1e-12)).all())  # (exp rounds)
+    assert bool((log_head >= s_min).all())
+    assert bool((log_head <= (s_min + s_max) * (1 + 1e-12)).all())  # (exp rounds a hair above it far out)
     assert bool((log_head[1:] >= log_head[:-1]).all())  # monotone in the raw output
     # In between it is exp of the soft clamp of raw into (log s_min, log s_max), by hand:
     sp = lambda z: math.log1p(math.exp(-abs(z))) + max(z, 0.0)  # noqa: E731

@@ -378,9 +378,9 @@ class TrainConfig:
         """The settings as flat JSON values, as stored in checkpoints and hashed into settings hashes.
 
         Options added after results were stored are left out where they keep their old meaning, so those
-        results' hashes and checkpoints stay valid: a zero nll_beta (the paper's NLL), std_param 'std', and window_offsets
-        unless it is 'all' at a model step of m > 1 base steps of the task (at m = 1 both choices train on
-        the same windows; 'first' is what every earlier run did).
+        results' hashes and checkpoints stay valid: a zero nll_beta (the paper's NLL), std_param 'std', and
+        window_offsets unless it is 'all' at a model step of m > 1 base steps of the task (at m = 1 both
+        choices train on the same windows; 'first' is what every earlier run did).
         """
         m = self.model
         d: dict[str, Any] = dict(

@@ -360,8 +360,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--standardize", action="store_true",
                    help="det: train on standardised derivative targets instead of the variance-normalised MSE")
     p.add_argument("--s-min", type=float, default=None, help="stoch: lower std bound (normalised units)")
-    p.add_argument("--s-max", type=float, default=None, help="stoch: upper std bound (normalised units; with --std-param std the "
-                   "soft clamp's supremum is s_min + softplus(s_max - s_min), never below s_min + log 2)")
+    p.add_argument("--s-max", type=float, default=None,
+                   help="stoch: upper std bound (normalised units; with --std-param std the soft clamp's supremum "
+                        "is s_min + softplus(s_max - s_min), never below s_min + log 2)")
     p.add_argument("--std-param", default=None, choices=STD_PARAMS,
                    help="stoch: what the head's std units predict: std (the default; every earlier run) or log-std "
                         "(PETS's: bounded in log space, so the supremum is s_min + s_max and a tight --s-max holds)")
@@ -395,7 +396,8 @@ def main(argv: list[str] | None = None) -> int:
             input_noise=args.noise, dt=args.dt, updates=args.updates, batch_size=args.batch_size,
             learning_rate=args.lr, hidden_layers=args.hidden_layers, hidden_units=args.hidden_units,
             activation=args.activation, standardize=args.standardize, s_min=args.s_min, s_max=args.s_max,
-            std_param=args.std_param, nll_beta=args.nll_beta, levels=None if args.levels is None else tuple(args.levels), seed=args.seed,
+            std_param=args.std_param, nll_beta=args.nll_beta,
+            levels=None if args.levels is None else tuple(args.levels), seed=args.seed,
             window_offsets=args.window_offsets, checkpoint_every=ckpt_every, log_every=log_every)
         if args.out.is_dir():
             raise ValueError(f"--out {args.out} is a folder; give the checkpoint's file name, e.g. {args.out / 'model.pt'}")

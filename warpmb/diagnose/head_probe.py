@@ -4,9 +4,9 @@
 
 For each checkpoint: the mean absolute error of the predicted derivative (x' - x) / dt, and for a
 Gaussian head its predicted std and the fraction of predictions within 10% of the largest std the
-head can give (warpmb.ensemble.std_supremum: s_min + softplus(s_max - s_min), s_min + s_max for a log-std head), all in the
-model's output-normalised units (divided by out_std), averaged over members and the test split's
-transitions. A Gaussian head whose std sits at that bound on some dimensions while its mean there
+head can give (warpmb.ensemble.std_supremum: s_min + softplus(s_max - s_min), or s_min + s_max for a
+log-std head), all in the model's output-normalised units (divided by out_std), averaged over members
+and the test split's transitions. A Gaussian head whose std sits at that bound on some dimensions while its mean there
 fits worse than a deterministic model's has explained those dimensions as noise.
 """
 
@@ -39,7 +39,8 @@ def probe(model: EnsembleMLP, dataset: Dataset) -> dict[str, np.ndarray]:
     if std is not None:
         s = std / model.out_std
         out["std"] = s.mean((0, 1)).numpy()
-        out["at_bound"] = (s > 0.9 * std_supremum(model.s_min, model.s_max, model.std_param)).float().mean((0, 1)).numpy()
+        bound = std_supremum(model.s_min, model.s_max, model.std_param)
+        out["at_bound"] = (s > 0.9 * bound).float().mean((0, 1)).numpy()
     return out
 
 
