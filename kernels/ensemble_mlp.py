@@ -21,6 +21,7 @@ wp.ScopedStream(wp.stream_from_torch()) so they order with torch's work on the s
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import TYPE_CHECKING
 
 import warp as wp
@@ -60,11 +61,13 @@ def _soft_clamp(raw: float, lo: float, hi: float) -> float:
 
 
 @wp.func
-def _bound_std(raw: float, s_min: float, s_max: float, log_std: int) -> float:
-    # warpmb.ensemble.bound_std: raw bounded as the std (log_std 0) or as its logarithm (log_std 1)
+def _bound_std(raw: float, lo: float, hi: float, log_std: int) -> float:
+    # warpmb.ensemble.bound_std with (lo, hi) = EnsembleMLPParams.clamp_bounds: raw clamped as the std
+    # (log_std 0) or as its logarithm (log_std 1; lo, hi are then log s_min, log s_max)
+    c = _soft_clamp(raw, lo, hi)
     if log_std != 0:
-        return wp.exp(_soft_clamp(raw, wp.log(s_min), wp.log(s_max)))
-    return _soft_clamp(raw, s_min, s_max)
+        return wp.exp(c)
+    return c
 
 
 @wp.func
@@ -90,8 +93,8 @@ def _head_unit(
     out_mean: wp.array(dtype=float),
     out_std: wp.array(dtype=float),
     gaussian: int,
-    s_min: float,
-    s_max: float,
+    lo: float,
+    hi: float,
     e: int,
     n: int,
     j: int,
@@ -102,7 +105,7 @@ def _head_unit(
     std = float(0.0)
     if gaussian != 0:
         raw = _linear_unit(hidden, weight, bias, e, n, out_mean.shape[0] + j)
-        std = _bound_std(raw, s_min, s_max, int(gaussian == 2)) * out_std[j]
+        std = _bound_std(raw, lo, hi, int(gaussian == 2)) * out_std[j]
     return wp.vec2(mean, std)
 
 
@@ -155,15 +158,15 @@ def _head_forward(
     out_mean_in: wp.array(dtype=float),
     out_std_in: wp.array(dtype=float),
     gaussian: int,
-    s_min: float,
-    s_max: float,
+    lo: float,
+    hi: float,
     # Out:
     mean_out: wp.array3d(dtype=float),
     std_out: wp.array3d(dtype=float),
 ):
     """Linear output layer and de-normalization; launch dim (E, N, D)."""
     e, n, j = wp.tid()
-    ms = _head_unit(hidden_in, weight_in, bias_in, out_mean_in, out_std_in, gaussian, s_min, s_max, e, n, j)
+    ms = _head_unit(hidden_in, weight_in, bias_in, out_mean_in, out_std_in, gaussian, lo, hi, e, n, j)
     mean_out[e, n, j] = ms[0]
     if gaussian != 0:
         std_out[e, n, j] = ms[1]
@@ -183,14 +186,14 @@ def _head_step(
     gaussian: int,
     draw_noise: int,
     dt: float,
-    s_min: float,
-    s_max: float,
+    lo: float,
+    hi: float,
     # Out:
     next_obs_out: wp.array3d(dtype=float),
 ):
     """Output layer and Euler step; launch dim (E, N, D). xi from xi_in, or drawn when draw_noise."""
     e, n, j = wp.tid()
-    ms = _head_unit(hidden_in, weight_in, bias_in, out_mean_in, out_std_in, gaussian, s_min, s_max, e, n, j)
+    ms = _head_unit(hidden_in, weight_in, bias_in, out_mean_in, out_std_in, gaussian, lo, hi, e, n, j)
     f = ms[0]
     if gaussian != 0:
         xi = float(0.0)
@@ -237,6 +240,14 @@ class EnsembleMLPParams:
     def head_code(self) -> int:
         """The kernels' head argument: 0 deterministic, 1 Gaussian bounding the std, 2 its logarithm."""
         return 0 if not self.gaussian else 2 if self.std_param == "log-std" else 1
+
+    @property
+    def clamp_bounds(self) -> tuple[float, float]:
+        """The kernels' (lo, hi) of the soft clamp: (s_min, s_max), or their logarithms for the log-std head
+        (taken here once, not per element)."""
+        if self.std_param == "log-std":
+            return math.log(self.s_min), math.log(self.s_max)
+        return self.s_min, self.s_max
 
     @property
     def log_std(self) -> int:
@@ -379,8 +390,7 @@ def ensemble_forward(
             params.out_mean,
             params.out_std,
             params.head_code,
-            params.s_min,
-            params.s_max,
+            *params.clamp_bounds,
         ],
         outputs=[mean_out, std_out],
         device=params.device,
@@ -442,8 +452,7 @@ def ensemble_step(
             params.head_code,
             int(seed_arr is not None),
             params.dt,
-            params.s_min,
-            params.s_max,
+            *params.clamp_bounds,
         ],
         outputs=[next_obs_out],
         device=params.device,
@@ -473,7 +482,7 @@ def _det_update(x: float, mu: float, out_std: float, out_mean: float, dt: float)
 
 @wp.func
 def _gauss_update(x: float, mu: float, raw: float, out_std: float, out_mean: float, xi: float, c: wp.vec4) -> float:
-    # c = (dt, s_min, s_max, log_std)
+    # c = (dt, lo, hi, log_std): EnsembleMLPParams.clamp_bounds and log_std
     sigma = _bound_std(raw, c[1], c[2], int(c[3]))
     return x + c[0] * ((mu * out_std + out_mean) + sigma * out_std * xi)
 

@@ -126,7 +126,7 @@ def _fused_kernel(
         write_obs: int,
         task_param: float,
         activation: int,
-        consts: wp.vec4,  # (dt, s_min, s_max, log_std)
+        consts: wp.vec4,  # (dt, lo, hi, log_std): EnsembleMLPParams.clamp_bounds, .log_std
         n_in_chunks: int,  # run-time loop counts keep Warp from unrolling (and duplicating) tiles
         n_h_chunks: int,
         n_act_blocks: int,  # rows // act_rows
@@ -414,7 +414,7 @@ def launch_tiled(
             int(write_obs),
             task_param,
             params.activation,
-            wp.vec4(params.dt, params.s_min, params.s_max, float(params.log_std)),
+            wp.vec4(params.dt, *params.clamp_bounds, float(params.log_std)),
             _round_up(params.obs_dim + params.act_dim, input_chunk(tiling.chunk)) // input_chunk(tiling.chunk),
             h // tiling.chunk,
             tiling.rows // act_rows_for(tiling.rows),

@@ -6,8 +6,8 @@ For each checkpoint: the mean absolute error of the predicted derivative (x' - x
 Gaussian head its predicted std and the fraction of predictions within 10% of the largest std the
 head can give (warpmb.ensemble.std_supremum: s_min + softplus(s_max - s_min), or s_min + s_max for a
 log-std head), all in the model's output-normalised units (divided by out_std), averaged over members
-and the test split's transitions. A Gaussian head whose std sits at that bound on some dimensions while its mean there
-fits worse than a deterministic model's has explained those dimensions as noise.
+and the test split's transitions. A Gaussian head whose std sits at that bound on some dimensions while
+its mean there fits worse than a deterministic model's has explained those dimensions as noise.
 """
 
 from __future__ import annotations
