@@ -97,9 +97,11 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
         assert hs == {("true", None), ("det", 20), ("stoch", 1), ("stoch", 3), ("stoch", 5), ("stoch", 10)}
     if name == "std-head":  # the std head at the default s_max is the paper's (det-vs-stoch's) model
         train = lambda r: r["settings"]["train"] or {}  # noqa: E731
-        heads = {(r["model"], train(r).get("std_param"), train(r).get("s_max")) for r in recs}
-        assert heads == {("true", None, None), ("det", None, 1.0), ("stoch", None, 1.0), ("stoch", "log-std", 1.0),
-                         ("stoch", "log-std", 0.3), ("stoch", "log-std", 0.1)}
+        heads = {(r["model"], train(r).get("std_param"), train(r).get("s_max"), train(r).get("horizon"))
+                 for r in recs}
+        assert heads == {("true", None, None, None), ("det", None, 1.0, 20), ("stoch", None, 1.0, 1),
+                         ("stoch", "log-std", 1.0, 1), ("stoch", "log-std", 0.3, 1), ("stoch", "log-std", 0.1, 1),
+                         ("stoch", "log-std", 0.1, 5)}
     if name == "data-source":  # one dataset per source, each of the scale's transitions
         assert {r["data_source"] for r in recs if r["model"] != "true"} == {"mpc", "learner", "mpc-starts"}
         steps = {}

@@ -50,6 +50,10 @@ LOG_STD_CAPS = (1.0, 0.3, 0.1)
 """Upper std bounds s_max (normalised units) of the log-std head in the std-head experiment (1 is the
 paper's std head's s_max, whose supremum is 1.31)."""
 
+LOG_STD_HORIZON = 5
+"""The multi-step NLL horizon of the std-head experiment's last setting (the tightest cap with the loss
+the det ensembles train with: the capped NLL alone lets the open-loop mean drift)."""
+
 
 @dataclass(frozen=True)
 class Setting:
@@ -199,12 +203,15 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
     _stoch_sweep("stoch-multistep", "stochastic ensembles trained with the multi-step NLL (the mean fed back), "
                  "H in 1 (the paper's), 3, 5, 10", "H", "horizon", STOCH_HORIZONS, "multi-step NLL horizon H"),
     Experiment("std-head", "stochastic ensembles whose Gaussian head bounds the log-std (PETS's parametrisation), "
-               "s_max in 1, 0.3, 0.1, beside the paper's std head (s_max 1, supremum 1.31); det and true models for "
-               "reference (beyond the paper)",
+               "s_max in 1, 0.3, 0.1 (and 0.1 with the multi-step NLL, H=5), beside the paper's std head (s_max 1, "
+               "supremum 1.31); det and true models for reference (beyond the paper)",
                (Setting("true", "true"), Setting("det", "det"), Setting("stoch std", "stoch", x="std 1"))
                + tuple(Setting("stoch log-std" + ("" if v == 1 else f" s_max={v:g}"), "stoch",
                                {"std_param": "log-std", **({} if v == 1 else {"s_max": v})}, x=f"log-std {v:g}")
-                       for v in LOG_STD_CAPS),
+                       for v in LOG_STD_CAPS)
+               + (Setting(f"stoch log-std s_max={LOG_STD_CAPS[-1]:g} H={LOG_STD_HORIZON}", "stoch",
+                          {"std_param": "log-std", "s_max": LOG_STD_CAPS[-1], "horizon": LOG_STD_HORIZON},
+                          x=f"log-std {LOG_STD_CAPS[-1]:g}, H={LOG_STD_HORIZON}"),),
                default_tasks=BEYOND_TASKS, curves=False, plots=("sweep",), x_label="Gaussian head, s_max"),
     Experiment("data-source", "training data from the true model's MPC agent (mpc), from the learning agent's "
                "rounds (learner), and from the mpc levels as 4x the episodes of a quarter the length (mpc-starts), "
