@@ -9,9 +9,10 @@
 # in the Warp rollout and in torch alike, with fp32 in the same run (bench_mixed), and the true model's
 # GPU peers on walker-walk and humanoid-stand at B = 1, 16, 64: mujoco-warp against MJX (true/mjx; needs
 # pip install -e ".[peers]" "jax[cuda12]", else skipped with a notice) and C MuJoCo on 16 threads
-# (bench_true_peers). Each folder holds bench.json and bench.md. About 15 minutes on one H100 or H200
-# before the last two (not timed yet), most of it compiling (torch.compile's shapes, each tiling and
-# build of the fused rollout). Run it on a quiet GPU: nothing else should share it while it times.
+# (bench_true_peers; NVIDIA H200, 2026-12-24, without MJX: 4.7 min). Each folder holds bench.json and
+# bench.md. About 15 minutes on one H100 or H200 before the last two (mixed not timed yet), most of it
+# compiling (torch.compile's shapes, each tiling and build of the fused rollout). Run it on a quiet GPU:
+# nothing else should share it while it times.
 #   bash scripts/bench.sh OUT_DIR [PART ...]     # PART: learned tilings tf32 mathdx stage0 auto true mixed
 #                                                # peers (default: every part, in this order)
 set -euo pipefail
@@ -40,7 +41,7 @@ for p in "${parts[@]}"; do
     true) python -m warpmb.bench --device cuda --envs 5 --repeats 5 --impls true/mujoco-warp --out "$dir/bench_true_model" ;;
     mixed) "${bench[@]}" --precision fp32 fp16 bf16 --impls learned/warp-graph learned/torch-compile learned/torch-graph \
              --out "$dir/bench_mixed" ;;
-    peers) python -m warpmb.bench --device cuda --tasks walker-walk humanoid-stand --envs 1 16 64 --repeats 10 \
+    peers) python -m warpmb.bench --device cuda --tasks walker-walk humanoid-stand --envs 1 16 64 --repeats 5 \
              --impls true/mujoco-warp true/mjx true/mujoco-c --threads 16 --out "$dir/bench_true_peers" ;;
   esac
 done

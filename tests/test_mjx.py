@@ -2,7 +2,9 @@
 
 import json
 import sys
+import types
 
+import mujoco
 import pytest
 import torch
 
@@ -56,6 +58,11 @@ def test_without_jax_bench_skips_mjx_and_the_backend_names_the_install(tmp_path,
     data = json.loads((out / "bench.json").read_text())
     assert [r["impl"] for r in data["records"]] == ["true/mujoco-c"]
     assert "jax" not in data["versions"]
+    from warpmb.backends import mjx
+    monkeypatch.setitem(sys.modules, "jax", types.ModuleType("jax"))  # jax there, mujoco-mjx not
+    monkeypatch.setitem(sys.modules, "mujoco.mjx", None)
+    monkeypatch.delattr(mujoco, "mjx", raising=False)
+    assert mjx.unavailable() == 'mujoco-mjx is not importable (pip install -e ".[peers]")'
     # --threads is recorded, and every record has its warm-up apart from its timing
     r = data["records"][0]
     assert data["threads"] == 1 and r["threads"] == 1 and r["warmup_s"] > 0 and r["warmup_steps"] == 2

@@ -39,9 +39,13 @@ def unavailable(device: torch.device | str | None = None) -> str | None:
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")  # (read when JAX first starts a backend)
     try:
         import jax  # noqa: F401
-        from mujoco import mjx  # noqa: F401
     except ImportError as e:
-        return f"{e.name or 'jax or mujoco-mjx'} is not importable ({INSTALL})"
+        return f"{e.name or 'jax'} is not importable ({INSTALL})"
+    try:
+        from mujoco import mjx  # noqa: F401
+    except ImportError as e:  # `from mujoco import mjx` names mujoco itself when mujoco-mjx is not installed
+        what = "mujoco-mjx" if e.name in (None, "mujoco", "mujoco.mjx") else f"{e.name} (needed by mujoco-mjx)"
+        return f"{what} is not importable ({INSTALL})"
     from importlib import metadata
     try:
         version = metadata.version("mujoco-mjx")
