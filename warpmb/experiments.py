@@ -152,6 +152,17 @@ BEYOND_TASKS = ("cartpole-swingup", "finger-spin", "walker-walk")
 """Default tasks of the experiments beyond the paper (those of the README's small-scale det-vs-stoch study)."""
 
 
+def _log_std_head(s_max: float, horizon: int | None = None) -> Setting:
+    """The std-head experiment's stochastic ensemble with the log-std head at ``s_max`` (left out of the
+    settings at the default 1) and, where given, the multi-step NLL over ``horizon`` steps."""
+    label, train, x = "stoch log-std", {"std_param": "log-std"}, f"log-std {s_max:g}"
+    if s_max != 1:
+        label, train = f"{label} s_max={s_max:g}", dict(train, s_max=s_max)
+    if horizon is not None:
+        label, train, x = f"{label} H={horizon}", dict(train, horizon=horizon), f"{x}, H={horizon}"
+    return Setting(label, "stoch", train, x=x)
+
+
 def _stoch_sweep(name: str, doc: str, symbol: str, train_field: str, values: tuple, x_label: str) -> Experiment:
     """Stochastic ensembles with TrainConfig ``train_field`` at each of ``values`` (labels 'stoch SYMBOL=v'),
     the paper's det and true models beside them for reference (beyond the paper)."""
@@ -206,12 +217,7 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
                "s_max in 1, 0.3, 0.1 (and 0.1 with the multi-step NLL, H=5), beside the paper's std head (s_max 1, "
                "supremum 1.31); det and true models for reference (beyond the paper)",
                (Setting("true", "true"), Setting("det", "det"), Setting("stoch std", "stoch", x="std 1"))
-               + tuple(Setting("stoch log-std" + ("" if v == 1 else f" s_max={v:g}"), "stoch",
-                               {"std_param": "log-std", **({} if v == 1 else {"s_max": v})}, x=f"log-std {v:g}")
-                       for v in LOG_STD_CAPS)
-               + (Setting(f"stoch log-std s_max={LOG_STD_CAPS[-1]:g} H={LOG_STD_HORIZON}", "stoch",
-                          {"std_param": "log-std", "s_max": LOG_STD_CAPS[-1], "horizon": LOG_STD_HORIZON},
-                          x=f"log-std {LOG_STD_CAPS[-1]:g}, H={LOG_STD_HORIZON}"),),
+               + tuple(_log_std_head(v) for v in LOG_STD_CAPS) + (_log_std_head(LOG_STD_CAPS[-1], LOG_STD_HORIZON),),
                default_tasks=BEYOND_TASKS, curves=False, plots=("sweep",), x_label="Gaussian head, s_max"),
     Experiment("data-source", "training data from the true model's MPC agent (mpc), from the learning agent's "
                "rounds (learner), and from the mpc levels as 4x the episodes of a quarter the length (mpc-starts), "
