@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from warpmb import ablate, report
-from warpmb.experiments import BEYOND_TASKS, EXPERIMENTS, SCALES
+from warpmb.experiments import BEYOND_TASKS, EXPERIMENTS, SCALES, Setting
 from warpmb.jobs import ensure_dataset, plan_jobs
 from warpmb.results import Store
 from warpmb.tasks import get_task
@@ -97,11 +97,15 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
         assert hs == {("true", None), ("det", 20), ("stoch", 1), ("stoch", 3), ("stoch", 5), ("stoch", 10)}
     if name == "std-head":  # the std head at the default s_max is the paper's (det-vs-stoch's) model
         train = lambda r: r["settings"]["train"] or {}  # noqa: E731
-        heads = {(r["model"], train(r).get("std_param"), train(r).get("s_max"), train(r).get("horizon"))
-                 for r in recs}
-        assert heads == {("true", None, None, None), ("det", None, 1.0, 20), ("stoch", None, 1.0, 1),
-                         ("stoch", "log-std", 1.0, 1), ("stoch", "log-std", 0.3, 1), ("stoch", "log-std", 0.1, 1),
-                         ("stoch", "log-std", 0.1, 5)}
+        heads = {(r["model"], train(r).get("std_param"), train(r).get("s_max"), train(r).get("horizon"),
+                  train(r).get("activation"), train(r).get("input_noise")) for r in recs}
+        # cartpole's det network: swish, no input noise; its stochastic one: relu, 1e-3 (the smoke scale's
+        # 2x32 layers over both); the head-against-network pair swaps them and keeps its own fitting
+        assert heads == {("true", None, None, None, None, None), ("det", None, 1.0, 20, "swish", 0.0),
+                         ("stoch", None, 1.0, 1, "relu", 1e-3), ("stoch", "log-std", 1.0, 1, "relu", 1e-3),
+                         ("stoch", "log-std", 0.3, 1, "relu", 1e-3), ("stoch", "log-std", 0.1, 1, "relu", 1e-3),
+                         ("stoch", "log-std", 0.1, 5, "relu", 1e-3), ("det", None, 1.0, 20, "relu", 1e-3),
+                         ("stoch", "log-std", 0.1, 5, "swish", 0.0)}
     if name == "data-source":  # one dataset per source, each of the scale's transitions
         assert {r["data_source"] for r in recs if r["model"] != "true"} == {"mpc", "learner", "mpc-starts"}
         steps = {}
@@ -315,8 +319,33 @@ def test_the_paper_settings_of_later_experiments_reuse_the_det_vs_stoch_models(t
     base, other = plan("det-vs-stoch"), plan(name)
     for model, label in zip(("det", "stoch"), labels):
         assert other[label].model_path() == base[model].model_path()
-    trainings = {(j.setting.model, tuple(sorted(j.setting.train.items()))) for j in other.values()}
+    trainings = {(j.setting.model, j.setting.network_of, tuple(sorted(j.setting.train.items())))
+                 for j in other.values()}
     assert len({j.model_path() for j in other.values()}) == len(trainings)  # one model per training
+
+
+def test_network_of_trains_the_other_model_types_network_with_the_models_own_fitting(tmp_path):
+    """std-head's head-against-network pair on finger: the det ensemble with the stochastic one's network
+    (2x512 elu, input noise 1e-3) and the det fitting (H = 5); the capped log-std head with det's (4x512
+    swish, 1e-2) and its own fitting (the Gaussian head, H = 5)."""
+    jobs = {j.setting.label: j for j in plan_jobs(EXPERIMENTS["std-head"], ("finger-spin",), 1, SCALES["small"],
+                                                  tmp_path, "cpu") if j.learned}
+    def net(label):
+        m = jobs[label].train_config().model
+        return m.hidden_layers, m.hidden_units, m.activation, m.input_noise
+
+    det, stoch = net("det"), net("stoch std")
+    assert det == (4, 512, "swish", 1e-2) and stoch == (2, 512, "elu", 1e-3)
+    assert net("det stoch-net") == stoch and net("stoch log-std s_max=0.1 H=5 det-net") == det
+    swapped = jobs["det stoch-net"].train_config()
+    assert (swapped.model_type, swapped.model.multistep_horizon) == ("det", 5)
+    capped = jobs["stoch log-std s_max=0.1 H=5 det-net"].train_config()
+    assert (capped.model_type, capped.model.multistep_horizon, capped.model.s_max) == ("stoch", 5, 0.1)
+    assert len({j.model_path() for j in jobs.values()}) == len(jobs)
+    with pytest.raises(ValueError, match="network_of 'mlp' needs a learned model and one of det, stoch"):
+        Setting("x", "det", network_of="mlp")
+    with pytest.raises(ValueError, match="network_of 'det' needs a learned model"):
+        Setting("x", "true", network_of="det")
 
 
 def test_help_lists_every_experiment_with_one_line(capsys):

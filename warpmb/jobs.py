@@ -36,7 +36,7 @@ from .config import PlannerConfig, TrainConfig, default_elites, paper_planner, p
 from .data import Dataset
 from .devices import device_name, resolve_device
 from .evaluate import ModelChoice, evaluate
-from .experiments import Experiment, Scale, Setting, horizon_for_span, width_for_budget
+from .experiments import NETWORK_KEYS, Experiment, Scale, Setting, horizon_for_span, width_for_budget
 from .results import Store, checkpoint_name
 from .tasks import Task, get_task
 from .train import TrainingDiverged, train
@@ -203,8 +203,12 @@ class Job:
         if not self.learned:
             return None
         s, sc = self.setting, self.scale
-        over: dict[str, Any] = dict(sc.train, updates=sc.updates, log_every=sc.log_every,
-                                    checkpoint_every=sc.snapshot_every, seed=self.seed)
+        over: dict[str, Any] = {}
+        if s.network_of is not None:
+            other = paper_train_config(self.train_task, s.network_of).to_dict()
+            over.update({k: other[k] for k in NETWORK_KEYS})
+        over.update(sc.train, updates=sc.updates, log_every=sc.log_every, checkpoint_every=sc.snapshot_every,
+                    seed=self.seed)
         over.update(s.train)
         base = paper_train_config(self.train_task, s.model, **over)
         if s.flop_members is not None:
