@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduces the planning-step benchmarks (README): "learned models" (NVIDIA H200 and H100, 2026-12-16):
+# Reproduces the planning-step benchmarks (docs/performance.md): "learned models" (NVIDIA H200 and H100, 2026-12-16):
 # the paper's deterministic networks of cartpole-swingup and walker-walk at B = 1, 16, 64 environments,
 # the Warp planner against torch (OUT_DIR/bench), other tilings of the fused rollout (bench_tilings),
 # TF32 (bench_tf32) and the A/Bs of its build: cuBLASDx instead of the scalar GEMM for fp32

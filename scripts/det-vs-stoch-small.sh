@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduces "det-vs-stoch at the small scale, GPU" (README; NVIDIA H200, 2026-12-20): the paper's Fig. 2
+# Reproduces "det-vs-stoch at the small scale (the paper's Fig. 2), NVIDIA H200, 2026-12-20" (docs/results.md; README's first table): Fig. 2
 # at a tenth of its data on cartpole-swingup, finger-spin and walker-walk. Collects each task's five
 # levels (20 episodes of 500 steps each), trains the det and stoch ensembles of 3 seeds for 12k updates,
 # plans with each final model on 2 full episodes (cartpole 1000, finger 2000, walker 2500 control steps;

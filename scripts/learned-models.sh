@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduces "Planning with learned models, GPU" (README; NVIDIA H100, 2026-12-13): on cartpole-swingup,
+# Reproduces "First learned models on full episodes, 2026-12-13" (docs/results.md): on cartpole-swingup,
 # finger-spin, ball_in_cup-catch and walker-walk, datasets of five levels (20 episodes of 500 steps
 # each), the paper's deterministic ensembles (training seeds 0, 1, 2) and stochastic ensembles (seed 0)
 # trained for 12k updates, then 5 full episodes per checkpoint (--seed 0) planned through the Warp

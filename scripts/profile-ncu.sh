@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Reproduces the Nsight Compute profile of the fused Warp rollout (README, "Planning-step benchmark,
-# learned models (NVIDIA H200, 2026-12-16)", what bounds it): walker-walk's paper network at B = 1
+# Reproduces the Nsight Compute profile of the fused Warp rollout (docs/performance.md, "What bounds the
+# fused rollout (NVIDIA H200, 2026-12-16)"): walker-walk's paper network at B = 1
 # (latency) and B = 64 (throughput), one rollout launch each, with the sections that tell latency,
-# memory and compute bounds apart. Needs Nsight Compute's `ncu` on PATH and a quiet GPU. About 3
+# memory and compute bounds apart; the published profile's build: the cuBLASDx GEMM (WARPMB_GEMM=mathdx,
+# fp32's default GEMM is now the scalar one) at tiling 8x32x128 (B = 1) and 64x32x256 (B = 64). Needs Nsight Compute's `ncu` on PATH and a quiet GPU. About 3
 # minutes on one H100 or H200 once the rollout is compiled.
 #   bash scripts/profile-ncu.sh OUT_DIR     # OUT_DIR/ncu_walker_b1.txt, OUT_DIR/ncu_walker_b64.txt
 set -euo pipefail
@@ -10,9 +11,10 @@ dir=${1:?usage: bash scripts/profile-ncu.sh OUT_DIR}
 mkdir -p "$dir"
 
 for b in 1 64; do
-  ncu --target-processes all --kernel-name regex:rollout --launch-skip 2 --launch-count 1 \
+  tiling=8,32,128; [ "$b" = 64 ] && tiling=64,32,256
+  WARPMB_GEMM=mathdx ncu --target-processes all --kernel-name regex:rollout --launch-skip 2 --launch-count 1 \
     --section SpeedOfLight --section Occupancy --section LaunchStats --section WarpStateStats \
     --section MemoryWorkloadAnalysis --section SchedulerStats \
     python -m warpmb.bench --device cuda --tasks walker-walk --envs "$b" --impls learned/warp --repeats 3 \
-      --tiling auto --out "$dir/bench_b$b" > "$dir/ncu_walker_b$b.txt"
+      --tiling "$tiling" --out "$dir/bench_b$b" > "$dir/ncu_walker_b$b.txt"
 done

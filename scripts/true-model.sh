@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduces "True-model planner, GPU" (README; NVIDIA H200, 2026-12-13): the paper's MPC with the true
+# Reproduces "True-model planner, 7 tasks, NVIDIA H200, 2026-12-13" (docs/results.md): the paper's MPC with the true
 # model (mujoco-warp) on all seven tasks, 5 full episodes each (--seed 0, the 5 episodes batched in one
 # planner), the seven tasks at once sharing the GPU. About 11 minutes on one H200 (161-644 s a task
 # while sharing it), plus mujoco-warp's kernel compiles on a fresh machine (minutes).

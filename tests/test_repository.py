@@ -1,6 +1,6 @@
 """The tracked tree speaks of warpmb alone: none of the words of the removed tools/ scripts and no
 references to those scripts, and every scripts/*.sh a plain command list whose warpmb options exist.
-This file is the only one that names the words."""
+This file is the only one that holds their patterns."""
 
 from __future__ import annotations
 
@@ -14,17 +14,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SELF = Path(__file__).resolve().relative_to(ROOT).as_posix()
 
-REMOTE_WORDS = {  # what the removed scripts said: name -> pattern (case-insensitive)
-    "device time": r"\bdevice[ -]time\b",
-    "stage.sh": r"\bstage\.sh\b",
-    "gpu_wait": r"\bgpu_wait",
-    "device_setup": r"\bdevice_setup",
-    "stage_device": r"\bstage_device",
-    "/tmp/pkg": r"/tmp/pkg\b",
-    ".device/": r"(?<![\w.])\.device/",
-    "gpu_collect_files": r"\bgpu_collect_files",
-    "mps-pipe": r"\bmps-pipe\b",
-}
+REMOVED_WORDS = (  # what the removed scripts said (case-insensitive patterns)
+    r"\bdevice[ -]time\b", r"\bstage\.sh\b", r"\bgpu_wait", r"\bdevice_setup", r"\bstage_device", r"/tmp/pkg\b",
+    r"(?<![\w.])\.device/", r"\bgpu_collect_files", r"\bmps-pipe\b",
+)
 TOOLS_PATH = r"(?<![\w./-])tools/[\w.-]+"
 """A path under the removed tools/ folder (``setuptools`` and ``foo/tools/`` are not)."""
 
@@ -43,7 +36,9 @@ def _tracked_text_files() -> list[tuple[str, str]]:
     return out
 
 
-def _hits(patterns: dict[str, str]) -> list[str]:
+def _hits(patterns: tuple[str, ...] | dict[str, str]) -> list[str]:
+    if not isinstance(patterns, dict):
+        patterns = {p: p for p in patterns}
     compiled = {word: re.compile(p, re.IGNORECASE) for word, p in patterns.items()}
     hits = []
     for name, text in _tracked_text_files():
@@ -60,9 +55,9 @@ def in_git_checkout():
         pytest.fail(f"{ROOT} is not a git checkout: this test reads `git ls-files`")
 
 
-def test_no_tracked_file_speaks_of_the_remote_gpu_setup(in_git_checkout):
-    hits = _hits(REMOTE_WORDS)
-    assert not hits, "words of the remote GPU-lending setup in tracked files:\n" + "\n".join(hits)
+def test_no_tracked_file_uses_the_removed_scripts_words(in_git_checkout):
+    hits = _hits(REMOVED_WORDS)
+    assert not hits, "words of the removed tools/ scripts in tracked files:\n" + "\n".join(hits)
 
 
 def test_no_tracked_file_refers_to_the_removed_tools_folder(in_git_checkout):
