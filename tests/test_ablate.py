@@ -4,6 +4,7 @@ process pool, a local Ray instance, the report of the store, and refused command
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -226,6 +227,33 @@ def test_a_killed_run_resumes_without_redoing_finished_jobs(tmp_path, data_root)
     assert len(finals()) == 3
     for p, t in models.items():  # nor are their models trained again
         assert p.stat().st_mtime_ns == t, p
+
+
+def test_ctrl_c_stops_a_process_pool_at_once_and_says_how_to_resume(tmp_path, data_root):
+    """Ctrl-C (SIGINT to the process group) during the pool's trainings: the workers stop with the parent
+    (they do not fail their job and take the next one), which names what is stored; exit code 130."""
+    out = tmp_path / "store"
+    cmd = [sys.executable, "-m", "warpmb.ablate", "replan-interval", *CARTPOLE, "--seeds", "4", "--scale", "smoke",
+           "--device", "cpu", "--no-progress", "--workers", "2", "--out", str(out), "--data-root", str(data_root)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True,  # its own process group, as a terminal's foreground job
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    lines = []
+    for line in proc.stderr:  # the first model trained: the pool and its workers are up
+        lines.append(line)
+        if "model trained" in line:
+            break
+    os.killpg(proc.pid, signal.SIGINT)
+    t0 = time.time()
+    err = "".join(lines) + proc.communicate(timeout=60)[1]
+    assert proc.returncode == 130, err[-3000:]
+    assert time.time() - t0 < 20, err[-3000:]  # not after the queued trainings
+    assert "warpmb.ablate: interrupted after" in err and "jobs done and stored" in err
+    assert "run the same command again" in err and "Traceback" not in err
+    with pytest.raises(ProcessLookupError):  # no worker left behind
+        for _ in range(100):
+            os.killpg(proc.pid, 0)
+            time.sleep(0.1)
 
 
 def test_a_process_pool_shares_the_store(tmp_path, data_root, capsys):

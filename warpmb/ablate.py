@@ -27,6 +27,7 @@ import argparse
 import multiprocessing
 import os
 import re
+import signal
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -216,7 +217,10 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     if args.train_only:
         trainings = _distinct_models(todo)
-        n_failed = _train_first(trainings, args) if trainings else 0
+        try:
+            n_failed = _train_first(trainings, args) if trainings else 0
+        except KeyboardInterrupt:
+            return _interrupted(jobs, t0)
         print(f"warpmb.ablate: {len(trainings) - n_failed} of {len(trainings)} models trained "
               f"({time.perf_counter() - t0:.1f} s) in {args.out / 'models'}; the same command without --train-only "
               "evaluates them", file=sys.stderr)
@@ -239,14 +243,18 @@ def main(argv: list[str] | None = None) -> int:
         bar.set_postfix(running=n, left=len(jobs) - bar.n - n)
 
     trainings = _distinct_models(todo)
-    if trainings and (args.backend == "ray" or (args.workers or 1) > 1):
-        _train_first(trainings, args)
-    if args.backend == "ray":
-        _run_ray(todo, args.address, args.gpu_share, finished, running)
-    elif (args.workers or 1) == 1:
-        _run_serial(todo, finished, running)
-    else:
-        _run_pool(todo, args.workers, finished, running)
+    try:
+        if trainings and (args.backend == "ray" or (args.workers or 1) > 1):
+            _train_first(trainings, args)
+        if args.backend == "ray":
+            _run_ray(todo, args.address, args.gpu_share, finished, running)
+        elif (args.workers or 1) == 1:
+            _run_serial(todo, finished, running)
+        else:
+            _run_pool(todo, args.workers, finished, running)
+    except KeyboardInterrupt:
+        bar.close()
+        return _interrupted(jobs, t0)
     running(0)
     bar.close()
     n_done = sum(j.done() for j in jobs)
@@ -259,6 +267,15 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {jid}: {msg}", file=sys.stderr)
         return 1
     return 0
+
+
+def _interrupted(jobs, t0: float) -> int:
+    """Ctrl-C: say what is stored and how to go on; exit code 130 (the shell's for SIGINT)."""
+    n_done = sum(j.done() for j in jobs)
+    print(f"\nwarpmb.ablate: interrupted after {time.perf_counter() - t0:.1f} s; {n_done} of {len(jobs)} jobs "
+          "done and stored, the others resume from their last checkpoint: run the same command again",
+          file=sys.stderr)
+    return 130
 
 
 def _distinct_models(jobs) -> list:
@@ -306,6 +323,9 @@ def _log(job) -> Path:
 
 
 def _init_worker(threads: int) -> None:
+    # Ctrl-C reaches the whole process group: the parent stops the pool (_run_pool), so a worker does not
+    # fail its job and take the next one meanwhile
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     import torch
     torch.set_num_threads(threads)
 
@@ -328,8 +348,9 @@ def _run_pool(todo, workers: int, finished, running, fn=None) -> None:
     from .jobs import run_job
     fn = fn or run_job
     threads = max(1, (os.cpu_count() or 1) // min(workers, len(todo) or 1))
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_init_worker, initargs=(threads,)) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_init_worker, initargs=(threads,))
+    try:
         futures = {pool.submit(fn, j): j for j in todo}
         running(min(workers, len(futures)))
         for fut in as_completed(futures):
@@ -339,6 +360,12 @@ def _run_pool(todo, workers: int, finished, running, fn=None) -> None:
             except Exception as e:  # noqa: BLE001 -- reported; a rerun retries it
                 finished(job, error=e)
             running(min(workers, sum(not f.done() for f in futures)))
+    except KeyboardInterrupt:  # stop now: the running jobs resume from their checkpoints on a rerun
+        for proc in list((getattr(pool, "_processes", None) or {}).values()):
+            proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)  # (joins the terminated workers)
+        raise
+    pool.shutdown(wait=True)
 
 
 def _run_ray(todo, address: str | None, gpu_share: float, finished, running, fn=None) -> None:
