@@ -107,6 +107,11 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
                          ("stoch", "log-std", 0.3, 1, "relu", 1e-3), ("stoch", "log-std", 0.1, 1, "relu", 1e-3),
                          ("stoch", "log-std", 0.1, 5, "relu", 1e-3), ("det", None, 1.0, 20, "relu", 1e-3),
                          ("stoch", "log-std", 0.1, 5, "swish", 0.0)}
+        # the det-net head planned on its mean: the same model, evaluated without sampling
+        by_setting = {r["setting"]: r for r in recs if r["final"]}
+        mean, sampled = (by_setting[f"stoch log-std s_max=0.1 H=5 det-net{m}"] for m in (" mean", ""))
+        assert mean["model_path"] == sampled["model_path"]
+        assert mean["settings"]["evaluation"]["gaussian_mean"] and "gaussian_mean" not in sampled["settings"]["evaluation"]
     if name == "data-source":  # one dataset per source, each of the scale's transitions
         assert {r["data_source"] for r in recs if r["model"] != "true"} == {"mpc", "learner", "mpc-starts"}
         steps = {}
@@ -369,7 +374,12 @@ def test_network_of_trains_the_other_model_types_network_with_the_models_own_fit
     assert (swapped.model_type, swapped.model.multistep_horizon) == ("det", 5)
     capped = jobs["stoch log-std s_max=0.1 H=5 det-net"].train_config()
     assert (capped.model_type, capped.model.multistep_horizon, capped.model.s_max) == ("stoch", 5, 0.1)
-    assert len({j.model_path() for j in jobs.values()}) == len(jobs)
+    mean = jobs["stoch log-std s_max=0.1 H=5 det-net mean"]  # the same model, planned on its mean
+    assert mean.model_path() == jobs["stoch log-std s_max=0.1 H=5 det-net"].model_path()
+    assert mean.eval_dir("u00012000") != jobs["stoch log-std s_max=0.1 H=5 det-net"].eval_dir("u00012000")
+    assert len({j.model_path() for j in jobs.values()}) == len(jobs) - 1
+    with pytest.raises(ValueError, match="gaussian_mean plans a stochastic ensemble's mean; model 'det' has none"):
+        Setting("x", "det", gaussian_mean=True)
     with pytest.raises(ValueError, match="network_of 'mlp' needs a learned model and one of det, stoch"):
         Setting("x", "det", network_of="mlp")
     with pytest.raises(ValueError, match="network_of 'det' needs a learned model"):

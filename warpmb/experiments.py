@@ -86,6 +86,9 @@ class Setting:
     a quarter the length); every source at the scale's transition budget."""
     precision: str = "fp32"
     """The learned model's matmul precision when it plans (evaluate's --precision; training is fp32)."""
+    gaussian_mean: bool = False
+    """Plan with a stochastic ensemble's mean (evaluate's --gaussian-mean: no sampling), the model the
+    same setting without it trains."""
     network_of: str | None = None
     """Train with the network of the other model type's paper settings for the domain ('det' or 'stoch':
     NETWORK_KEYS, its hidden layers, units, activation and input noise) in place of the model's own; the
@@ -100,6 +103,8 @@ class Setting:
             raise ValueError(f"precision {self.precision!r} applies to a learned model; the true model plans in fp32/fp64")
         if self.data_source not in DATA_SOURCES:
             raise ValueError(f"data source {self.data_source!r} is not known; allowed: {', '.join(DATA_SOURCES)}")
+        if self.gaussian_mean and self.model != "stoch":
+            raise ValueError(f"gaussian_mean plans a stochastic ensemble's mean; model {self.model!r} has none")
         if self.network_of is not None and (self.model == "true" or self.network_of not in ("det", "stoch")):
             raise ValueError(f"network_of {self.network_of!r} needs a learned model and one of det, stoch "
                              f"(model {self.model!r})")
@@ -163,10 +168,12 @@ BEYOND_TASKS = ("cartpole-swingup", "finger-spin", "walker-walk")
 """Default tasks of the experiments beyond the paper (those of the README's small-scale det-vs-stoch study)."""
 
 
-def _log_std_head(s_max: float, horizon: int | None = None, det_network: bool = False) -> Setting:
+def _log_std_head(s_max: float, horizon: int | None = None, det_network: bool = False,
+                  mean: bool = False) -> Setting:
     """The std-head experiment's stochastic ensemble with the log-std head at ``s_max`` (left out of the
-    settings at the default 1), where given the multi-step NLL over ``horizon`` steps, and with
-    ``det_network`` the det ensemble's network (Setting.network_of)."""
+    settings at the default 1), where given the multi-step NLL over ``horizon`` steps, with
+    ``det_network`` the det ensemble's network (Setting.network_of), and with ``mean`` planned on its
+    mean (Setting.gaussian_mean)."""
     label, train, x = "stoch log-std", {"std_param": "log-std"}, f"log-std {s_max:g}"
     if s_max != 1:
         label, train = f"{label} s_max={s_max:g}", dict(train, s_max=s_max)
@@ -174,7 +181,9 @@ def _log_std_head(s_max: float, horizon: int | None = None, det_network: bool = 
         label, train, x = f"{label} H={horizon}", dict(train, horizon=horizon), f"{x}, H={horizon}"
     if det_network:
         label, x = f"{label} det-net", f"{x}, det net"
-    return Setting(label, "stoch", train, x=x, network_of="det" if det_network else None)
+    if mean:
+        label, x = f"{label} mean", f"{x}, mean"
+    return Setting(label, "stoch", train, x=x, network_of="det" if det_network else None, gaussian_mean=mean)
 
 
 def _stoch_sweep(name: str, doc: str, symbol: str, train_field: str, values: tuple, x_label: str) -> Experiment:
@@ -230,11 +239,13 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
     Experiment("std-head", "stochastic ensembles whose Gaussian head bounds the log-std (PETS's parametrisation), "
                "s_max in 1, 0.3, 0.1 (and 0.1 with the multi-step NLL, H=5), beside the paper's std head (s_max 1, "
                "supremum 1.31); det and true models for reference; head against network: the det ensemble with "
-               "the stochastic one's network and the H=5 log-std head with the det one's (beyond the paper)",
+               "the stochastic one's network and the H=5 log-std head with the det one's, also planned on its mean "
+               "(beyond the paper)",
                (Setting("true", "true"), Setting("det", "det"), Setting("stoch std", "stoch", x="std 1"))
                + tuple(_log_std_head(v) for v in LOG_STD_CAPS) + (_log_std_head(LOG_STD_CAPS[-1], LOG_STD_HORIZON),)
                + (Setting("det stoch-net", "det", x="det, stoch net", network_of="stoch"),
-                  _log_std_head(LOG_STD_CAPS[-1], LOG_STD_HORIZON, det_network=True)),
+                  _log_std_head(LOG_STD_CAPS[-1], LOG_STD_HORIZON, det_network=True),
+                  _log_std_head(LOG_STD_CAPS[-1], LOG_STD_HORIZON, det_network=True, mean=True)),
                default_tasks=BEYOND_TASKS, curves=False, plots=("sweep",), x_label="Gaussian head, s_max"),
     Experiment("data-source", "training data from the true model's MPC agent (mpc), from the learning agent's "
                "rounds (learner), and from the mpc levels as 4x the episodes of a quarter the length (mpc-starts), "

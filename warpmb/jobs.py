@@ -244,11 +244,14 @@ class Job:
 
     def evaluation(self) -> dict:
         """How each snapshot is evaluated: episodes, their length and, other than fp32, the planning
-        precision (left out at fp32, so earlier jobs keep their hashes)."""
+        precision, and whether a Gaussian ensemble plans on its mean (each left out at its default, so
+        earlier jobs keep their hashes)."""
         sc = self.scale
         out = dict(episodes=sc.eval_episodes, max_steps=sc.eval_max_steps)
         if self.setting.precision != "fp32":
             out["precision"] = self.setting.precision
+        if self.setting.gaussian_mean:
+            out["gaussian_mean"] = True
         return out
 
     @property
@@ -529,7 +532,8 @@ def _evaluate_checkpoint(job: Job, task: Task, device, updates: int | None, ckpt
                            max_steps=sc.eval_max_steps, device=device,
                            model=ModelChoice(backend, ckpt, None if ckpt is None else Path(job.data_path)),
                            out=out, progress=progress, transfer=job.train_task != job.task,
-                           precision=job.setting.precision, overwrite=True)  # episodes of another identity (e.g. backend) are not this job's: redone
+                           precision=job.setting.precision, gaussian_mean=job.setting.gaussian_mean,
+                           overwrite=True)  # episodes of another identity (e.g. backend) are not this job's: redone
     disc = np.concatenate([np.load(p)["reward_discrepancy"] for p in sorted(out.glob("episode_*.npz"))
                            if int(p.stem.split("_")[1]) < sc.eval_episodes] or [np.zeros(0)])
     finite = disc[np.isfinite(disc)]
