@@ -377,7 +377,7 @@ def test_network_of_trains_the_other_model_types_network_with_the_models_own_fit
     mean = jobs["stoch log-std s_max=0.1 H=5 det-net mean"]  # the same model, planned on its mean
     assert mean.model_path() == jobs["stoch log-std s_max=0.1 H=5 det-net"].model_path()
     assert mean.eval_dir("u00012000") != jobs["stoch log-std s_max=0.1 H=5 det-net"].eval_dir("u00012000")
-    assert len({j.model_path() for j in jobs.values()}) == len(jobs) - 1
+    assert len({j.model_path() for j in jobs.values()}) == sum(not j.setting.gaussian_mean for j in jobs.values())
     with pytest.raises(ValueError, match="gaussian_mean plans a stochastic ensemble's mean; model 'det' has none"):
         Setting("x", "det", gaussian_mean=True)
     with pytest.raises(ValueError, match="network_of 'mlp' needs a learned model and one of det, stoch"):

@@ -239,10 +239,11 @@ EXPERIMENTS: dict[str, Experiment] = {e.name: e for e in (
     Experiment("std-head", "stochastic ensembles whose Gaussian head bounds the log-std (PETS's parametrisation), "
                "s_max in 1, 0.3, 0.1 (and 0.1 with the multi-step NLL, H=5), beside the paper's std head (s_max 1, "
                "supremum 1.31); det and true models for reference; head against network: the det ensemble with "
-               "the stochastic one's network and the H=5 log-std head with the det one's, also planned on its mean "
-               "(beyond the paper)",
+               "the stochastic one's network and the H=5 log-std head with the det one's; both H=5 heads also planned "
+               "on their mean (beyond the paper)",
                (Setting("true", "true"), Setting("det", "det"), Setting("stoch std", "stoch", x="std 1"))
-               + tuple(_log_std_head(v) for v in LOG_STD_CAPS) + (_log_std_head(LOG_STD_CAPS[-1], LOG_STD_HORIZON),)
+               + tuple(_log_std_head(v) for v in LOG_STD_CAPS) + (_log_std_head(LOG_STD_CAPS[-1], LOG_STD_HORIZON),
+                                                                  _log_std_head(LOG_STD_CAPS[-1], LOG_STD_HORIZON, mean=True))
                + (Setting("det stoch-net", "det", x="det, stoch net", network_of="stoch"),
                   _log_std_head(LOG_STD_CAPS[-1], LOG_STD_HORIZON, det_network=True),
                   _log_std_head(LOG_STD_CAPS[-1], LOG_STD_HORIZON, det_network=True, mean=True)),
