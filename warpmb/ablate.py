@@ -348,24 +348,23 @@ def _run_pool(todo, workers: int, finished, running, fn=None) -> None:
     from .jobs import run_job
     fn = fn or run_job
     threads = max(1, (os.cpu_count() or 1) // min(workers, len(todo) or 1))
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_init_worker, initargs=(threads,))
-    try:
-        futures = {pool.submit(fn, j): j for j in todo}
-        running(min(workers, len(futures)))
-        for fut in as_completed(futures):
-            job = futures[fut]
-            try:
-                finished(job, fut.result())
-            except Exception as e:  # noqa: BLE001 -- reported; a rerun retries it
-                finished(job, error=e)
-            running(min(workers, sum(not f.done() for f in futures)))
-    except KeyboardInterrupt:  # stop now: the running jobs resume from their checkpoints on a rerun
-        for proc in list((getattr(pool, "_processes", None) or {}).values()):
-            proc.terminate()
-        pool.shutdown(wait=True, cancel_futures=True)  # (joins the terminated workers)
-        raise
-    pool.shutdown(wait=True)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_init_worker, initargs=(threads,)) as pool:
+        try:
+            futures = {pool.submit(fn, j): j for j in todo}
+            running(min(workers, len(futures)))
+            for fut in as_completed(futures):
+                job = futures[fut]
+                try:
+                    finished(job, fut.result())
+                except Exception as e:  # noqa: BLE001 -- reported; a rerun retries it
+                    finished(job, error=e)
+                running(min(workers, sum(not f.done() for f in futures)))
+        except KeyboardInterrupt:  # stop now (not after the queued jobs): they resume from their checkpoints
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                proc.terminate()
+            pool.shutdown(wait=True, cancel_futures=True)  # (joins the terminated workers)
+            raise
 
 
 def _run_ray(todo, address: str | None, gpu_share: float, finished, running, fn=None) -> None:
