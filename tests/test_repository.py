@@ -36,10 +36,8 @@ def _tracked_text_files() -> list[tuple[str, str]]:
     return out
 
 
-def _hits(patterns: tuple[str, ...] | dict[str, str]) -> list[str]:
-    if not isinstance(patterns, dict):
-        patterns = {p: p for p in patterns}
-    compiled = {word: re.compile(p, re.IGNORECASE) for word, p in patterns.items()}
+def _hits(patterns: tuple[str, ...]) -> list[str]:
+    compiled = {p: re.compile(p, re.IGNORECASE) for p in patterns}
     hits = []
     for name, text in _tracked_text_files():
         for i, line in enumerate(text.splitlines(), 1):
@@ -63,7 +61,7 @@ def test_no_tracked_file_uses_the_removed_scripts_words(in_git_checkout):
 def test_no_tracked_file_refers_to_the_removed_tools_folder(in_git_checkout):
     tracked = subprocess.run(["git", "ls-files", "tools"], cwd=ROOT, capture_output=True, text=True, check=True).stdout
     assert not tracked, f"tools/ still holds tracked files:\n{tracked}"
-    hits = _hits({"tools/": TOOLS_PATH})
+    hits = _hits((TOOLS_PATH,))
     assert not hits, ("references to tools/ (gone: the analyses are python -m warpmb.diagnose NAME, the studies "
                       "scripts/*.sh, AOT compiling python -m warpmb.warmup --aot):\n" + "\n".join(hits))
 

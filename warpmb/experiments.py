@@ -18,7 +18,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from .config import paper_model
+from .config import MODEL_TYPES, paper_model
 from .tasks import TASK_NAMES, get_task
 
 MODELS = ("det", "stoch", "true")
@@ -105,9 +105,9 @@ class Setting:
             raise ValueError(f"data source {self.data_source!r} is not known; allowed: {', '.join(DATA_SOURCES)}")
         if self.gaussian_mean and self.model != "stoch":
             raise ValueError(f"gaussian_mean plans a stochastic ensemble's mean; model {self.model!r} has none")
-        if self.network_of is not None and (self.model == "true" or self.network_of not in ("det", "stoch")):
-            raise ValueError(f"network_of {self.network_of!r} needs a learned model and one of det, stoch "
-                             f"(model {self.model!r})")
+        if self.network_of is not None and (self.model == "true" or self.network_of not in MODEL_TYPES):
+            raise ValueError(f"network_of {self.network_of!r} needs a learned model and one of "
+                             f"{', '.join(MODEL_TYPES)} (model {self.model!r})")
 
     @property
     def slug(self) -> str:
