@@ -234,26 +234,33 @@ def test_a_killed_run_resumes_without_redoing_finished_jobs(tmp_path, data_root)
         assert p.stat().st_mtime_ns == t, p
 
 
-def test_ctrl_c_stops_a_process_pool_at_once_and_says_how_to_resume(tmp_path, data_root):
-    """Ctrl-C (SIGINT to the process group) during the pool's trainings: the workers stop with the parent
-    (they do not fail their job and take the next one), which names what is stored; exit code 130."""
+@pytest.mark.parametrize("how", ["ctrl-c", "sigterm"])
+def test_ctrl_c_or_sigterm_stops_a_process_pool_at_once_and_says_how_to_resume(tmp_path, data_root, how):
+    """Ctrl-C (SIGINT to the process group) or SIGTERM to the parent alone (``kill PID`` of a run in the
+    background, which ignores SIGINT) during the pool's trainings: the workers stop with the parent (they
+    do not fail their job and take the next one), which names what is stored; exit code 130 or 143."""
     out = tmp_path / "store"
     cmd = [sys.executable, "-m", "warpmb.ablate", "replan-interval", *CARTPOLE, "--seeds", "4", "--scale", "smoke",
            "--device", "cpu", "--no-progress", "--workers", "2", "--out", str(out), "--data-root", str(data_root)]
+    sigint = signal.SIG_DFL if how == "ctrl-c" else signal.SIG_IGN  # as in a terminal's foreground / background
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True,  # its own process group, as a terminal's foreground job
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                            start_new_session=True,  # its own process group, as a terminal's job
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, sigint))
     lines = []
     for line in proc.stderr:  # the first model trained: the pool and its workers are up
         lines.append(line)
         if "model trained" in line:
             break
-    os.killpg(proc.pid, signal.SIGINT)
+    if how == "ctrl-c":
+        os.killpg(proc.pid, signal.SIGINT)
+    else:
+        proc.send_signal(signal.SIGTERM)
     t0 = time.time()
     err = "".join(lines) + proc.communicate(timeout=60)[1]
-    assert proc.returncode == 130, err[-3000:]
+    assert proc.returncode == (130 if how == "ctrl-c" else 143), err[-3000:]
     assert time.time() - t0 < 20, err[-3000:]  # not after the queued trainings
-    assert "warpmb.ablate: interrupted after" in err and "jobs done and stored" in err
+    said = "interrupted after" if how == "ctrl-c" else "stopped by SIGTERM after"
+    assert f"warpmb.ablate: {said}" in err and "jobs done and stored" in err
     assert "run the same command again" in err and "Traceback" not in err
     with pytest.raises(ProcessLookupError):  # no worker left behind
         for _ in range(100):
@@ -275,6 +282,33 @@ def test_a_process_pool_shares_the_store(tmp_path, data_root, capsys):
     records = [p.stat().st_mtime_ns for p in (out / "records").glob("**/*.json")]
     assert len(models) == 2 and max(models) <= min(records)
     assert capsys.readouterr().err.count(": model trained (") == 2
+
+
+def test_a_record_keeps_the_data_levels_read_before_its_evaluation(tmp_path, data_root, monkeypatch):
+    """The record's dataset_returns are read once the model is trained: a data folder that goes away during
+    the evaluation (minutes on a real run) does not cost the evaluated record."""
+    import shutil
+
+    from warpmb import jobs
+    data = tmp_path / "data"
+    shutil.copytree(data_root, data)
+    meta = json.loads(next(data.glob("*/meta.json")).read_text())
+    real = jobs.evaluate
+
+    def evaluate_then_lose_the_data(*args, **kwargs):
+        summary = real(*args, **kwargs)
+        for m in data.glob("*/meta.json"):
+            m.rename(m.with_suffix(".gone"))
+        return summary
+
+    monkeypatch.setattr(jobs, "evaluate", evaluate_then_lose_the_data)
+    out = tmp_path / "store"
+    argv = ["det-vs-stoch", *CARTPOLE, *COMMON, "--settings", "det", "--snapshot-every", "30",  # one evaluation
+            "--out", str(out), "--data-root", str(data)]
+    assert ablate.main(argv) == 0
+    (rec,) = _records(out, "det-vs-stoch")
+    assert rec["status"] == "ok" and rec["dataset_returns"] == {
+        lv: {"mean": m["return_mean"], "max": m["return_max"]} for lv, m in meta["levels"].items()}
 
 
 def test_the_ray_backend_on_a_local_instance(tmp_path, data_root, capsys):

@@ -8,7 +8,8 @@ A job collects its dataset (cached in the store, shared between jobs and experim
 ``--data-root``), trains the model with planner-in-the-loop snapshots and evaluates each snapshot
 in the real simulator; each evaluated snapshot is one record in ``DIR/records`` (warpmb.results).
 Running the same command again skips finished jobs; a killed run loses at most the jobs in flight
-(and those resume from their last training checkpoint and evaluated episodes). Figures and tables:
+(and those resume from their last training checkpoint and evaluated episodes). Ctrl-C or SIGTERM
+(``kill``, a batch scheduler's time limit) stops the workers at once and says what is stored. Figures and tables:
 ``python -m warpmb.report DIR``.
 
 Backends: ``local`` runs the jobs one after another, or in a pool of ``--workers`` processes that
@@ -29,6 +30,7 @@ import os
 import re
 import signal
 import sys
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -195,7 +197,28 @@ def _compute_summary(est: dict[str, int]) -> str:
             f"{est['planning_steps']:,} planning steps)")
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM arrived (``kill``, a batch scheduler's time limit or preemption): the run stops as at a Ctrl-C."""
+
+
+def _raise_terminated(signum, frame) -> None:
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
+    """The command; SIGTERM stops it as Ctrl-C does (a run in the background ignores Ctrl-C), exit code 143."""
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.getsignal(signal.SIGTERM)
+    if in_main_thread:
+        signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        return _main(argv)
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+
+
+def _main(argv: list[str] | None) -> int:
     p = build_parser()
     args = p.parse_args(argv)
     exp, scale, tasks, device = _check(p, args)
@@ -219,8 +242,8 @@ def main(argv: list[str] | None = None) -> int:
         trainings = _distinct_models(todo)
         try:
             n_failed = _train_first(trainings, args) if trainings else 0
-        except KeyboardInterrupt:
-            return _interrupted(jobs, t0)
+        except KeyboardInterrupt as stop:
+            return _interrupted(jobs, t0, stop)
         print(f"warpmb.ablate: {len(trainings) - n_failed} of {len(trainings)} models trained "
               f"({time.perf_counter() - t0:.1f} s) in {args.out / 'models'}; the same command without --train-only "
               "evaluates them", file=sys.stderr)
@@ -252,9 +275,9 @@ def main(argv: list[str] | None = None) -> int:
             _run_serial(todo, finished, running)
         else:
             _run_pool(todo, args.workers, finished, running)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
         bar.close()
-        return _interrupted(jobs, t0)
+        return _interrupted(jobs, t0, stop)
     running(0)
     bar.close()
     n_done = sum(j.done() for j in jobs)
@@ -269,13 +292,15 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _interrupted(jobs, t0: float) -> int:
-    """Ctrl-C: say what is stored and how to go on; exit code 130 (the shell's for SIGINT)."""
+def _interrupted(jobs, t0: float, stop: KeyboardInterrupt) -> int:
+    """Ctrl-C or SIGTERM (``stop``): say what is stored and how to go on; exit code 130 or 143 (the shell's
+    for SIGINT and SIGTERM)."""
     n_done = sum(j.done() for j in jobs)
-    print(f"\nwarpmb.ablate: interrupted after {time.perf_counter() - t0:.1f} s; {n_done} of {len(jobs)} jobs "
+    how = "stopped by SIGTERM" if isinstance(stop, Terminated) else "interrupted"
+    print(f"\nwarpmb.ablate: {how} after {time.perf_counter() - t0:.1f} s; {n_done} of {len(jobs)} jobs "
           "done and stored, the others resume from their last checkpoint: run the same command again",
           file=sys.stderr)
-    return 130
+    return 143 if isinstance(stop, Terminated) else 130
 
 
 def _distinct_models(jobs) -> list:
@@ -324,8 +349,9 @@ def _log(job) -> Path:
 
 def _init_worker(threads: int) -> None:
     # Ctrl-C reaches the whole process group: the parent stops the pool (_run_pool), so a worker does not
-    # fail its job and take the next one meanwhile
+    # fail its job and take the next one meanwhile. SIGTERM keeps its default (the parent's terminate()).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     import torch
     torch.set_num_threads(threads)
 
@@ -360,7 +386,7 @@ def _run_pool(todo, workers: int, finished, running, fn=None) -> None:
                 except Exception as e:  # noqa: BLE001 -- reported; a rerun retries it
                     finished(job, error=e)
                 running(min(workers, sum(not f.done() for f in futures)))
-        except KeyboardInterrupt:  # stop now (not after the queued jobs): they resume from their checkpoints
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: stop now (not after the queued jobs); they resume from their checkpoints
             for proc in list((getattr(pool, "_processes", None) or {}).values()):
                 proc.terminate()
             pool.shutdown(wait=True, cancel_futures=True)  # (joins the terminated workers)

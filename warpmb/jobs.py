@@ -461,6 +461,7 @@ def _run(job: Job, store: Store, t0: float, progress: bool) -> tuple[str, int]:
                   x=job.setting.x, seed=job.seed, settings=job.settings(), device=str(device),
                   device_name=device_name(device), host=socket.gethostname(), versions=storage.versions())
     written = 0
+    data_returns: dict = {}  # the training data's level returns, read once the data are there (below)
 
     def record(updates: int | None, ckpt: Path | None, *, final: bool, status: str = "ok", extra=None) -> None:
         nonlocal written
@@ -480,7 +481,7 @@ def _run(job: Job, store: Store, t0: float, progress: bool) -> tuple[str, int]:
             if info is not None:
                 rec["timings"]["train_s"] = float(info["train_time_s"])
                 rec["train_loss"] = info["history"][-1]["loss"] if info["history"] else None
-                rec["dataset_returns"] = _dataset_returns(job)
+                rec["dataset_returns"] = data_returns
         else:
             rec["timings"] = dict(timings, job_wall_s=time.perf_counter() - t0)
         rec["written_at"] = time.strftime("%Y-%m-%dT%H:%M:%S")
@@ -492,6 +493,8 @@ def _run(job: Job, store: Store, t0: float, progress: bool) -> tuple[str, int]:
         return "done", written
 
     diverged = _train(job, store, timings, progress)
+    # read now, not after an evaluation of minutes: a record must not hinge on the data folder staying put
+    data_returns.update(_dataset_returns(job))
     ckpt = job.model_path()
     wanted = job.checkpoints()
     snaps = _readable_snapshots(ckpt, wanted)
