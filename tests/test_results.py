@@ -263,7 +263,8 @@ def test_the_learner_precision_reaches_the_rounds_and_leaves_the_job_hashes(tmp_
 def test_settings_pick_the_jobs_before_their_datasets_are_looked_up(tmp_path):
     """plan_jobs(settings=...): a --data-root holding the mpc source's dataset alone serves the mpc settings of
     data-source (the other sources' datasets are not asked for), whose jobs then pool no other source;
-    an unknown label names the allowed ones."""
+    with the store's datasets every job pools all of the experiment's sources, whichever settings a command
+    picks (one yardstick for a study run in several commands); an unknown label names the allowed ones."""
     exp, sc = get_experiment("data-source"), SCALES["smoke"]
     root = _fake_data_root(tmp_path / "r")
     with pytest.raises(ValueError, match="cartpole-swingup-learner"):
@@ -272,6 +273,12 @@ def test_settings_pick_the_jobs_before_their_datasets_are_looked_up(tmp_path):
                      settings=["det mpc", "stoch mpc"])
     assert [j.setting.label for j in jobs] == ["det mpc", "stoch mpc"] and all(j.test_data == () for j in jobs)
     both = plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", settings=["det mpc", "det learner"])
-    assert [s for s, _ in both[0].test_data] == ["mpc", "learner"]
+    one = plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", settings=["stoch mpc-starts"])
+    assert [s for s, _ in both[0].test_data] == [s for s, _ in one[0].test_data] == ["mpc", "learner", "mpc-starts"]
+    assert both[0].test_data == one[0].test_data
+    import shutil  # a --data-root with two of the three sources: the mpc jobs pool those two
+    shutil.copytree(root / "cartpole-swingup", root / "cartpole-swingup-learner")
+    two = plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", data_root=root, settings=["det mpc"])
+    assert two[0].test_data == (("mpc", str(root / "cartpole-swingup")), ("learner", str(root / "cartpole-swingup-learner")))
     with pytest.raises(ValueError, match="--settings 'det mpo' is not a setting of data-source.*allowed: true, det mpc"):
         plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", settings=["det mpo"])

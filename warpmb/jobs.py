@@ -101,10 +101,12 @@ def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[in
         raise ValueError(f"--data-root: {path} has levels {have}; the {scale.name} scale needs {list(levels)} "
                          f"(missing {missing})")
     level_meta = {lv: meta.get("levels", {}).get(str(lv), {}) for lv in have}
+    from .collect import source_budget
     counts = {lv: level_meta[lv].get("n_episodes") for lv in levels}
-    if any(c != scale.episodes_per_level for c in counts.values()):
+    per_level = source_budget(source, scale.episodes_per_level, scale.max_steps or get_task(task).episode_steps)[0]
+    if any(c != per_level for c in counts.values()):
         print(f"warpmb.ablate: note: {path} has {counts} episodes per level, the {scale.name} scale collects "
-              f"{scale.episodes_per_level}; using them as they are", file=sys.stderr)
+              f"{per_level}{f' from {source}' if source != 'mpc' else ''}; using them as they are", file=sys.stderr)
     # Each level is known by its collection hash and a digest of its episodes' returns (the hash alone
     # misses what it leaves out, e.g. the batch size, which seeds the random streams), wherever it
     # lies, so moving the folder keeps the store's jobs and models; where a level lacks either, the
@@ -298,6 +300,7 @@ def plan_jobs(experiment: Experiment, tasks: tuple[str, ...], seeds: int, scale:
     """
     pairs = [(s, t) for s, t in experiment.grid(tasks)
              if set(s.train.get("levels", ())) <= set(scale.levels)]
+    every_pair = pairs
     if settings:
         labels = list(dict.fromkeys(s.label for s, _ in pairs))
         unknown = [x for x in settings if x not in labels]
@@ -317,9 +320,7 @@ def plan_jobs(experiment: Experiment, tasks: tuple[str, ...], seeds: int, scale:
         else:
             ident = collected_dataset_identity(key[0], scale, key[1])
             data[key] = (str(Path(store) / "data" / dataset_name(key[0], scale, key[1])), ident, ident)
-    sources: dict[str, tuple[tuple[str, str], ...]] = defaultdict(tuple)  # training task -> (source, folder)
-    for (task, source), (path, _, _) in data.items():
-        sources[task] += ((source, path),)
+    sources = _pooled_sources(every_pair, data, scale, store, data_root)
     jobs = []
     for seed in range(seeds):
         for s, t in pairs:
@@ -334,6 +335,31 @@ def plan_jobs(experiment: Experiment, tasks: tuple[str, ...], seeds: int, scale:
     for j in jobs:
         j.train_config()  # a setting that does not fit the task fails here, before any job starts
     return jobs
+
+
+def _pooled_sources(pairs, data: dict, scale: Scale, store: Path, data_root: Path | None
+                    ) -> dict[str, tuple[tuple[str, str], ...]]:
+    """Training task -> (source, dataset folder) of every data source the experiment trains that task on,
+    in the experiment's order: the test splits a model's pooled MSE covers (Job.test_data). Every source
+    of the experiment, not only those of the --settings picked, so that the commands of one study share
+    one yardstick; a store's missing ones are collected when the MSE needs them, under --data-root those
+    not there are left out."""
+    sources: dict[str, tuple[tuple[str, str], ...]] = defaultdict(tuple)
+    for s, t in pairs:
+        task, source = s.train_task or t, s.data_source
+        if s.model == "true" or source in dict(sources[task]):
+            continue
+        if (task, source) in data:
+            path = data[(task, source)][0]
+        elif data_root is None:
+            path = str(Path(store) / "data" / dataset_name(task, scale, source))
+        else:
+            try:
+                path = str(find_data_root_dataset(data_root, task, scale, scale.levels, source)[0])
+            except ValueError:
+                continue
+        sources[task] += ((source, path),)
+    return sources
 
 
 def estimate(jobs: list[Job]) -> dict[str, int]:
