@@ -182,9 +182,10 @@ class Job:
     """The matmul precision a learner dataset's rounds plan with (LearnerConfig.precision; an execution
     option, not part of the job hash)."""
     test_data: tuple[tuple[str, str], ...] = ()
-    """(source, dataset folder) of every data source this run trains models of the training task on,
-    where there are several (the data-source ablation): the final model's multi-step MSE on their test
-    splits pooled (``mse_pooled``), one yardstick across sources. Not part of the job hash."""
+    """(source, dataset folder) of every data source the experiment trains models of the training task on,
+    where there are several (the data-source ablation; plan_jobs's _pooled_sources): the final model's
+    multi-step MSE on their test splits pooled (``mse_pooled``), one yardstick across sources and
+    commands. Not part of the job hash."""
 
     # ------------------------------------------------------------------ what the job is
     @property
