@@ -276,6 +276,8 @@ def test_settings_pick_the_jobs_before_their_datasets_are_looked_up(tmp_path):
     one = plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", settings=["stoch mpc-starts"])
     assert [s for s, _ in both[0].test_data] == [s for s, _ in one[0].test_data] == ["mpc", "learner", "mpc-starts"]
     assert both[0].test_data == one[0].test_data
+    est = estimate(one)  # its pooled MSE collects the two datasets no picked setting trains on
+    assert est["datasets"] == 3 and est["learner_models"] == len(sc.levels) - 1
     import shutil  # a --data-root with two of the three sources: the mpc jobs pool those two
     shutil.copytree(root / "cartpole-swingup", root / "cartpole-swingup-learner")
     two = plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", data_root=root, settings=["det mpc"])

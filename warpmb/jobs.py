@@ -374,13 +374,15 @@ def estimate(jobs: list[Job]) -> dict[str, int]:
     for j in jobs:
         task = get_task(j.task)
         if j.learned:
-            if j.collect and j.data_path not in data:
-                data.add(j.data_path)
-                src = get_task(j.train_task)
+            # its training data, and the other sources' its pooled test MSE collects where they are missing
+            for source, path in ((j.setting.data_source, j.data_path),) + j.test_data:
+                if not j.collect or path in data:
+                    continue
+                data.add(path)
                 out["datasets"] += 1
                 out["collect_env_steps"] += (j.scale.episodes_per_level * len(j.scale.levels)
-                                             * (j.scale.max_steps or src.episode_steps))
-                if j.setting.data_source == "learner":  # a model per round after the first
+                                             * (j.scale.max_steps or get_task(j.train_task).episode_steps))
+                if source == "learner":  # a model per round after the first
                     out["learner_models"] += len(j.scale.levels) - 1
                     out["updates"] += (len(j.scale.levels) - 1) * j.scale.updates
             mp = j.model_path()
@@ -579,11 +581,11 @@ def _evaluate_checkpoint(job: Job, task: Task, device, updates: int | None, ckpt
 def _pooled_test_mse(job: Job, store: Store, ckpt: Path, device) -> dict:
     """The record fields of the model ``ckpt``'s 0.5 s multi-step MSE on the test splits of every dataset in
     ``job.test_data``, normalised by their pooled variance (warpmb.metrics.pooled_multistep_mse), and for
-    walker and humanoid from their lying start states; the datasets the run collects are collected
-    first where they are not yet (as their own jobs would). ``mse_pooled_sources`` names the sources
-    planned: numbers pooled over other sets are not comparable. A dataset that cannot be had (e.g. a
-    learner round diverged) is left out and named in ``mse_pooled_missing``; any other failure is
-    ``mse_pooled_error``, and the job's record is kept."""
+    walker and humanoid from their lying start states; the sources' datasets are collected first where
+    they are not yet (as their own jobs would; also those of settings the command did not pick).
+    ``mse_pooled_sources`` names the sources planned: numbers pooled over other sets are not comparable.
+    A dataset that cannot be had (e.g. a learner round diverged) is left out and named in
+    ``mse_pooled_missing``; any other failure is ``mse_pooled_error``, and the job's record is kept."""
     try:
         return _pooled_test_mse_fields(job, store, ckpt, device)
     except Exception as e:  # noqa: BLE001 -- an extra metric: the evaluation before it is not lost
