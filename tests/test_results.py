@@ -281,6 +281,7 @@ def test_settings_pick_the_jobs_before_their_datasets_are_looked_up(tmp_path):
     import shutil  # a --data-root with two of the three sources: the mpc jobs pool those two
     shutil.copytree(root / "cartpole-swingup", root / "cartpole-swingup-learner")
     two = plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", data_root=root, settings=["det mpc"])
-    assert two[0].test_data == (("mpc", str(root / "cartpole-swingup")), ("learner", str(root / "cartpole-swingup-learner")))
+    assert two[0].test_data == (("mpc", str(root / "cartpole-swingup")),
+                                ("learner", str(root / "cartpole-swingup-learner")))
     with pytest.raises(ValueError, match="--settings 'det mpo' is not a setting of data-source.*allowed: true, det mpc"):
         plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", settings=["det mpo"])

@@ -9,8 +9,8 @@ A job collects its dataset (cached in the store, shared between jobs and experim
 in the real simulator; each evaluated snapshot is one record in ``DIR/records`` (warpmb.results).
 Running the same command again skips finished jobs; a killed run loses at most the jobs in flight
 (and those resume from their last training checkpoint and evaluated episodes). Ctrl-C or SIGTERM
-(``kill``, a batch scheduler's time limit) stops the workers at once and says what is stored. Figures and tables:
-``python -m warpmb.report DIR``.
+(``kill``, a batch scheduler's time limit) stops the workers at once and says what is stored.
+Figures and tables: ``python -m warpmb.report DIR``.
 
 Backends: ``local`` runs the jobs one after another, or in a pool of ``--workers`` processes that
 share the device; ``ray`` submits every job as a Ray task (``--gpu-share`` of a GPU each) to the
@@ -386,7 +386,7 @@ def _run_pool(todo, workers: int, finished, running, fn=None) -> None:
                 except Exception as e:  # noqa: BLE001 -- reported; a rerun retries it
                     finished(job, error=e)
                 running(min(workers, sum(not f.done() for f in futures)))
-        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: stop now (not after the queued jobs); they resume from their checkpoints
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: stop now, not after the queued jobs (they resume)
             for proc in list((getattr(pool, "_processes", None) or {}).values()):
                 proc.terminate()
             pool.shutdown(wait=True, cancel_futures=True)  # (joins the terminated workers)
