@@ -158,6 +158,9 @@ def test_a_source_whose_data_cannot_be_had_is_left_out_of_the_pooled_mse(store, 
     capsys.readouterr()
     job = next(j for j in plan_jobs(EXPERIMENTS["data-source"], ("cartpole-swingup",), 1, SMOKE, store, "cpu")
                if j.setting.label == "det mpc")
+    # mpc-starts, which no picked setting trains on, was collected for the pooled MSE before the trainings
+    starts = sorted((store / "data" / "cartpole-swingup-smoke-seed0-mpc-starts").glob("level_*.npz"))
+    assert len(starts) == 2 and max(p.stat().st_mtime_ns for p in starts) <= job.model_path().stat().st_mtime_ns
     real = jobs_mod.ensure_dataset
 
     def ensure(st, task, scale, device, source="mpc", *args):

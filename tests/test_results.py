@@ -260,7 +260,7 @@ def test_the_learner_precision_reaches_the_rounds_and_leaves_the_job_hashes(tmp_
     assert got["precision"] == "bf16" and str(got["path"]) == job.data_path
 
 
-def test_settings_pick_the_jobs_before_their_datasets_are_looked_up(tmp_path):
+def test_settings_pick_the_jobs_before_their_datasets_are_looked_up(tmp_path, capsys):
     """plan_jobs(settings=...): a --data-root holding the mpc source's dataset alone serves the mpc settings of
     data-source (the other sources' datasets are not asked for), whose jobs then pool no other source;
     with the store's datasets every job pools all of the experiment's sources, whichever settings a command
@@ -283,5 +283,12 @@ def test_settings_pick_the_jobs_before_their_datasets_are_looked_up(tmp_path):
     two = plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", data_root=root, settings=["det mpc"])
     assert two[0].test_data == (("mpc", str(root / "cartpole-swingup")),
                                 ("learner", str(root / "cartpole-swingup-learner")))
+    bad = root / "cartpole-swingup-mpc-starts"  # there, but of another time step: left out, and said so
+    shutil.copytree(root / "cartpole-swingup", bad)
+    (bad / "meta.json").write_text((bad / "meta.json").read_text().replace('"base_dt": 0.01', '"base_dt": 0.02'))
+    capsys.readouterr()
+    again = plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", data_root=root, settings=["det mpc"])
+    assert again[0].test_data == two[0].test_data
+    assert "the pooled test MSE leaves out mpc-starts" in capsys.readouterr().err
     with pytest.raises(ValueError, match="--settings 'det mpo' is not a setting of data-source.*allowed: true, det mpc"):
         plan_jobs(exp, ("cartpole-swingup",), 1, sc, tmp_path / "s", "cpu", settings=["det mpo"])

@@ -213,6 +213,9 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         return _main(argv)
+    except Terminated:  # before the jobs started or after they ended: nothing in flight
+        print("\nwarpmb.ablate: stopped by SIGTERM", file=sys.stderr)
+        return 143
     finally:
         if in_main_thread:
             signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
@@ -351,7 +354,6 @@ def _init_worker(threads: int) -> None:
     # Ctrl-C reaches the whole process group: the parent stops the pool (_run_pool), so a worker does not
     # fail its job and take the next one meanwhile. SIGTERM keeps its default (the parent's terminate()).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     import torch
     torch.set_num_threads(threads)
 
@@ -403,6 +405,8 @@ def _run_ray(todo, address: str | None, gpu_share: float, finished, running, fn=
     started = not ray.is_initialized()
     if started:
         ray.init(address=address, log_to_driver=False)
+        if threading.current_thread() is threading.main_thread():  # ray.init installs its own SIGTERM handler
+            signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         task = ray.remote(num_cpus=1, num_gpus=gpu_share, max_retries=0)(fn)
         refs = {task.remote(j): j for j in todo}

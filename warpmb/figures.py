@@ -271,7 +271,7 @@ def plot_sources(experiment: str, records: list[dict], path: Path) -> None:
     and humanoid the MSE from lying start states (torso below 0.8 m) hatched beside it. The true model's
     reward is the dashed line. The MSE is on every source's test split pooled, under their pooled
     variance (``mse_pooled``: one yardstick for all sources), where every model of the task has it over
-    the same sources (``mse_pooled_sources``: the sources of one run); else each source's MSE on its own
+    the same sources (``mse_pooled_sources``: the experiment's sources); else each source's MSE on its own
     test split, normalised by its own training data."""
     plt = _plt()
     final = _final(records)

@@ -75,19 +75,23 @@ def scale_learner(scale: Scale, backend: str | None = None, precision: str = "fp
                          planner=planner, backend=backend, precision=precision)
 
 
+class NoDataset(ValueError):
+    """--data-root holds no dataset of the task and source (find_data_root_dataset)."""
+
+
 def find_data_root_dataset(root: Path, task: str, scale: Scale, levels: tuple[int, ...],
                            source: str = "mpc") -> tuple[Path, dict, dict]:
     """The dataset of ``task`` under ``--data-root`` (``ROOT/<task>`` or ``ROOT/<task>-<scale>-seed0``;
     for another source than mpc ``ROOT/<task>-<source>`` or ``ROOT/<task>-<scale>-seed0-<source>``)
     and two identities for the job hash: over ``levels`` (for settings that name the levels they train
     on, all among them) and over every level in the folder (for settings without ``levels``, which
-    train on all of them; the same where the folder holds just ``levels``). ValueError when it is
-    missing or does not fit."""
+    train on all of them; the same where the folder holds just ``levels``). NoDataset (a ValueError) when it is
+    missing, ValueError when it does not fit."""
     own = task if source == "mpc" else f"{task}-{source}"
     cands = [Path(root) / own, Path(root) / dataset_name(task, scale, source)]
     path = next((c for c in cands if (c / "meta.json").is_file()), None)
     if path is None:
-        raise ValueError(f"--data-root {root}: no dataset of {task} (looked for {' and '.join(map(str, cands))} "
+        raise NoDataset(f"--data-root {root}: no dataset of {task} (looked for {' and '.join(map(str, cands))} "
                          "with a meta.json)")
     meta = json.loads((path / "meta.json").read_text())
     if meta.get("task") != task:
@@ -357,7 +361,9 @@ def _pooled_sources(pairs, data: dict, scale: Scale, store: Path, data_root: Pat
         else:
             try:
                 path = str(find_data_root_dataset(data_root, task, scale, scale.levels, source)[0])
-            except ValueError:
+            except ValueError as e:  # left out of the pooled MSE; said where the folder is there but does not fit
+                if not isinstance(e, NoDataset):
+                    print(f"warpmb.ablate: note: the pooled test MSE leaves out {source}: {e}", file=sys.stderr)
                 continue
         sources[task] += ((source, path),)
     return sources
@@ -456,6 +462,13 @@ def _train(job: Job, store: Store, timings: dict, progress: bool) -> str | None:
     if job.collect:
         timings["collect_s"] = ensure_dataset(store, job.train_task, job.scale, job.device, job.setting.data_source,
                                               job.learned_backend, job.learner_precision)
+        for source, _ in job.test_data:  # the pooled MSE's other sources, here beside the trainings, not later
+            if source != job.setting.data_source:  # beside the evaluations
+                try:
+                    timings["collect_s"] += ensure_dataset(store, job.train_task, job.scale, job.device, source,
+                                                           job.learned_backend, job.learner_precision)
+                except (TrainingDiverged, ValueError, OSError):
+                    pass  # left out of the pooled MSE, which names it (mse_pooled_missing)
     dataset = Dataset.load(job.data_path, task=job.train_task)
     ckpt = job.model_path()
     device = resolve_device(job.device, announce=False)
