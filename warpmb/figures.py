@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from . import storage
-from .experiments import EXPERIMENTS
+from .experiments import DATA_SOURCES, EXPERIMENTS
 
 _MODEL_ORDER = {"true": 0, "det": 1, "stoch": 2}
 REWARD_YLIM = (0.0, 1030.0)
@@ -279,7 +279,8 @@ def plot_sources(experiment: str, records: list[dict], path: Path) -> None:
     fig, axes = _axes(plt, 2, max(1, len(tasks)))
     for col, task in enumerate(tasks):
         rec_t = [r for r in final if r["task"] == task]
-        sources = list(dict.fromkeys(r.get("data_source", "mpc") for r in rec_t if r["model"] != "true"))
+        sources = sorted(dict.fromkeys(r.get("data_source", "mpc") for r in rec_t if r["model"] != "true"),
+                         key=lambda src: DATA_SOURCES.index(src) if src in DATA_SOURCES else len(DATA_SOURCES))
         models = [m for m in ("det", "stoch") if any(r["model"] == m for r in rec_t)]
         learned = [r for r in rec_t if r["model"] != "true"]  # pooled over one set of sources, or not at all
         pooled = (all(r.get("mse_pooled") is not None for r in learned)
