@@ -148,6 +148,20 @@ def test_every_experiment_runs_end_to_end_at_smoke_scale(store, data_root, name,
     assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes
 
 
+def test_a_data_source_job_collects_its_pooled_mse_datasets_before_it_trains(tmp_path, monkeypatch):
+    """A job of one picked source collects the experiment's other sources' datasets (its pooled MSE's)
+    beside the trainings, before its own, not later beside the evaluations."""
+    from warpmb import jobs as jobs_mod
+    (job,) = plan_jobs(EXPERIMENTS["data-source"], ("cartpole-swingup",), 1, SMOKE, tmp_path, "cpu",
+                       settings=["det mpc"])
+    calls = []
+    monkeypatch.setattr(jobs_mod, "ensure_dataset", lambda st, task, sc, dev, source="mpc", *a: calls.append(source) or 0.0)
+    monkeypatch.setattr(jobs_mod.Dataset, "load", staticmethod(lambda *a, **k: None))
+    monkeypatch.setattr(jobs_mod, "train", lambda *a, **k: calls.append("train"))
+    jobs_mod._train(job, Store(tmp_path), {}, False)
+    assert calls == ["mpc", "learner", "mpc-starts", "train"]
+
+
 def test_a_source_whose_data_cannot_be_had_is_left_out_of_the_pooled_mse(store, monkeypatch, capsys):
     """The pooled test MSE of a data-source model goes on without a dataset that cannot be collected (a
     learner round that diverged): that source is named in mse_pooled_missing, the others are pooled."""
@@ -158,9 +172,6 @@ def test_a_source_whose_data_cannot_be_had_is_left_out_of_the_pooled_mse(store, 
     capsys.readouterr()
     job = next(j for j in plan_jobs(EXPERIMENTS["data-source"], ("cartpole-swingup",), 1, SMOKE, store, "cpu")
                if j.setting.label == "det mpc")
-    # mpc-starts, which no picked setting trains on, was collected for the pooled MSE before the trainings
-    starts = sorted((store / "data" / "cartpole-swingup-smoke-seed0-mpc-starts").glob("level_*.npz"))
-    assert len(starts) == 2 and max(p.stat().st_mtime_ns for p in starts) <= job.model_path().stat().st_mtime_ns
     real = jobs_mod.ensure_dataset
 
     def ensure(st, task, scale, device, source="mpc", *args):
