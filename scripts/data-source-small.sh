@@ -4,8 +4,8 @@
 # agent (mpc), the learning agent's rounds (learner) and the mpc levels as 4x the episodes of a quarter
 # the length (mpc-starts); det and stoch ensembles x 3 seeds, 12k updates, each final model planned on 2
 # full episodes with the torch CUDA-graph planner and scored on the test splits of all three sources
-# pooled (mse_pooled), and the true model; then the report. One ablation command per task evaluates
-# them all, so every model of a task gets the pooled MSE; --workers jobs at a time (default 6).
+# pooled (mse_pooled: all three sources, whichever command trains the model), and the true model; then
+# the report. One ablation command per task evaluates them all; --workers jobs at a time (default 6).
 # --models det (or stoch) runs one kind of ensemble on the three sources and no true-model rows; the
 # other kind can follow into the same OUT_DIR later, reusing its datasets.
 #
