@@ -462,13 +462,11 @@ def _train(job: Job, store: Store, timings: dict, progress: bool) -> str | None:
     if job.collect:
         timings["collect_s"] = ensure_dataset(store, job.train_task, job.scale, job.device, job.setting.data_source,
                                               job.learned_backend, job.learner_precision)
-        for source, _ in job.test_data:  # the pooled MSE's other sources, here beside the trainings, not later
-            if source != job.setting.data_source:  # beside the evaluations
-                try:
-                    timings["collect_s"] += ensure_dataset(store, job.train_task, job.scale, job.device, source,
-                                                           job.learned_backend, job.learner_precision)
-                except (TrainingDiverged, ValueError, OSError):
-                    pass  # left out of the pooled MSE, which names it (mse_pooled_missing)
+        # the pooled MSE's other sources here, beside the trainings, not later beside the evaluations (one that
+        # cannot be had is named by the pooled MSE, mse_pooled_missing)
+        t_collect = time.perf_counter()
+        _ensure_test_datasets(job, store, but=job.setting.data_source)
+        timings["collect_s"] += time.perf_counter() - t_collect
     dataset = Dataset.load(job.data_path, task=job.train_task)
     ckpt = job.model_path()
     device = resolve_device(job.device, announce=False)
@@ -608,14 +606,13 @@ def _pooled_test_mse(job: Job, store: Store, ckpt: Path, device) -> dict:
 def _pooled_test_mse_fields(job: Job, store: Store, ckpt: Path, device) -> dict:
     from .coverage import lying_start_mask
     from .metrics import pooled_multistep_mse, pooled_variance
-    sets, missing = {}, {}
+    sets, missing = {}, _ensure_test_datasets(job, store)
     for source, path in job.test_data:
+        if source in missing:
+            continue
         try:
-            if job.collect:
-                ensure_dataset(store, job.train_task, job.scale, job.device, source, job.learned_backend,
-                               job.learner_precision)
             sets[source] = Dataset.load(path, task=job.train_task)
-        except (TrainingDiverged, ValueError, OSError) as e:
+        except (ValueError, OSError) as e:
             missing[source] = f"{type(e).__name__}: {e}"
     out: dict[str, Any] = dict(mse_pooled_sources=[s for s, _ in job.test_data])
     if missing:
@@ -637,6 +634,22 @@ def _pooled_test_mse_fields(job: Job, store: Store, ckpt: Path, device) -> dict:
         if r.left_out:
             out[f"{key}_left_out"] = r.left_out
     return out
+
+
+def _ensure_test_datasets(job: Job, store: Store, but: str | None = None) -> dict[str, str]:
+    """Collects the datasets of the pooled MSE's sources (``job.test_data``, all ``but`` one) that the store
+    lacks, where the job collects its data; returns those that cannot be had (e.g. a learner round
+    diverged), source -> the error."""
+    missing = {}
+    for source, _ in job.test_data if job.collect else ():
+        if source == but:
+            continue
+        try:
+            ensure_dataset(store, job.train_task, job.scale, job.device, source, job.learned_backend,
+                           job.learner_precision)
+        except (TrainingDiverged, ValueError, OSError) as e:
+            missing[source] = f"{type(e).__name__}: {e}"
+    return missing
 
 
 def _readable_snapshots(ckpt: Path, wanted: list[int | None]) -> dict[int, Path]:
