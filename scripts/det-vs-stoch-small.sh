@@ -15,7 +15,7 @@ tasks=(cartpole-swingup finger-spin walker-walk)
 
 pids=()
 for t in "${tasks[@]}"; do
-  python -m warpmb.collect --task "$t" --episodes 100 --max-steps 500 --device cuda --out "$dir/data/$t" \
+  python -m warpmb.collect --task "$t" --source mpc --episodes 100 --max-steps 500 --device cuda --out "$dir/data/$t" \
     --no-progress &
   pids+=($!)
 done

@@ -18,7 +18,7 @@ run_all() {  # run_all: waits for every job started since the last call; fails i
 }
 pids=()
 for t in "${tasks[@]}"; do
-  python -m warpmb.collect --task "$t" --episodes 100 --max-steps 500 --device cuda --out "$dir/data/$t" \
+  python -m warpmb.collect --task "$t" --source mpc --episodes 100 --max-steps 500 --device cuda --out "$dir/data/$t" \
     --no-progress &
   pids+=($!)
 done

@@ -12,7 +12,7 @@ tasks=(cartpole-swingup walker-walk)
 
 pids=()
 for t in "${tasks[@]}"; do
-  python -m warpmb.collect --task "$t" --episodes 100 --max-steps 500 --device cuda --out "$dir/data/$t" \
+  python -m warpmb.collect --task "$t" --source mpc --episodes 100 --max-steps 500 --device cuda --out "$dir/data/$t" \
     --no-progress &
   pids+=($!)
 done

@@ -128,6 +128,15 @@ def test_a_diverging_round_exits_1_and_keeps_the_rounds_before_it(tmp_path, caps
     assert json.loads((out / "meta.json").read_text())["level_ids"] == [0]
 
 
+def test_collect_collects_from_the_learner_by_default(tmp_path):
+    """No --source: the learner's rounds (round 0 alone here: smooth random actions, nothing trained)."""
+    out = tmp_path / "d"
+    assert collect.main(["--task", "cartpole-swingup", "--out", str(out), "--episodes", "1", "--levels", "0",
+                         "--max-steps", "5", "--device", "cpu", "--no-progress"]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["source"] == "learner"
+
+
 @pytest.mark.parametrize("argv,message", [
     (["--source", "mpo"], "--source 'mpo' is not known; allowed: mpc, learner, mpc-starts"),
     (["--source", "learner", "--levels", "0,2"], "--levels must be 0,1,...,n-1, not 0,2"),
@@ -138,8 +147,10 @@ def test_a_diverging_round_exits_1_and_keeps_the_rounds_before_it(tmp_path, caps
     (["--source", "learner", "--learner-precision", "fp8"], "--learner-precision 'fp8' is not known; allowed: fp32"),
     (["--learner-precision", "tf32"], "--learner-precision apply to --source learner, not --source mpc"),
     (["--source", "learner", "--learner-net", "2x"], "give LAYERSxUNITS"),
-    (["--learner-updates", "5"], "--learner-updates apply to --source learner, not --source mpc"),
+    (["--source", "mpc", "--learner-updates", "5"], "--learner-updates apply to --source learner, not --source mpc"),
     (["--max-steps", "5000"], "--max-steps 5000 is longer than cartpole-swingup's episode of 1000"),
+    (["--random-actions", "smooth"], "--random-actions apply to --source mpc or mpc-starts, not --source learner"),
+    (["--action-noise", "colored"], "--action-noise apply to --source mpc or mpc-starts, not --source learner"),
     (["--source", "mpc-starts", "--max-steps", "3"], "--max-steps 3 must be >= 4"),
 ])
 def test_collect_refuses_bad_sources_with_exit_code_2(tmp_path, capsys, argv, message):
@@ -213,8 +224,9 @@ def test_collect_flags_levels_that_do_not_spread(tmp_path, capsys, monkeypatch):
         return ep, np.zeros(n)
     monkeypatch.setattr(collect, "collect_batch", same)
     out = tmp_path / "flat"
-    assert collect.main(["--task", "cartpole-swingup", "--out", str(out), "--episodes", "2", "--levels", "0,1",
-                         "--max-steps", "6", "--device", "cpu", "--backend", "mujoco-c", "--no-progress"]) == 0
+    assert collect.main(["--task", "cartpole-swingup", "--source", "mpc", "--out", str(out), "--episodes", "2",
+                         "--levels", "0,1", "--max-steps", "6", "--device", "cpu", "--backend", "mujoco-c",
+                         "--no-progress"]) == 0
     cap = capsys.readouterr()
     assert json.loads(cap.out)["flat_levels"] == [[0, 1]]
     assert "levels 0 and 1 do not spread" in cap.err
@@ -228,8 +240,8 @@ def tiny_checkpoint(tmp_path_factory):
     from warpmb.config import paper_train_config
     from warpmb.train import train
     d = tmp_path_factory.mktemp("tp")
-    assert collect.main(["--task", "cartpole-swingup", "--out", str(d / "data"), "--episodes", "2", "--levels", "0",
-                         "--max-steps", "30", "--device", "cpu", "--no-progress"]) == 0
+    assert collect.main(["--task", "cartpole-swingup", "--source", "mpc", "--out", str(d / "data"), "--episodes", "2",
+                         "--levels", "0", "--max-steps", "30", "--device", "cpu", "--no-progress"]) == 0
     cfg = paper_train_config("cartpole-swingup", "det", hidden_layers=2, hidden_units=16, updates=5, horizon=2)
     train(cfg, Dataset.load(d / "data"), d / "m.pt", progress=False)
     return d / "m.pt"

@@ -189,7 +189,7 @@ def test_train_moves_a_damaged_checkpoint_aside_refuses_other_settings_and_sums_
 
 # ------------------------------------------------------------------------------------------ collect
 
-COLLECT = ["--task", "cartpole-swingup", "--episodes", "2", "--levels", "0", "--max-steps", "5", "--envs", "1",
+COLLECT = ["--task", "cartpole-swingup", "--source", "mpc", "--episodes", "2", "--levels", "0", "--max-steps", "5", "--envs", "1",
            "--device", "cpu", "--no-progress"]
 
 

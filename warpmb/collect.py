@@ -1,10 +1,15 @@
 """Collects the datasets of five competence levels for a task.
 
     python -m warpmb.collect --task walker-walk --out data/walker-walk            # 5 x 100 episodes
+    python -m warpmb.collect --task walker-walk --source mpc --out data/walker-walk
 
-The paper recorded five snapshots of a learning agent (MPO). Here the levels come from the true
-model's MPC agent instead, so that no RL agent has to be trained first; competence rises with the
-planning budget and falls with the noise added to the executed actions:
+The paper recorded five snapshots of a learning agent (MPO). The default source, ``learner``
+(warpmb.learner), is this project's own learning agent: round 0 acts with the planner's smooth random
+samples, round k trains an ensemble on rounds 0 .. k-1 and collects with the CEM agent planning on it.
+At equal transitions its data gave the best or a tied-best deterministic ensemble on walker-walk,
+finger-spin and cartpole-swingup (docs/results.md, the data-source ablation). ``mpc`` takes the levels
+from the true model's MPC agent instead, no agent trained first (the rule of the ablations' datasets);
+competence rises with the planning budget and falls with the noise added to the executed actions:
 
     level 0: uniform random actions (held for a control step); with ``--random-actions smooth``
              the planner's own samples from a zero mean instead (colored noise over control points,
@@ -446,10 +451,11 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", required=True, help=f"one of: {', '.join(TASK_NAMES)}")
     p.add_argument("--out", required=True, type=Path)
-    p.add_argument("--source", default="mpc",
-                   help=f"where the levels come from: {', '.join(SOURCES)} (default mpc: the true model's MPC agent "
-                        "made weaker; learner: the learning agent's rounds, warpmb.learner; mpc-starts: the mpc "
-                        f"levels as {STARTS_FACTOR}x the episodes of 1/{STARTS_FACTOR} the length)")
+    p.add_argument("--source", default="learner",
+                   help=f"where the levels come from: {', '.join(SOURCES)} (default learner: the learning agent's "
+                        "rounds, warpmb.learner; mpc: the true model's MPC agent made weaker, the rule of the "
+                        f"ablations' datasets; mpc-starts: the mpc levels as {STARTS_FACTOR}x the episodes of "
+                        f"1/{STARTS_FACTOR} the length)")
     p.add_argument("--episodes", type=int, default=500, help="episodes over all levels (split evenly)")
     p.add_argument("--levels", default="0,1,2,3,4")
     p.add_argument("--max-steps", type=int, default=None, help="control steps per episode (default: full)")
@@ -520,6 +526,11 @@ def main(argv: list[str] | None = None) -> int:
             learner.train_config(task.name, args.seed)  # a network the trainer refuses fails here
         elif learner_given:
             raise ValueError(f"{', '.join(learner_given)} apply to --source learner, not --source {args.source}")
+        mpc_given = [f for f, v, d in (("--random-actions", args.random_actions, "uniform"),
+                                       ("--action-noise", args.action_noise, "gaussian")) if v != d]
+        if args.source == "learner" and mpc_given:
+            raise ValueError(f"{', '.join(mpc_given)} apply to --source mpc or mpc-starts, not --source learner "
+                             "(the learner's round 0 always acts with smooth random actions)")
         if args.seed < 0:
             raise ValueError(f"--seed {args.seed} is not allowed; it must be >= 0")
         storage.check_out_folder(args.out)
