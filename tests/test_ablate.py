@@ -323,6 +323,7 @@ def test_a_record_keeps_the_data_levels_read_before_its_evaluation(tmp_path, dat
     (rec,) = _records(out, "det-vs-stoch")
     assert rec["status"] == "ok" and rec["dataset_returns"] == {
         lv: {"mean": m["return_mean"], "max": m["return_max"]} for lv, m in meta["levels"].items()}
+    assert rec["data_path"] == str(next(data.glob("*/meta.gone")).parent.resolve())  # where report finds its levels
 
 
 def test_the_ray_backend_on_a_local_instance(tmp_path, data_root, capsys):

@@ -302,6 +302,29 @@ def test_export_takes_the_stores_dataset_levels_and_a_study_figure_draws_them(st
     assert path.name == "level_returns.png" and path.stat().st_size > 5000
 
 
+def test_export_and_report_take_the_levels_of_data_read_from_outside_the_store(tmp_path, capsys):
+    """A job trained with --data-root names its data folder (data_path): --export and the report's datasets
+    section take that dataset's levels from there, and a named folder that is gone is left out with a note."""
+    outside = tmp_path / "elsewhere" / "cartpole-swingup-smoke-seed0"
+    outside.mkdir(parents=True)
+    outside.joinpath("meta.json").write_text(json.dumps({"task": "cartpole-swingup", "levels": {"0": dict(
+        task="cartpole-swingup", level=0, n_episodes=2, max_steps=100, returns=[1.0, 3.0], return_min=1.0,
+        return_mean=2.0, return_max=3.0, device_name="CPU: test", date="2026-12-13")}}))
+    st = Store(tmp_path / "store")
+    st.write(dict(_rec("det-vs-stoch", "cartpole-swingup", "det", "det", 0, 200, [500], final=True),
+                  data_path=str(outside)))
+    st.write(dict(_rec("det-vs-stoch", "cartpole-swingup", "det", "det", 1, 200, [510], final=True),
+                  data_path=str(tmp_path / "gone")))
+    published.export([st.root], tmp_path / "s")
+    assert "the training data " + str(tmp_path / "gone") in capsys.readouterr().err
+    records = published.Study.load(tmp_path / "s").records
+    assert [(r["dataset"], r["return_mean"]) for r in records if r.get("kind") == "level"] == [
+        ("cartpole-swingup-smoke-seed0", 2.0)]
+    assert all("data_path" not in r for r in records)  # a machine's path is not published
+    text = report.report(st.root).read_text()
+    assert "| cartpole-swingup | 0 | 2 x 100 | 1.0 / 2.0 / 3.0 |" in text.split("## Datasets")[1]
+
+
 def test_a_study_with_dataset_levels_merges_with_a_store(store, tmp_path):
     """A published study's level rows are no job's records: exporting it together with another store
     (--export STORE results/OLD) keeps its jobs and its levels once each, and the report reads it."""

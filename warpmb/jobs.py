@@ -498,7 +498,8 @@ def _run(job: Job, store: Store, t0: float, progress: bool) -> tuple[str, int]:
     common = dict(experiment=job.experiment, job_id=job.job_id, job_hash=job.job_hash, scale=job.scale.name,
                   task=job.task, train_task=job.train_task, setting=job.setting.label, model=job.setting.model,
                   data_source=job.setting.data_source,
-                  x=job.setting.x, seed=job.seed, settings=job.settings(), device=str(device),
+                  x=job.setting.x, seed=job.seed, settings=job.settings(),
+                  data_path=None if job.data_path is None else str(Path(job.data_path).resolve()), device=str(device),
                   device_name=device_name(device), host=socket.gethostname(), versions=storage.versions())
     written = 0
     data_returns: dict = {}  # the training data's level returns, read once the data are there (below)

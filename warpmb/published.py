@@ -36,6 +36,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import sys
 from collections import defaultdict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -116,20 +117,34 @@ def level_row(level_meta: dict, dataset: str) -> dict:
     return _round({k: v for k, v in row.items() if v is not None})
 
 
-def dataset_level_rows(roots: Sequence[Path]) -> list[dict]:
+def _meta_level_rows(meta: Path) -> list[dict]:
+    """The rows of kind "level" of the dataset whose meta.json is ``meta`` (named by its folder)."""
+    levels = json.loads(meta.read_text()).get("levels", {})
+    return [level_row(m, meta.parent.name) for _, m in sorted(levels.items(), key=lambda kv: int(kv[0]))]
+
+
+def recorded_data_paths(records: Sequence[dict]) -> list[str]:
+    """The training-data folders the records name (``data_path``; e.g. datasets read with ablate's
+    --data-root, outside any store), each once, in order."""
+    return list(dict.fromkeys(r["data_path"] for r in records if r.get("data_path")))
+
+
+def dataset_level_rows(roots: Sequence[Path], data_paths: Sequence[str | Path] = ()) -> list[dict]:
     """The levels of every dataset the stores ``roots`` collected (``data/*/meta.json``) as rows of kind
     "level" (level_row), by store, dataset folder and level; a published study folder among ``roots``
-    gives its own rows of kind "level". A level found in several roots is taken from the first."""
+    gives its own rows of kind "level"; then those of the dataset folders ``data_paths`` (their
+    meta.json; a folder not there is skipped). A level found in several places is taken from the first."""
     rows: dict[tuple, dict] = {}  # (dataset, task, level) -> the first root's row, as jobs are merged
     for root in roots:
         if (Path(root) / RECORDS_FILE).is_file():
             found = [r for r in read_records(root) if r.get("kind") == "level"]
         else:
-            found = []
-            for meta in sorted(Path(root).glob("data/*/meta.json")):
-                levels = json.loads(meta.read_text()).get("levels", {})
-                found += [level_row(m, meta.parent.name) for _, m in sorted(levels.items(), key=lambda kv: int(kv[0]))]
+            found = [r for meta in sorted(Path(root).glob("data/*/meta.json")) for r in _meta_level_rows(meta)]
         for r in found:
+            rows.setdefault((r["dataset"], r["task"], r["level"]), r)
+    for folder in data_paths:
+        meta = Path(folder) / "meta.json"
+        for r in _meta_level_rows(meta) if meta.is_file() else ():
             rows.setdefault((r["dataset"], r["task"], r["level"]), r)
     return list(rows.values())
 
@@ -137,14 +152,21 @@ def dataset_level_rows(roots: Sequence[Path]) -> list[dict]:
 def export(roots: Sequence[Path], folder: Path) -> Path:
     """The records of the stores ``roots`` (merged as the report merges them) compacted into
     ``folder/records.jsonl``, followed by the levels of the datasets the stores collected (``data/*/``,
-    rows of kind "level"); a ``study.json`` naming the experiments' figures is written beside them where
-    there is none. Returns the records file."""
+    rows of kind "level") and of those the records trained on elsewhere (``data_path``, e.g. --data-root);
+    a ``study.json`` naming the experiments' figures is written beside them where there is none. Returns
+    the records file."""
     roots = report._distinct_stores(roots)
     by_experiment, _, _ = report.merged_records(roots)
-    records = [compact(r) for recs in by_experiment.values() for r in recs]
+    raw = [r for recs in by_experiment.values() for r in recs]
+    records = [compact(r) for r in raw]
     if not records:
         raise PublishError(f"no records in {', '.join(map(str, roots))}")
-    records += dataset_level_rows(roots)
+    data_paths = recorded_data_paths(raw)
+    for data in data_paths:
+        if not (Path(data) / "meta.json").is_file():
+            print(f"warpmb.report: note: the training data {data} that records name are not there; their levels "
+                  "are left out (add a store or study that has them)", file=sys.stderr)
+    records += dataset_level_rows(roots, data_paths)
     folder = Path(folder)
     path = write_records(folder, records)
     if not (folder / STUDY_FILE).exists():

@@ -265,16 +265,17 @@ def report(roots: Path | Sequence[Path], out: Path | None = None, with_clips: bo
                 index += ["Final models' 0.5 s multi-step MSE by observation field (mean over the field's "
                           "dimensions and the seeds; the MSE is the mean over all dimensions).", "", fields]
             index += clip_lines.get((name, scale), [])
-    index += _dataset_section(roots, out)
+    index += _dataset_section(roots, out, [r for recs in by_experiment.values() for r in recs])
     path = out / "index.md"
     storage.write_text(path, "\n".join(index) + "\n")
     return path
 
 
-def _dataset_section(roots: Sequence[Path], out: Path) -> list[str]:
-    """The report's datasets: every level of the stores' ``data/*`` with its coverage, a figure and a table."""
-    from .published import dataset_level_rows, table_coverage
-    rows = dataset_level_rows(roots)
+def _dataset_section(roots: Sequence[Path], out: Path, records: Sequence[dict] = ()) -> list[str]:
+    """The report's datasets: every level of the stores' ``data/*`` and of the other training-data folders
+    the ``records`` name (``data_path``, e.g. --data-root) with its coverage, a figure and a table."""
+    from .published import dataset_level_rows, recorded_data_paths, table_coverage
+    rows = dataset_level_rows(roots, recorded_data_paths(records))
     if not rows:
         return []
     plot_coverage(rows, out / "datasets-coverage.png")
