@@ -140,6 +140,7 @@ def test_collect_collects_from_the_learner_by_default(tmp_path):
 @pytest.mark.parametrize("argv,message", [
     (["--source", "mpo"], "--source 'mpo' is not known; allowed: mpc, learner, mpc-starts"),
     (["--source", "learner", "--levels", "0,2"], "--levels must be 0,1,...,n-1, not 0,2"),
+    (["--levels", "0,4"], "not 0,4 (--source mpc collects any levels)"),  # the default source is the learner
     (["--source", "learner", "--learner-particles", "1"], "--learner-particles 1 is not allowed"),
     (["--source", "learner", "--learner-noise", "-0.1"], "--learner-noise -0.1 is not allowed"),
     (["--source", "learner", "--learner-model", "gp"], "--learner-model 'gp' is not known; allowed: det, stoch"),

@@ -384,7 +384,7 @@ def collect_dataset(task: Task, out: Path, *, levels: list[int], episodes_per_le
         raise ValueError(f"--backend {backend!r} is not known; allowed: {', '.join(TRUE_BACKENDS)}")
     if source == "learner" and sorted(levels) != list(range(len(levels))):
         raise ValueError(f"--source learner collects rounds in order: --levels must be 0,1,...,n-1, "
-                         f"not {','.join(map(str, levels))}")
+                         f"not {','.join(map(str, levels))} (--source mpc collects any levels)")
     n_envs = min(n_envs or (100 if device.type == "cuda" else 1), per_level)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
