@@ -146,7 +146,7 @@ def test_collect_collects_from_the_learner_by_default(tmp_path):
     (["--source", "learner", "--learner-model", "gp"], "--learner-model 'gp' is not known; allowed: det, stoch"),
     (["--source", "learner", "--learner-backend", "jax"], "--learner-backend 'jax' is not known"),
     (["--source", "learner", "--learner-precision", "fp8"], "--learner-precision 'fp8' is not known; allowed: fp32"),
-    (["--learner-precision", "tf32"], "--learner-precision apply to --source learner, not --source mpc"),
+    (["--source", "mpc", "--learner-precision", "tf32"], "--learner-precision apply to --source learner, not --source mpc"),
     (["--source", "learner", "--learner-net", "2x"], "give LAYERSxUNITS"),
     (["--source", "mpc", "--learner-updates", "5"], "--learner-updates apply to --source learner, not --source mpc"),
     (["--max-steps", "5000"], "--max-steps 5000 is longer than cartpole-swingup's episode of 1000"),
