@@ -182,6 +182,11 @@ def test_a_source_whose_data_cannot_be_had_is_left_out_of_the_pooled_mse(store, 
     ckpt = jobs_mod.list_snapshots(job.model_path())[SMOKE.updates]
     got = jobs_mod._pooled_test_mse(job, Store(store), ckpt, "cpu")
     assert "non-finite loss" in got["mse_pooled_missing"]["learner"]
+    # the diverging round is not trained again by the next job of the process that pools it
+    monkeypatch.setattr(jobs_mod, "ensure_dataset", lambda st, task, scale, device, source="mpc", *args:
+                        pytest.fail(f"{source} collected again") if source == "learner" else 0.0)
+    assert "non-finite loss" in jobs_mod._ensure_test_datasets(job, Store(store))["learner"]
+    monkeypatch.setattr(jobs_mod, "ensure_dataset", ensure)
     assert set(got["mse_pooled_by_source"]) == {"mpc"} and set(got["mse_pooled_left_out"]) == {"mpc-starts"}
     assert got["mse_pooled_sources"] == ["mpc", "learner", "mpc-starts"]  # what was planned
     # any other failure becomes mse_pooled_error (the evaluation's record is still written)

@@ -637,19 +637,29 @@ def _pooled_test_mse_fields(job: Job, store: Store, ckpt: Path, device) -> dict:
     return out
 
 
+_UNOBTAINABLE: dict[tuple, str] = {}
+"""(store, task, scale, source, learner backend and precision) -> why its dataset could not be collected, in
+this process: a learner round that diverged is not trained again for every job that pools it."""
+
+
 def _ensure_test_datasets(job: Job, store: Store, but: str | None = None) -> dict[str, str]:
     """Collects the datasets of the pooled MSE's sources (``job.test_data``, all ``but`` one) that the store
     lacks, where the job collects its data; returns those that cannot be had (e.g. a learner round
-    diverged), source -> the error."""
+    diverged), source -> the error. A dataset that failed once in this process is not tried again."""
     missing = {}
     for source, _ in job.test_data if job.collect else ():
         if source == but:
+            continue
+        key = (str(Path(store.root).resolve()), job.train_task, job.scale.name, source, job.learned_backend,
+               job.learner_precision)
+        if key in _UNOBTAINABLE:
+            missing[source] = _UNOBTAINABLE[key]
             continue
         try:
             ensure_dataset(store, job.train_task, job.scale, job.device, source, job.learned_backend,
                            job.learner_precision)
         except (TrainingDiverged, ValueError, OSError) as e:
-            missing[source] = f"{type(e).__name__}: {e}"
+            missing[source] = _UNOBTAINABLE[key] = f"{type(e).__name__}: {e}"
     return missing
 
 
