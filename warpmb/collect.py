@@ -6,8 +6,8 @@
 The paper recorded five snapshots of a learning agent (MPO). The default source, ``learner``
 (warpmb.learner), is this project's own learning agent: round 0 acts with the planner's smooth random
 samples, round k trains an ensemble on rounds 0 .. k-1 and collects with the CEM agent planning on it.
-At equal transitions its data gave the best or a tied-best deterministic ensemble on walker-walk,
-finger-spin and cartpole-swingup (docs/results.md, the data-source ablation). ``mpc`` takes the levels
+At equal transitions its data gave the best deterministic ensemble on walker-walk and cartpole-swingup
+and, within the seed spread, on finger-spin (docs/results.md, the data-source ablation). ``mpc`` takes the levels
 from the true model's MPC agent instead, no agent trained first (the rule of the ablations' datasets);
 competence rises with the planning budget and falls with the noise added to the executed actions:
 
