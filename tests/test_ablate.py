@@ -155,7 +155,8 @@ def test_a_data_source_job_collects_its_pooled_mse_datasets_before_it_trains(tmp
     (job,) = plan_jobs(EXPERIMENTS["data-source"], ("cartpole-swingup",), 1, SMOKE, tmp_path, "cpu",
                        settings=["det mpc"])
     calls = []
-    monkeypatch.setattr(jobs_mod, "ensure_dataset", lambda st, task, sc, dev, source="mpc", *a: calls.append(source) or 0.0)
+    monkeypatch.setattr(jobs_mod, "ensure_dataset",
+                        lambda st, task, sc, dev, source="mpc", *a: calls.append(source) or 0.0)
     monkeypatch.setattr(jobs_mod.Dataset, "load", staticmethod(lambda *a, **k: None))
     monkeypatch.setattr(jobs_mod, "train", lambda *a, **k: calls.append("train"))
     jobs_mod._train(job, Store(tmp_path), {}, False)

@@ -16,8 +16,8 @@ from warpmb.losses import gather_windows, sample_windows
 @pytest.fixture(scope="module")
 def dataset_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("ds")
-    assert collect.main(["--task", "walker-walk", "--source", "mpc", "--out", str(out), "--episodes", "10", "--levels", "0,4",
-                         "--max-steps", "4", "--envs", "3", "--device", "cpu", "--no-progress"]) == 0
+    assert collect.main(["--task", "walker-walk", "--source", "mpc", "--out", str(out), "--episodes", "10",
+                         "--levels", "0,4", "--max-steps", "4", "--envs", "3", "--device", "cpu", "--no-progress"]) == 0
     return out
 
 
@@ -45,8 +45,8 @@ def test_collection_round_trip(dataset_dir):
 
 def test_collect_resumes_finished_levels(dataset_dir, capsys):
     mtime = (dataset_dir / "level_0.npz").stat().st_mtime_ns
-    assert collect.main(["--task", "walker-walk", "--source", "mpc", "--out", str(dataset_dir), "--episodes", "10", "--levels", "0,4",
-                         "--max-steps", "4", "--envs", "3", "--device", "cpu", "--no-progress"]) == 0
+    assert collect.main(["--task", "walker-walk", "--source", "mpc", "--out", str(dataset_dir), "--episodes", "10",
+                         "--levels", "0,4", "--max-steps", "4", "--envs", "3", "--device", "cpu", "--no-progress"]) == 0
     assert "already collected" in capsys.readouterr().err
     assert (dataset_dir / "level_0.npz").stat().st_mtime_ns == mtime
 
@@ -186,8 +186,8 @@ def test_mean_action_label_explains_the_simulated_velocity_change(tmp_path):
     """Against C MuJoCo: ball_in_cup at the paper's 0.04 s model step spans 4 random 0.01 s actions; the
     cup's velocity change over the step is far better explained (linear least squares on obs and action)
     by the mean action than by the first (on this data, 2026-12-15: R^2 0.87 against 0.56)."""
-    assert collect.main(["--task", "ball_in_cup-catch", "--source", "mpc", "--out", str(tmp_path), "--episodes", "4", "--levels", "0",
-                         "--max-steps", "200", "--envs", "4", "--device", "cpu", "--no-progress"]) == 0
+    assert collect.main(["--task", "ball_in_cup-catch", "--source", "mpc", "--out", str(tmp_path), "--episodes", "4",
+                         "--levels", "0", "--max-steps", "200", "--envs", "4", "--device", "cpu", "--no-progress"]) == 0
     ds = Dataset.load(tmp_path)
     ep = ds.levels[0]
     sub = subsample(ep, ds.base_dt, 0.04)
@@ -267,8 +267,9 @@ def test_smooth_random_level_samples_as_the_planner_does(tmp_path):
     out = {}
     for kind in ("uniform", "smooth"):
         out[kind] = tmp_path / kind
-        assert collect.main(["--task", "walker-walk", "--source", "mpc", "--out", str(out[kind]), "--episodes", "2", "--levels", "0",
-                             "--max-steps", "60", "--envs", "2", "--device", "cpu", "--random-actions", kind,
+        assert collect.main(["--task", "walker-walk", "--source", "mpc", "--out", str(out[kind]), "--episodes", "2",
+                             "--levels", "0", "--max-steps", "60", "--envs", "2", "--device", "cpu",
+                             "--random-actions", kind,
                              "--no-progress"]) == 0
     metas = {k: json.loads((v / "meta.json").read_text())["levels"]["0"] for k, v in out.items()}
     assert metas["smooth"]["random_actions"] == "smooth" and "random_actions" not in metas["uniform"]
@@ -299,8 +300,8 @@ def test_colored_action_noise_levels(tmp_path, capsys):
     out = {}
     for kind in ("gaussian", "colored"):
         out[kind] = tmp_path / kind
-        assert collect.main(["--task", "cartpole-swingup", "--source", "mpc", "--out", str(out[kind]), "--episodes", "2",
-                             "--levels", "1,4", "--max-steps", "6", "--envs", "1", "--device", "cpu",
+        assert collect.main(["--task", "cartpole-swingup", "--source", "mpc", "--out", str(out[kind]),
+                             "--episodes", "2", "--levels", "1,4", "--max-steps", "6", "--envs", "1", "--device", "cpu",
                              "--action-noise", kind, "--no-progress"]) == 0
     metas = {k: json.loads((v / "meta.json").read_text())["levels"] for k, v in out.items()}
     assert metas["colored"]["1"]["action_noise"] == "colored" and "action_noise" not in metas["gaussian"]["1"]
@@ -309,8 +310,8 @@ def test_colored_action_noise_levels(tmp_path, capsys):
     acts = {k: Dataset.load(v).levels[1].actions for k, v in out.items()}
     assert not np.allclose(acts["colored"], acts["gaussian"])
     with pytest.raises(SystemExit):
-        collect.main(["--task", "cartpole-swingup", "--source", "mpc", "--out", str(tmp_path / "x"), "--levels", "0,4", "--episodes", "2",
-                      "--device", "cpu", "--action-noise", "colored"])
+        collect.main(["--task", "cartpole-swingup", "--source", "mpc", "--out", str(tmp_path / "x"), "--levels", "0,4",
+                      "--episodes", "2", "--device", "cpu", "--action-noise", "colored"])
     assert "acts on the noisy levels 1-3, which --levels 0,4 leaves out" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         collect.main(["--task", "cartpole-swingup", "--source", "mpc", "--out", str(tmp_path / "x"), "--device", "cpu",

@@ -13,8 +13,9 @@ from warpmb.diagnose import mse_by_dim, plan_disagreement, summarize_runs
 def checkpoint(tmp_path_factory):
     root = tmp_path_factory.mktemp("pipe")
     data, ckpt = root / "data", root / "model.pt"
-    assert collect.main(["--task", "cartpole-swingup", "--source", "mpc", "--out", str(data), "--episodes", "4", "--levels", "0,1",
-                         "--max-steps", "60", "--envs", "2", "--device", "cpu", "--no-progress"]) == 0
+    assert collect.main(["--task", "cartpole-swingup", "--source", "mpc", "--out", str(data), "--episodes", "4",
+                         "--levels", "0,1", "--max-steps", "60", "--envs", "2", "--device", "cpu",
+                         "--no-progress"]) == 0
     assert train.main(["--task", "cartpole-swingup", "--data", str(data), "--out", str(ckpt), "--ensemble", "2",
                        "--hidden-units", "16", "--horizon", "2", "--updates", "40", "--batch-size", "32",
                        "--device", "cpu", "--no-progress"]) == 0

@@ -189,8 +189,8 @@ def test_train_moves_a_damaged_checkpoint_aside_refuses_other_settings_and_sums_
 
 # ------------------------------------------------------------------------------------------ collect
 
-COLLECT = ["--task", "cartpole-swingup", "--source", "mpc", "--episodes", "2", "--levels", "0", "--max-steps", "5", "--envs", "1",
-           "--device", "cpu", "--no-progress"]
+COLLECT = ["--task", "cartpole-swingup", "--source", "mpc", "--episodes", "2", "--levels", "0", "--max-steps", "5",
+           "--envs", "1", "--device", "cpu", "--no-progress"]
 
 
 def test_collect_moves_a_truncated_level_aside_and_collects_it_again(tmp_path, capsys):

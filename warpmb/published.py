@@ -134,18 +134,17 @@ def dataset_level_rows(roots: Sequence[Path], data_paths: Sequence[str | Path] =
     "level" (level_row), by store, dataset folder and level; a published study folder among ``roots``
     gives its own rows of kind "level"; then those of the dataset folders ``data_paths`` (their
     meta.json; a folder not there is skipped). A level found in several places is taken from the first."""
-    rows: dict[tuple, dict] = {}  # (dataset, task, level) -> the first root's row, as jobs are merged
+    found: list[dict] = []
     for root in roots:
         if (Path(root) / RECORDS_FILE).is_file():
-            found = [r for r in read_records(root) if r.get("kind") == "level"]
+            found += [r for r in read_records(root) if r.get("kind") == "level"]
         else:
-            found = [r for meta in sorted(Path(root).glob("data/*/meta.json")) for r in _meta_level_rows(meta)]
-        for r in found:
-            rows.setdefault((r["dataset"], r["task"], r["level"]), r)
-    for folder in data_paths:
-        meta = Path(folder) / "meta.json"
-        for r in _meta_level_rows(meta) if meta.is_file() else ():
-            rows.setdefault((r["dataset"], r["task"], r["level"]), r)
+            found += [r for meta in sorted(Path(root).glob("data/*/meta.json")) for r in _meta_level_rows(meta)]
+    metas = [Path(folder) / "meta.json" for folder in data_paths]
+    found += [r for meta in metas if meta.is_file() for r in _meta_level_rows(meta)]
+    rows: dict[tuple, dict] = {}  # (dataset, task, level) -> the first row found, as jobs are merged
+    for r in found:
+        rows.setdefault((r["dataset"], r["task"], r["level"]), r)
     return list(rows.values())
 
 
