@@ -25,7 +25,9 @@ diverged; nothing is replaced.
 Two paths compute the same thing:
 - tiled (fast, kernels/rollout_fused.py): one tiled launch for all T steps. Block (e, k) owns `rows`
   slots of member e and keeps their state in shared memory for the whole horizon; every step streams
-  the member's weights through one (chunk, H) shared tile, and one lane per row scores the reward. At
+  the member's weights through one (chunk, H) shared tile, and one lane per row scores the reward.
+  With the register GEMM (TileConfig.gemm "register", kernels/dense_layer.py) each hidden layer keeps
+  its outputs in registers and streams the weights through two (chunk, H) tiles copied ahead. At
   fp16/bf16 (TileConfig.precision) the weights, normalized inputs and activations are stored in 16
   bits and multiplied with fp32 accumulation; state and rewards stay fp32. One
   compiled module per (task reward function, obs_dim, act_dim, width, depth, head, rows, chunk, matmul

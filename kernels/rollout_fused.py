@@ -1,8 +1,9 @@
 """The tiled path of the fused rollout (kernels/rollout.py): one tiled launch for all T steps.
 
 Block (e, k) owns ``rows`` slots of member e and keeps their state in shared memory for the whole
-horizon; every step streams the member's weights through one (chunk, H) shared tile, and one lane per
-row scores the reward. _fused_kernel builds (and caches in _FUSED_KERNELS) one kernel, in its own Warp
+horizon; every step streams the member's weights through one (chunk, H) shared tile (two, double
+buffered, with the register GEMM: kernels/dense_layer.py computes each hidden layer, the head keeps
+Warp's scalar GEMM), and one lane per row scores the reward. _fused_kernel builds (and caches in _FUSED_KERNELS) one kernel, in its own Warp
 module, per (task reward function, obs_dim, act_dim, width, depth, head, rows, chunk, matmul precision,
 register cap, weight staging rows); the GEMM is an option of that module (_with_gemm). launch_tiled
 launches it; compile_rollout_aot compiles it for a GPU without one.
@@ -19,6 +20,7 @@ from typing import Any
 import warp as wp
 
 from . import init_warp
+from .dense_layer import dense_layer
 from .ensemble_mlp import EnsembleMLPParams, _activate, _det_update, _gauss_update, _normalize, _round_up
 from .rewards import clamp_unit, task_reward_func
 from .rollout_common import (
@@ -56,7 +58,7 @@ def act_rows_for(rows: int) -> int:
 
 _FUSED_KERNELS: dict[tuple, wp.Kernel] = {}
 """Built kernels by (reward_fn.key, D, A, H, depth, gaussian, rows, chunk, precision, max_registers,
-staging rows of the hidden and of the input layer's chunks)."""
+staging rows of the hidden and of the input layer's chunks, register GEMM)."""
 
 
 def _fused_kernel(
@@ -67,7 +69,8 @@ def _fused_kernel(
     """The tiled rollout kernel of one network shape, task reward, tiling and matmul precision, with
     ``max_registers`` per thread (register_cap; None: no cap), staging weights ``stage_rows`` rows at a
     time (TileConfig.stage_rows; stage_rows_for makes it divide each chunk), matmuls by
-    gemm_for(precision, gemm) (TileConfig.gemm). None for stage_rows or gemm: the default a TileConfig
+    gemm_for(precision, gemm) (TileConfig.gemm; "register": the hidden layers by dense_layer, its own
+    kernel of the cache, whose head multiplies with the scalar GEMM). None for stage_rows or gemm: the default a TileConfig
     made now takes (WARPMB_STAGE_ROWS, WARPMB_GEMM).
 
     Every matmul site calls ``wp.tile_matmul`` itself. A generic ``@wp.func`` wrapper (as before
@@ -86,14 +89,16 @@ def _fused_kernel(
     sub_h = stage_rows_for(stage, chunk)  # rows per staging tile of the (chunk x h) weight slices
     sub_in = stage_rows_for(stage, in_chunk)  # and of the input layer's (in_chunk x h) ones
     gemm = gemm_for(precision, gemm)
-    key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers, sub_h, sub_in)
+    reg = gemm == "register"  # the hidden layers by dense_layer, the head by the scalar GEMM
+    key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers, sub_h, sub_in, reg)
     if key in _FUSED_KERNELS:
-        return _with_gemm(_FUSED_KERNELS[key], gemm)
+        return _with_gemm(_FUSED_KERNELS[key], "scalar" if reg else gemm)
     tf32 = precision == "tf32"  # a bool: Warp hashes no str constants
     low = precision in LOW_PRECISIONS  # matmul inputs in 16 bits, fp32 accumulation
     wdt = storage_dtype(precision)
     act_rows = act_rows_for(rows)
     in_pad = _round_up(d + a, in_chunk)
+    buf_rows = 2 * chunk  # register GEMM: the double buffer of (chunk x h) weight slices
     out = 2 * d if gaussian else d
 
     @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_registers)
@@ -170,17 +175,21 @@ def _fused_kernel(
         s_act = wp.tile_broadcast(wp.tile_load(in_std_in, shape=a, offset=d), shape=(rows, a))
         o_mean = wp.tile_broadcast(wp.tile_load(out_mean_in, shape=d), shape=(rows, d))
         o_std = wp.tile_broadcast(wp.tile_load(out_std_in, shape=d), shape=(rows, d))
-        bias0 = wp.tile_broadcast(wp.tile_load(b0_in[e], shape=h), shape=(rows, h))
-        bias1 = wp.tile_broadcast(wp.tile_load(b1_in[e], shape=h), shape=(rows, h))
-        bias2 = wp.tile_broadcast(wp.tile_load(b2_in[e], shape=h), shape=(rows, h))
-        bias3 = wp.tile_broadcast(wp.tile_load(b3_in[e], shape=h), shape=(rows, h))
+        if wp.static(not reg):  # (dense_layer reads the hidden biases itself)
+            bias0 = wp.tile_broadcast(wp.tile_load(b0_in[e], shape=h), shape=(rows, h))
+            bias1 = wp.tile_broadcast(wp.tile_load(b1_in[e], shape=h), shape=(rows, h))
+            bias2 = wp.tile_broadcast(wp.tile_load(b2_in[e], shape=h), shape=(rows, h))
+            bias3 = wp.tile_broadcast(wp.tile_load(b3_in[e], shape=h), shape=(rows, h))
         bias_head = wp.tile_broadcast(wp.tile_load(b_head_in[e], shape=out), shape=(rows, out))
 
-        acc = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")  # pre-activations, fp32
         hid = wp.tile_zeros(shape=(rows, h), dtype=wdt, storage="shared")  # activations: the next matmul's input
-        w_chunk = wp.tile_zeros(shape=(chunk, h), dtype=wdt, storage="shared")
-        if wp.static(in_chunk != chunk):  # the narrow input layer streams in its own, smaller chunks
-            w_in = wp.tile_zeros(shape=(in_chunk, h), dtype=wdt, storage="shared")
+        if wp.static(reg):
+            w_buf = wp.tile_zeros(shape=(buf_rows, h), dtype=wdt, storage="shared")
+        else:
+            acc = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")  # pre-activations, fp32
+            w_chunk = wp.tile_zeros(shape=(chunk, h), dtype=wdt, storage="shared")
+            if wp.static(in_chunk != chunk):  # the narrow input layer streams in its own, smaller chunks
+                w_in = wp.tile_zeros(shape=(in_chunk, h), dtype=wdt, storage="shared")
         acc_head = wp.tile_zeros(shape=(rows, out), dtype=float, storage="shared")
         w_head = wp.tile_zeros(shape=(chunk, out), dtype=wdt, storage="shared")
 
@@ -202,51 +211,43 @@ def _fused_kernel(
                 wp.tile_assign(x, wp.tile_map(_normalize, obs, m_obs, s_obs), offset=(0, 0))
                 wp.tile_assign(x, wp.tile_map(_normalize, act, m_act, s_act), offset=(0, d))
 
-            # Layer 0: x -> acc -> hid. Weight rows past in_dim read as 0 and meet the zero padding of x.
-            wp.tile_assign(acc, bias0)
-            for c in range(n_in_chunks):
-                if wp.static(in_chunk == chunk):
-                    for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
-                        wp.tile_assign(w_chunk, wp.tile_load(w0_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
-                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
-                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc, precision="tf32")
+            if wp.static(reg):  # each layer act(in @ W + b) with register accumulators, in place after layer 0
+                dense_layer(x, w0_in[e], b0_in[e], w_buf, hid, activation)
+                dense_layer(hid, w1_in[e], b1_in[e], w_buf, hid, activation)
+                if wp.static(depth >= 3):
+                    dense_layer(hid, w2_in[e], b2_in[e], w_buf, hid, activation)
+                if wp.static(depth >= 4):
+                    dense_layer(hid, w3_in[e], b3_in[e], w_buf, hid, activation)
+            else:
+                # Layer 0: x -> acc -> hid. Weight rows past in_dim read as 0 and meet the zero padding of x.
+                wp.tile_assign(acc, bias0)
+                for c in range(n_in_chunks):
+                    if wp.static(in_chunk == chunk):
+                        for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
+                            wp.tile_assign(w_chunk, wp.tile_load(w0_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
+                        if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                            wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc, precision="tf32")
+                        else:
+                            wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
                     else:
-                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
-                else:
-                    for r in range(in_chunk // sub_in):  # the slice sub_in rows at a time (STAGE_ROWS)
-                        wp.tile_assign(w_in, wp.tile_load(w0_in[e], shape=(sub_in, h), offset=(c * in_chunk + r * sub_in, 0)), offset=(r * sub_in, 0))
-                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
-                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, acc, precision="tf32")
+                        for r in range(in_chunk // sub_in):  # the slice sub_in rows at a time (STAGE_ROWS)
+                            wp.tile_assign(w_in, wp.tile_load(w0_in[e], shape=(sub_in, h), offset=(c * in_chunk + r * sub_in, 0)), offset=(r * sub_in, 0))
+                        if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                            wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, acc, precision="tf32")
+                        else:
+                            wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, acc)
+                for q in range(n_act_blocks):  # act_rows rows at a time: a small register tile
+                    pre = wp.tile_view(acc, offset=(q * act_rows, 0), shape=(act_rows, h))
+                    if wp.static(low):
+                        wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, pre, activation), wdt), offset=(q * act_rows, 0))
                     else:
-                        wp.tile_matmul(wp.tile_view(x, offset=(0, c * in_chunk), shape=(rows, in_chunk)), w_in, acc)
-            for q in range(n_act_blocks):  # act_rows rows at a time: a small register tile
-                pre = wp.tile_view(acc, offset=(q * act_rows, 0), shape=(act_rows, h))
-                if wp.static(low):
-                    wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, pre, activation), wdt), offset=(q * act_rows, 0))
-                else:
-                    wp.tile_assign(hid, wp.tile_map(_activate, pre, activation), offset=(q * act_rows, 0))
+                        wp.tile_assign(hid, wp.tile_map(_activate, pre, activation), offset=(q * act_rows, 0))
 
-            # Layer 1: hid -> acc -> hid.
-            wp.tile_assign(acc, bias1)
-            for c in range(n_h_chunks):
-                for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
-                    wp.tile_assign(w_chunk, wp.tile_load(w1_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
-                if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
-                    wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc, precision="tf32")
-                else:
-                    wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
-            for q in range(n_act_blocks):  # act_rows rows at a time: a small register tile
-                pre = wp.tile_view(acc, offset=(q * act_rows, 0), shape=(act_rows, h))
-                if wp.static(low):
-                    wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, pre, activation), wdt), offset=(q * act_rows, 0))
-                else:
-                    wp.tile_assign(hid, wp.tile_map(_activate, pre, activation), offset=(q * act_rows, 0))
-
-            if wp.static(depth >= 3):  # layer 2
-                wp.tile_assign(acc, bias2)
+                # Layer 1: hid -> acc -> hid.
+                wp.tile_assign(acc, bias1)
                 for c in range(n_h_chunks):
                     for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
-                        wp.tile_assign(w_chunk, wp.tile_load(w2_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
+                        wp.tile_assign(w_chunk, wp.tile_load(w1_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
                     if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
                         wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc, precision="tf32")
                     else:
@@ -257,21 +258,37 @@ def _fused_kernel(
                         wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, pre, activation), wdt), offset=(q * act_rows, 0))
                     else:
                         wp.tile_assign(hid, wp.tile_map(_activate, pre, activation), offset=(q * act_rows, 0))
-            if wp.static(depth >= 4):  # layer 3
-                wp.tile_assign(acc, bias3)
-                for c in range(n_h_chunks):
-                    for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
-                        wp.tile_assign(w_chunk, wp.tile_load(w3_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
-                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
-                        wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc, precision="tf32")
-                    else:
-                        wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
-                for q in range(n_act_blocks):  # act_rows rows at a time: a small register tile
-                    pre = wp.tile_view(acc, offset=(q * act_rows, 0), shape=(act_rows, h))
-                    if wp.static(low):
-                        wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, pre, activation), wdt), offset=(q * act_rows, 0))
-                    else:
-                        wp.tile_assign(hid, wp.tile_map(_activate, pre, activation), offset=(q * act_rows, 0))
+
+                if wp.static(depth >= 3):  # layer 2
+                    wp.tile_assign(acc, bias2)
+                    for c in range(n_h_chunks):
+                        for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
+                            wp.tile_assign(w_chunk, wp.tile_load(w2_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
+                        if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                            wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc, precision="tf32")
+                        else:
+                            wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
+                    for q in range(n_act_blocks):  # act_rows rows at a time: a small register tile
+                        pre = wp.tile_view(acc, offset=(q * act_rows, 0), shape=(act_rows, h))
+                        if wp.static(low):
+                            wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, pre, activation), wdt), offset=(q * act_rows, 0))
+                        else:
+                            wp.tile_assign(hid, wp.tile_map(_activate, pre, activation), offset=(q * act_rows, 0))
+                if wp.static(depth >= 4):  # layer 3
+                    wp.tile_assign(acc, bias3)
+                    for c in range(n_h_chunks):
+                        for r in range(chunk // sub_h):  # the slice sub_h rows at a time (STAGE_ROWS)
+                            wp.tile_assign(w_chunk, wp.tile_load(w3_in[e], shape=(sub_h, h), offset=(c * chunk + r * sub_h, 0)), offset=(r * sub_h, 0))
+                        if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                            wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc, precision="tf32")
+                        else:
+                            wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_chunk, acc)
+                    for q in range(n_act_blocks):  # act_rows rows at a time: a small register tile
+                        pre = wp.tile_view(acc, offset=(q * act_rows, 0), shape=(act_rows, h))
+                        if wp.static(low):
+                            wp.tile_assign(hid, wp.tile_astype(wp.tile_map(_activate, pre, activation), wdt), offset=(q * act_rows, 0))
+                        else:
+                            wp.tile_assign(hid, wp.tile_map(_activate, pre, activation), offset=(q * act_rows, 0))
 
             # Head: hid -> acc_head.
             wp.tile_assign(acc_head, bias_head)
@@ -310,7 +327,7 @@ def _fused_kernel(
                     step_rewards_out[plane, t, n] = rew
 
     _FUSED_KERNELS[key] = _fused_rollout
-    return _with_gemm(_fused_rollout, gemm)
+    return _with_gemm(_fused_rollout, "scalar" if reg else gemm)
 
 
 

@@ -57,8 +57,10 @@ def _stage_rows_from_env() -> int:
     return _int_from_env("WARPMB_STAGE_ROWS", 8, 0, None, "0 (whole chunks) or a row count >= 1")
 
 
-GEMMS: tuple[str, ...] = ("auto", "scalar", "mathdx")
-"""How the tiled path's matmuls run on CUDA (TileConfig.gemm, default ``WARPMB_GEMM``): "scalar", Warp's
+GEMMS: tuple[str, ...] = ("auto", "scalar", "mathdx", "register")
+"""How the tiled path's matmuls run (TileConfig.gemm, default ``WARPMB_GEMM``): "register",
+kernels/dense_layer.py's layer with its accumulators in registers and a double-buffered weight slice
+(on the CPU too; no TF32; the head keeps the scalar GEMM), "scalar", Warp's
 register-blocked scalar GEMM (module option ``enable_mathdx_gemm=False``; what the CPU always runs; an
 sm_90 variant compiled in 2-7 s on the 2-core development CPU against 8-38 s with cuBLASDx; with fp16 or
 bf16 inputs it converts them to fp32 and uses no tensor cores), "mathdx", Warp's cuBLASDx GEMM (LTO; the
@@ -80,14 +82,15 @@ def _min_blocks_from_env() -> int:
 
 
 def gemm_for(precision: str, gemm: str | None = None) -> str:
-    """The GEMM ("scalar" or "mathdx") the tiled rollout uses at ``precision`` under ``gemm`` (one of
-    GEMMS; None: WARPMB_GEMM's, read now); ValueError for TF32 with the scalar GEMM (it would compute in
-    fp32). fp16 and bf16 run on either (the scalar GEMM accumulates their products in fp32 too)."""
+    """The GEMM ("scalar", "mathdx" or "register") the tiled rollout uses at ``precision`` under ``gemm``
+    (one of GEMMS; None: WARPMB_GEMM's, read now); ValueError for TF32 with the scalar or register GEMM
+    (they would compute in fp32). fp16 and bf16 run on any (scalar and register accumulate their
+    products in fp32 too, without tensor cores)."""
     gemm = _gemm_from_env() if gemm is None else gemm
     if gemm == "auto":
         return "scalar" if precision == "fp32" else "mathdx"
     if precision == "tf32" and gemm != "mathdx":
-        raise ValueError(f"precision 'tf32' needs WARPMB_GEMM=mathdx or auto (the scalar GEMM computes in fp32), "
+        raise ValueError(f"precision 'tf32' needs WARPMB_GEMM=mathdx or auto (the {gemm} GEMM computes in fp32), "
                          f"got {gemm!r}")
     return gemm
 
@@ -160,7 +163,7 @@ class TileConfig:
             SM, and more spills.
 
     The environment variables are read when a config is made (not at import); ``str`` and ``parse``
-    name the tile sizes and precision only.
+    name the tile sizes, the register GEMM (``-register``) and the precision only.
     """
 
     rows: int = 16
@@ -192,22 +195,30 @@ class TileConfig:
 
     @classmethod
     def parse(cls, text: str) -> "TileConfig":
-        """``"rows,chunk,block_dim[,precision]"`` (e.g. ``"16,32,128"``, ``"8,32,128,fp16"``) ->
-        TileConfig (the other fields at their defaults); ValueError names the text."""
+        """``"rows,chunk,block_dim[,register][,precision]"`` (e.g. ``"16,32,128"``, ``"8,32,128,fp16"``,
+        ``"64x16x256-register"``) -> TileConfig (the other fields at their defaults; ``register``: the
+        register GEMM, else WARPMB_GEMM's); ValueError names the text."""
         parts = text.replace("x", ",").replace("-", ",").split(",")
-        precision = parts.pop() if len(parts) == 4 else "fp32"
+        precision = parts.pop() if len(parts) >= 4 and parts[-1] != "register" else "fp32"
+        register = len(parts) == 4 and parts[-1] == "register"
+        if register:
+            parts.pop()
         try:
             rows, chunk, block_dim = (int(x) for x in parts)
         except ValueError:
-            raise ValueError(f"tiling {text!r} must be three integers rows,chunk,block_dim and an optional "
-                             f"precision ({', '.join(PRECISIONS)}), e.g. 16,32,128 or 8,32,128,tf32") from None
+            raise ValueError(f"tiling {text!r} must be three integers rows,chunk,block_dim, optionally 'register' "
+                             f"(the register GEMM) and a precision ({', '.join(PRECISIONS)}), e.g. 16,32,128, "
+                             f"8,32,128,tf32 or 64,16,256,register") from None
         try:
+            if register:
+                return cls(rows, chunk, block_dim, precision, gemm="register")
             return cls(rows, chunk, block_dim, precision)
         except ValueError as e:
             raise ValueError(f"tiling {text!r}: {e}") from None
 
     def __str__(self) -> str:
-        return f"{self.rows}x{self.chunk}x{self.block_dim}" + ("" if self.precision == "fp32" else f"-{self.precision}")
+        return (f"{self.rows}x{self.chunk}x{self.block_dim}" + ("-register" if self.gemm == "register" else "")
+                + ("" if self.precision == "fp32" else f"-{self.precision}"))
 
 
 AUTO_ROWS: tuple[int, ...] = (64, 32, 16, 8)
@@ -287,7 +298,8 @@ def rollout_shared_bytes(params: EnsembleMLPParams, tiling: TileConfig | None = 
     input layer's (input_chunk, H) when that is smaller; the head accumulator (rows, O) and weight
     chunk (chunk, O) with O = D or 2 D; the padded input, the activations and the weight chunks in 2
     bytes per entry at fp16/bf16 (storage_dtype), everything else in 4; the broadcast sources (normalization vectors, four hidden biases
-    -- unused ones are still loaded -- and the head bias); for the Gaussian head the noise tile and
+    -- unused ones are still loaded -- and the head bias); with the register GEMM no pre-activations, no
+    input-layer chunk and no hidden biases, but two (chunk, H) weight slices; for the Gaussian head the noise tile and
     noise keys (rows, D), the noise row tile (rows,) and the column index (D,); views (the
     reshaped sequence tile) and register tiles take none. Matches Warp 1.19's own count byte for
     byte (tests/test_kernel_rollout.py reads it from the kernel cache).
@@ -301,12 +313,15 @@ def rollout_shared_bytes(params: EnsembleMLPParams, tiling: TileConfig | None = 
     total = 3 * _tile_bytes(rows)
     in_chunk = input_chunk(chunk)
     total += _tile_bytes(rows, d) + _tile_bytes(rows, a) + _tile_bytes(rows, _round_up(d + a, in_chunk), itemsize=lo)
-    total += _tile_bytes(rows, h) + _tile_bytes(rows, h, itemsize=lo) + _tile_bytes(chunk, h, itemsize=lo)
-    if in_chunk != chunk:
-        total += _tile_bytes(in_chunk, h, itemsize=lo)
+    if tiling.gemm == "register":  # the activations and the double buffer of weight slices only
+        total += _tile_bytes(rows, h, itemsize=lo) + _tile_bytes(2 * chunk, h, itemsize=lo)
+    else:
+        total += _tile_bytes(rows, h) + _tile_bytes(rows, h, itemsize=lo) + _tile_bytes(chunk, h, itemsize=lo)
+        if in_chunk != chunk:
+            total += _tile_bytes(in_chunk, h, itemsize=lo)
     total += _tile_bytes(rows, out) + _tile_bytes(chunk, out, itemsize=lo)
     total += 2 * _tile_bytes(d) + 2 * _tile_bytes(a) + 2 * _tile_bytes(d)  # normalization
-    total += 4 * _tile_bytes(h) + _tile_bytes(out)  # biases
+    total += (0 if tiling.gemm == "register" else 4 * _tile_bytes(h)) + _tile_bytes(out)  # biases
     if params.gaussian:
         total += 2 * _tile_bytes(rows, d) + _tile_bytes(rows) + _tile_bytes(d)
     return total
@@ -325,6 +340,13 @@ def check_rollout_tiled(params: EnsembleMLPParams, tiling: TileConfig | None = N
         raise ValueError(f"the tiled rollout needs 2 to 4 hidden layers, got {len(widths)}")
     if widths[0] % tiling.chunk != 0:
         raise ValueError(f"TileConfig.chunk must divide the hidden width {widths[0]}, got chunk={tiling.chunk}")
+    if tiling.gemm == "register":
+        if widths[0] % 32 != 0 or tiling.chunk % 4 != 0 or (tiling.block_dim % 32 != 0 and 32 % tiling.block_dim != 0):
+            raise ValueError(f"the register GEMM needs a hidden width that is a multiple of 32 (got {widths[0]}), "
+                             f"a chunk that is a multiple of 4 (got {tiling.chunk}) and whole warps per block "
+                             f"(got block_dim {tiling.block_dim})")
+        if tiling.precision == "tf32":
+            raise ValueError("the register GEMM computes in fp32, fp16 or bf16, not tf32")
     need = rollout_shared_bytes(params, tiling)
     limit = shared_limit_bytes(params.device) if limit_bytes is None else limit_bytes
     if need > limit:

@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
-# Reproduces the planning-step benchmarks (docs/performance.md): "learned models" (NVIDIA H200 and H100, 2026-12-16):
-# the paper's deterministic networks of cartpole-swingup and walker-walk at B = 1, 16, 64 environments,
-# the Warp planner against torch (OUT_DIR/bench), other tilings of the fused rollout (bench_tilings),
+# Reproduces the planning-step benchmarks (docs/performance.md): "learned models" (NVIDIA H200, 2026-12-25 and
+# 2026-12-16; H100, 2026-12-16): the paper's deterministic networks of cartpole-swingup and walker-walk at B = 1,
+# 16, 64 environments, the Warp planner against torch (OUT_DIR/bench), other tilings of the fused rollout and of
+# its register GEMM (bench_tilings; from them python -m warpmb.tiling_table writes the GPU's table),
 # TF32 (bench_tf32) and the A/Bs of its build: cuBLASDx instead of the scalar GEMM for fp32
 # (bench_mathdx), whole-chunk weight staging (bench_stage0), Warp's own CUDA output instead of cubins
 # (bench_auto); and "true model" (NVIDIA H100, 2026-12-13): mujoco-warp on every task at B = 5
 # (bench_true_model). Beside them: mixed precision, fp16 and bf16 matmul inputs with fp32 accumulation
-# in the Warp rollout and in torch alike, with fp32 in the same run (bench_mixed), and the true model's
+# in the Warp rollout and in torch alike, with fp32 in the same run (bench_mixed; B = 64 alone took 7.7 min on
+# an H200, 2026-12-25, most of it compiling cuBLASDx), and the true model's
 # GPU peers on walker-walk and humanoid-stand at B = 1, 16, 64: mujoco-warp against MJX (true/mjx; needs
 # pip install -e ".[peers]" "jax[cuda12]", else skipped with a notice) and C MuJoCo on 16 threads
 # (bench_true_peers; NVIDIA H200, 2026-12-24, without MJX: 4.7 min; with MJX walker-walk alone took about
@@ -33,7 +35,8 @@ for p in "${parts[@]}"; do
   case $p in
     learned) "${bench[@]}" --impls learned/warp-graph learned/torch-compile learned/torch-graph learned/torch-eager \
                --out "$dir/bench" ;;
-    tilings) "${bench[@]}" --tiling 8,32,256 8,32,512 32,32,256 --impls learned/warp-graph --out "$dir/bench_tilings" ;;
+    tilings) "${bench[@]}" --tiling 8,32,256 8,32,512 32,32,256 8,32,256,register 16,32,256,register 48,32,256,register \
+               64,32,256,register 64,64,256,register --impls learned/warp-graph --out "$dir/bench_tilings" ;;
     tf32) "${bench[@]}" --precision tf32 --impls learned/warp-graph learned/torch-compile learned/torch-graph \
             --out "$dir/bench_tf32" ;;
     mathdx) WARPMB_GEMM=mathdx "${bench[@]}" --impls learned/warp-graph --out "$dir/bench_mathdx" ;;

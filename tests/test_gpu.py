@@ -109,9 +109,9 @@ def test_tf32_rollout_is_honoured_and_close_to_torch(tiling):
     ("walker-3x512-gauss", (32, 32, 256)),   # auto at B >= 16 at 16 bits (fp32 fits 16 rows only)
 ])
 @pytest.mark.parametrize("precision", ["fp16", "bf16"])
-@pytest.mark.parametrize("gemm", ["mathdx", "scalar"])  # mathdx: auto's choice at 16 bits (tensor cores)
+@pytest.mark.parametrize("gemm", ["mathdx", "scalar", "register"])  # mathdx: auto's choice at 16 bits (tensor cores)
 def test_mixed_precision_rollout_on_cuda_matches_torch_at_that_precision(gemm, precision, case, tiling):
-    """fp16/bf16 matmul inputs with fp32 accumulation on CUDA, either GEMM: the tiled rollout equals the
+    """fp16/bf16 matmul inputs with fp32 accumulation on CUDA, every GEMM: the tiled rollout equals the
     torch loop that rounds the same inputs (on the CPU) over 20 steps to 1e-3 of the observations'
     scale, is farther from the fp32 loop than that, and torch's own mixed precision on CUDA
     (TorchEnsembleDynamics, torch.bmm with fp32 output) agrees with both."""
@@ -158,13 +158,15 @@ def test_mixed_precision_rollout_on_cuda_matches_torch_at_that_precision(gemm, p
     ("cartpole-2x128-det", (8, 32, 256)),    # auto at B = 1
     ("walker-3x256-det", (8, 32, 256)),
     ("walker-3x256-det", (64, 32, 256)),     # auto at B >= 16
+    ("walker-3x256-det", (32, 32, 256)),
     ("walker-3x512-gauss", (16, 32, 256)),   # the Gaussian head with given noise
 ])
-@pytest.mark.parametrize("gemm", ["scalar", "mathdx"])  # innermost: the tests of one GEMM run together
+@pytest.mark.parametrize("gemm", ["scalar", "register", "mathdx"])  # innermost: the tests of one GEMM run together
 def test_fp32_rollout_on_cuda_matches_torch(gemm, case, tiling):
-    """The fp32 tiled rollout on CUDA with either GEMM (TileConfig.gemm: scalar, auto's fp32 choice, or
-    cuBLASDx) equals the plain torch loop over 20 steps, to 1e-4 of the observations' scale (the
-    tolerance of the fp32 part of the TF32 test above; the GPU sums in another order than the CPU)."""
+    """The fp32 tiled rollout on CUDA with each GEMM (TileConfig.gemm: scalar, auto's fp32 choice without a
+    table; register, kernels/dense_layer.py with cp.async weight staging; or cuBLASDx) equals the plain
+    torch loop over 20 steps, to 1e-4 of the observations' scale (the tolerance of the fp32 part of the
+    TF32 test above; the GPU sums in another order than the CPU)."""
     from warpmb.kernels import ensemble_mlp, rollout
 
     from .test_kernel_rollout import _actions, _model, _reference, _run, _task_data

@@ -428,7 +428,7 @@ def test_weight_staging_rows_do_not_change_the_result(name, chunk, stage_rows, s
     for key in default:
         torch.testing.assert_close(other[key], default[key], rtol=0.0, atol=0.0, equal_nan=True)
     shape = (task.obs_dim, task.act_dim, model.hidden_units, model.hidden_layers, False, 8, chunk)
-    assert subs in {k[-2:] for k in rollout._FUSED_KERNELS if k[1:8] == shape}
+    assert subs in {k[10:12] for k in rollout._FUSED_KERNELS if k[1:8] == shape}
     assert rollout.stage_rows_for(12, 32) == 8 and rollout.stage_rows_for(0, 32) == 32 and rollout.stage_rows_for(48, 32) == 32
 
 
@@ -602,6 +602,105 @@ def test_mixed_precision_sees_weight_updates_and_fits_where_fp32_does_not():
     with pytest.raises(ValueError, match="needs .* bytes of shared memory"):
         rollout.check_rollout_tiled(params, big, limit_bytes=need16 + 16)
     rollout.check_rollout_tiled(params, dataclasses.replace(big, precision="bf16"), limit_bytes=need16 + 16)
+
+
+REGISTER = rollout.TileConfig(16, 16, 128, gemm="register")
+"""The register GEMM (kernels/dense_layer.py) for the hidden layers, on the CPU's one-lane blocks."""
+
+
+@pytest.mark.parametrize("mode", rollout.MEMBER_MODES)
+@pytest.mark.parametrize("case", CASES)
+def test_register_gemm_rolls_out_like_torch(case, mode):
+    """TileConfig.gemm "register": the same tolerances as the scalar GEMM's against the torch loop, in
+    both member modes; its kernel is another module than the scalar GEMM's (the GEMM is in the key)."""
+    model, task = _model(case)
+    start, actions = _task_data(task.name)[0], _actions(task)
+    xi = None
+    if model.gaussian:
+        xi = torch.randn(5, B * P, T, task.obs_dim, generator=torch.Generator().manual_seed(5))
+    got, ws = _run(model, task, start, actions, mode, xi=xi, seed=11 if mode == "random" else None, tiling=REGISTER)
+    assert ws.tiled and ws.tiling.gemm == "register"
+    _assert_matches(got, _reference(model, task, start, actions, xi=xi, members=got.get("members")))
+    params = ensemble_mlp.params_from_torch(model)
+    scalar = dataclasses.replace(REGISTER, gemm="scalar")
+    assert rollout._fused_kernel_for(params, task.name, REGISTER)[0] is not rollout._fused_kernel_for(
+        params, task.name, scalar)[0]
+
+
+@pytest.mark.parametrize("block_dim", [64, 256])
+def test_register_gemm_with_gpu_blocks_of_lanes(block_dim):
+    """CPU blocks of 64 and 256 lanes: the warp layouts of CUDA (dense_layer splits the rows and columns
+    over 2 or 8 warps of 32 lanes) give the one-lane block's results to the last bit (every output
+    sums its products in the same order)."""
+    model, task = _model("walker-3x256-det")
+    start, actions = _task_data(task.name)[0], _actions(task)
+    tiling = rollout.TileConfig(32, 32, block_dim, gemm="register")
+    one, _ = _run(model, task, start, actions, "fixed", tiling=tiling)
+    previous = wp.config.enable_cpu_blocks
+    wp.config.enable_cpu_blocks = True
+    try:
+        many, _ = _run(model, task, start, actions, "fixed", tiling=tiling)
+    finally:
+        wp.config.enable_cpu_blocks = previous
+    for key in ("returns", "rewards", "obs"):
+        torch.testing.assert_close(many[key], one[key], rtol=0.0, atol=0.0)
+    _assert_matches(many, _reference(model, task, start, actions))
+
+
+@pytest.mark.parametrize("precision", rollout.LOW_PRECISIONS)
+def test_register_gemm_at_mixed_precision_matches_torch_at_that_precision(precision):
+    model, task = _model("walker-3x256-det")
+    start, actions = _task_data(task.name)[0], _actions(task)
+    got, ws = _run(model, task, start, actions, tiling=dataclasses.replace(REGISTER, precision=precision))
+    assert ws.tiled and ws.low_weights is not None
+    ref = _reference(model, task, start, actions, low_weights=model.low_precision_weights(precision))
+    scale = _scale(ref["obs"])
+    torch.testing.assert_close(got["obs"], ref["obs"], rtol=0.0, atol=LOW_OBS_TOL * scale)
+    torch.testing.assert_close(got["member_returns"], ref["member_returns"], rtol=0.0, atol=LOW_RETURN_TOL)
+    fp32 = _reference(model, task, start, actions)
+    assert float((got["obs"] - fp32["obs"]).abs().max()) > 3 * float((got["obs"] - ref["obs"]).abs().max())
+
+
+@pytest.mark.parametrize("case", ["walker-3x256-det", "walker-3x512-gauss"])
+def test_register_gemm_shared_estimate_matches_warp(case):
+    """No pre-activation tile, no hidden biases and no input-layer chunk, but two weight slices: the
+    count (rollout_shared_bytes) equals Warp's own, and it is below the scalar GEMM's."""
+    model, task = _model(case)
+    params = ensemble_mlp.params_from_torch(model)
+    kernel = rollout._fused_kernel_for(params, task.name, REGISTER)[0]
+    rollout.warm_up_rollout(params, task.name, "tiled", REGISTER)
+    kernel.module.load(wp.get_device("cpu"), block_dim=1)
+    assert rollout.rollout_shared_bytes(params, REGISTER) == _warp_shared_bytes(kernel)
+    big = rollout.TileConfig(64, 32, 256, gemm="register")
+    assert rollout.rollout_shared_bytes(params, big) < rollout.rollout_shared_bytes(
+        params, dataclasses.replace(big, gemm="scalar"))
+
+
+def test_register_gemm_names_itself_and_refuses_what_it_cannot_run():
+    tc = rollout.TileConfig.parse("64,16,256,register")
+    assert (tc.rows, tc.chunk, tc.block_dim, tc.gemm, tc.precision) == (64, 16, 256, "register", "fp32")
+    assert str(tc) == "64x16x256-register" and rollout.TileConfig.parse(str(tc)) == tc
+    low = rollout.TileConfig.parse("32x32x256-register-bf16")
+    assert (low.gemm, low.precision, str(low)) == ("register", "bf16", "32x32x256-register-bf16")
+    assert rollout.TileConfig.parse("8,32,128").gemm != "register"
+    with pytest.raises(ValueError, match="must be three integers rows,chunk,block_dim, optionally 'register'"):
+        rollout.TileConfig.parse("8,32,register,fp16")
+    with pytest.raises(ValueError, match="tiling '8,32,128,fast': TileConfig.precision 'fast' is not known"):
+        rollout.TileConfig.parse("8,32,128,fast")
+    with pytest.raises(ValueError, match="precision 'tf32' needs WARPMB_GEMM=mathdx or auto \\(the register GEMM"):
+        rollout.gemm_for("tf32", "register")
+    assert rollout.gemm_for("fp16", "register") == "register"
+    model, task = _model("cartpole-2x128-det")
+    params = ensemble_mlp.params_from_torch(model)
+    with pytest.raises(ValueError, match="computes in fp32, fp16 or bf16, not tf32"):
+        rollout.check_rollout_tiled(params, rollout.TileConfig(8, 32, 128, "tf32", gemm="register"))
+    with pytest.raises(ValueError, match="a chunk that is a multiple of 4 \\(got 2\\)"):
+        rollout.check_rollout_tiled(params, rollout.TileConfig(8, 2, 128, gemm="register"))
+    with pytest.raises(ValueError, match="whole warps per block \\(got block_dim 48\\)"):
+        rollout.check_rollout_tiled(params, rollout.TileConfig(8, 16, 48, gemm="register"))
+    narrow = EnsembleMLP(5, 1, ensemble_size=2, hidden_layers=2, hidden_units=48, head="deterministic", dt=0.01)
+    with pytest.raises(ValueError, match="a hidden width that is a multiple of 32 \\(got 48\\)"):
+        rollout.check_rollout_tiled(ensemble_mlp.params_from_torch(narrow), rollout.TileConfig(8, 16, 128, gemm="register"))
 
 
 def test_import_reads_no_environment_and_leaves_warp_uninitialised():

@@ -47,6 +47,23 @@ def test_choice_takes_the_nearest_compared_batch_then_the_fastest_tiling():
          for e in t.entries], key=lambda r: (r[0], r[1], r[2], r[4], r[3])))
 
 
+def test_register_entries_compete_only_while_the_gemm_is_auto():
+    """also_register (WARPMB_GEMM=auto): the register GEMM's entries of the same staging rows and register
+    cap are candidates beside the build's own GEMM's, the fastest wins; without it they are not."""
+    reg = ("register", 8, 1)
+    t = _table((WALKER, "fp32", 12800, "64x32x256", 60.1, BUILD), (WALKER, "fp32", 12800, "fallback", 70.0, BUILD),
+               (WALKER, "fp32", 12800, "64x32x256-register", 42.0, reg), (WALKER, "fp32", 12800, "32x32x256-register", 48.8, reg),
+               (WALKER, "fp32", 200, "8x32x256", 3.2, BUILD), (WALKER, "fp32", 200, "8x32x512", 3.0, BUILD),
+               (WALKER, "fp32", 200, "8x32x256-register", 3.5, reg),
+               (WALKER, "fp32", 3200, "64x32x256-register", 11.4, ("register", 0, 1)),
+               (WALKER, "fp32", 3200, "32x32x256-register", 12.6, ("register", 0, 1)))
+    assert t.choose(WALKER, "fp32", 12800, BUILD, also_register=True) == "64x32x256-register"
+    assert t.choose(WALKER, "fp32", 12800, BUILD) == "64x32x256"
+    assert t.choose(WALKER, "fp32", 200, BUILD, also_register=True) == "8x32x512"  # the scalar GEMM was faster there
+    assert t.choose(WALKER, "fp32", 3200, BUILD, also_register=True) is None  # another staging build's entries
+    assert rollout.TileConfig.parse(t.choose(WALKER, "fp32", 12800, BUILD, also_register=True)).gemm == "register"
+
+
 def _bench(path, device_name, records, **header):
     path.write_text(json.dumps(dict(device_name=device_name, records=records, **header)))
     return path
@@ -58,7 +75,8 @@ def _rec(task, impl, b, tiling, ms, precision="fp32", tiled=True):
 
 
 def test_table_from_bench_runs(tmp_path, capsys):
-    """Only the Warp records; 'auto:' and the precision suffix dropped; a fallback record is 'fallback'; the
+    """Only the Warp records; 'auto:' and the precision suffix dropped, the register GEMM's kept in the name and
+    its GEMM; a fallback record is 'fallback'; the
     fastest of repeated measurements kept; each header's build read in both of bench's formats."""
     new = _bench(tmp_path / "a.json", "NVIDIA H200", [
         _rec("walker-walk", "learned/warp-graph", 1, "auto:8x32x128", 4.1),
@@ -67,6 +85,8 @@ def test_table_from_bench_runs(tmp_path, capsys):
         _rec("walker-walk", "learned/torch-graph", 1, None, 2.0),
         _rec("cartpole-swingup", "learned/warp-graph", 64, "auto:64x32x256-fp16", 9.0, "fp16"),
         _rec("cartpole-swingup", "learned/warp-graph", 16, "auto:16x16x128", 7.0, tiled=False),
+        _rec("walker-walk", "learned/warp-graph", 64, "64x32x256-register", 42.0),
+        _rec("walker-walk", "learned/warp-graph", 64, "auto:32x32x256-register-fp16", 48.9, "fp16"),
     ], gemm="auto (fp32 scalar, tf32 mathdx, fp16 mathdx, bf16 mathdx)", stage_rows=8, min_blocks=1)
     old = _bench(tmp_path / "b.json", "NVIDIA H200", [_rec("walker-walk", "learned/warp-graph", 1, "8x32x256", 3.4)],
                  gemm="scalar", stage_rows=8)
@@ -75,7 +95,8 @@ def test_table_from_bench_runs(tmp_path, capsys):
     got = {(e.network, e.precision, e.seqs_per_member, e.tiling, e.latency_ms, e.gemm) for e in t.entries}
     assert got == {(WALKER, "fp32", 200, "8x32x128", 4.1, "scalar"), (WALKER, "fp32", 200, "8x32x512", 3.0, "scalar"),
                    (WALKER, "fp32", 200, "8x32x256", 3.4, "scalar"), (cart, "fp16", 12800, "64x32x256", 9.0, "mathdx"),
-                   (cart, "fp32", 3200, "fallback", 7.0, "scalar")}
+                   (cart, "fp32", 3200, "fallback", 7.0, "scalar"), (WALKER, "fp32", 12800, "64x32x256-register", 42.0, "register"),
+                   (WALKER, "fp16", 12800, "32x32x256-register", 48.9, "register")}
     assert t.device_name == "NVIDIA H200" and t.choose(WALKER, "fp32", 200, BUILD) == "8x32x512"
     assert t.choose(cart, "fp16", 12800, BUILD) is None  # one tiling timed there: nothing compared
     other = _bench(tmp_path / "c.json", "NVIDIA H100 80GB HBM3", [_rec("walker-walk", "learned/warp", 1, "8x32x256", 3)])
@@ -89,15 +110,22 @@ def test_table_from_bench_runs(tmp_path, capsys):
 
 
 def test_the_shipped_h200_table_picks_what_was_measured_fastest():
-    """warpmb's table of the H200 (its bench runs of 2026-12-16 with today's build: scalar GEMM, 8 staging
-    rows): walker-walk's network at B = 1 and 2 in 8x32x512 (3.05 ms at B = 1; the rule's 8x32x256 took 3.22),
-    at B = 16 and 64 in the rule's 64x32x256; TF32 (one tiling timed per batch) keeps the rule."""
+    """warpmb's table of the H200 (results/bench_learned_h200_2026-12-25: the fp32 run and the mixed-precision
+    run): under WARPMB_GEMM=auto the register GEMM wherever it was timed fastest -- walker-walk's network at
+    B = 1 and 2 in 8x32x256-register (2.10 ms; the rule's scalar 8x32x512 took 3.21), at B = 16 and 64 in
+    64x32x256-register (42.01 ms at B = 64 against the scalar 64x32x256's 60.10), cartpole's at B = 16 and 64
+    in 64x64x256-register; at fp16 walker's B = 64 in 32x32x256-register (48.86 ms against cuBLASDx's 62.18).
+    With the scalar GEMM forced (WARPMB_GEMM=scalar) one scalar tiling was timed per batch: the rule's."""
     t = T.load_table("NVIDIA H200")
     assert t is not None and T.load_table("NVIDIA A100-SXM4-80GB") is None
-    assert t.choose(WALKER, "fp32", 200, BUILD) == "8x32x512" and t.choose(WALKER, "fp32", 400, BUILD) == "8x32x512"
-    assert t.choose(WALKER, "fp32", 800, BUILD) is None  # B = 4: no batch timed within 2x
-    assert t.choose(WALKER, "fp32", 3200, BUILD) == "64x32x256" and t.choose(WALKER, "fp32", 12800, BUILD) == "64x32x256"
-    assert t.choose(WALKER, "tf32", 200, ("mathdx", 8, 1)) is None
+    cart = T.params_key(ensemble_mlp.params_from_torch(paper_ensemble("cartpole-swingup", "cpu")))
+    auto = dict(also_register=True)
+    assert t.choose(WALKER, "fp32", 200, BUILD, **auto) == "8x32x256-register" == t.choose(WALKER, "fp32", 400, BUILD, **auto)
+    assert t.choose(WALKER, "fp32", 800, BUILD, **auto) is None  # B = 4: no batch timed within 2x
+    assert t.choose(WALKER, "fp32", 3200, BUILD, **auto) == "64x32x256-register" == t.choose(WALKER, "fp32", 12800, BUILD, **auto)
+    assert t.choose(cart, "fp32", 12800, BUILD, **auto) == "64x64x256-register"
+    assert t.choose(WALKER, "fp16", 12800, ("mathdx", 8, 1), **auto) == "32x32x256-register"
+    assert t.choose(WALKER, "fp32", 12800, BUILD) is None and t.choose(WALKER, "fp32", 200, BUILD) is None
 
 
 def test_auto_tiling_of_the_backend_says_where_its_choice_comes_from(monkeypatch):
@@ -129,12 +157,12 @@ def test_auto_tiling_of_the_backend_says_where_its_choice_comes_from(monkeypatch
 
 
 def test_aot_compiles_the_tilings_auto_takes_on_the_named_gpu():
-    """warmup --aot --gpu-name NAME: the table's tilings where it has them (walker B = 1 on an H200), the
-    rule's elsewhere; without a name the rule's only."""
+    """warmup --aot --gpu-name NAME: the table's tilings where it has them (walker B = 1 and 16 on an H200, in
+    the register GEMM), the rule's elsewhere (fp16 was timed at B = 64 only); without a name the rule's only."""
     from warpmb import warmup
     _, got = warmup.aot_rollouts("walker-walk", "det", warmup.AotTarget(gpu_name="NVIDIA H200"), [None], [1, 16],
                                  ["fp32", "fp16"])
-    assert [str(t) for t in got] == ["8x32x512", "64x32x256", "8x32x256-fp16", "64x32x256-fp16"]
+    assert [str(t) for t in got] == ["8x32x256-register", "64x32x256-register", "8x32x256-fp16", "64x32x256-fp16"]
     _, got = warmup.aot_rollouts("walker-walk", "det", warmup.AotTarget(), [None], [1], ["fp32"])
     assert [str(t) for t in got] == ["8x32x256"]
 

@@ -328,7 +328,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="threads of true/mujoco-c's rollout (default: every core this process may use)")
     p.add_argument("--tiling", nargs="+", default=None, metavar="R,C,BD",
                    help="tile sizes rows,chunk,block_dim of the Warp rollout to time, e.g. 16,16,128 32,32,256, "
-                        "or auto (default: auto, kernels.rollout.auto_tiling per batch shape)")
+                        "with ,register for the register GEMM (64,32,256,register), or auto (default: auto, the "
+                        "GPU's measured tiling table, else kernels.rollout.auto_tiling, per batch shape)")
     p.add_argument("--precision", nargs="+", default=["fp32"], choices=PRECISIONS,
                    help="matmul precisions of the learned models to time (default fp32): tf32 gives the Warp "
                         "rollout TF32 tile matmuls and torch TF32 matmuls; fp16 and bf16 mixed precision in "

@@ -4,12 +4,15 @@ precision and batch, read from ``python -m warpmb.bench`` runs, for ``tiling="au
 A table belongs to one GPU (its ``device_name``, as bench records it) and lists measurements: the
 network (network_key), the matmul precision, the sequences per ensemble member (B x particles in the
 paper's fixed member mode), the build the kernel ran with (GEMM, weight staging rows, blocks per SM
-of the register cap: TileConfig's gemm, stage_rows, min_blocks), the tiling ("64x32x256", or
-"fallback") and the median latency of the planning step. ``choose`` is deterministic: among the
-entries of this network, precision and the current build, the batch nearest the asked one by ratio
-(within MAX_BATCH_RATIO; a tie goes to the smaller batch) where at least two tilings were compared,
-then the fastest of that batch (a tie goes to the name that sorts first). Where no entry applies,
-``auto`` keeps kernels.rollout.auto_tiling's rule.
+of the register cap: TileConfig's gemm, stage_rows, min_blocks), the tiling ("64x32x256",
+"32x32x256-register" for the register GEMM, or "fallback") and the median latency of the planning
+step. ``choose`` is deterministic: among the entries of this network, precision and the current build
+-- whose GEMM may be the register GEMM too while ``WARPMB_GEMM`` is ``auto`` -- the batch nearest the
+asked one by ratio (within MAX_BATCH_RATIO; a tie goes to the smaller batch) where at least two
+tilings were compared, then the fastest of that batch (a tie goes to the name that sorts first). So
+``auto`` takes the fastest measured path per network and batch: a tiling of the scalar (or cuBLASDx)
+GEMM, one of the register GEMM, or the per-step fallback. Where no entry applies, ``auto`` keeps
+kernels.rollout.auto_tiling's rule.
 
 The tables shipped with warpmb are ``warpmb/tiling_tables/*.json``; ``python -m warpmb.tiling_table
 BENCH_JSON ... --out FILE`` writes one from bench runs of a single GPU (their records of learned/warp
@@ -76,11 +79,15 @@ class TilingTable:
     entries: tuple[Entry, ...]
     sources: tuple[str, ...] = ()
 
-    def choose(self, network: str, precision: str, seqs_per_member: int, build: tuple[str, int, int]) -> str | None:
+    def choose(self, network: str, precision: str, seqs_per_member: int, build: tuple[str, int, int],
+               also_register: bool = False) -> str | None:
         """The tiling text (or FALLBACK) to run ``network`` at ``precision`` with ``seqs_per_member``
-        sequences per member under ``build`` = (gemm, stage_rows, min_blocks); None: no entry applies."""
+        sequences per member under ``build`` = (gemm, stage_rows, min_blocks), or with the register
+        GEMM (same stage_rows and min_blocks) when ``also_register``; None: no entry applies."""
+        gemms = {build[0], "register"} if also_register else {build[0]}
         cands = [e for e in self.entries
-                 if (e.network, e.precision, (e.gemm, e.stage_rows, e.min_blocks)) == (network, precision, build)]
+                 if (e.network, e.precision, e.stage_rows, e.min_blocks) == (network, precision, *build[1:])
+                 and e.gemm in gemms]
         compared = sorted(s for s in {e.seqs_per_member for e in cands}
                           if len({e.tiling for e in cands if e.seqs_per_member == s}) >= 2
                           and abs(math.log(s / seqs_per_member)) <= math.log(MAX_BATCH_RATIO) + 1e-12)
@@ -135,13 +142,14 @@ def table_tiling(params, seqs_per_member: int, precision: str, device_name: str,
     table = load_table(device_name)
     if table is None:
         return None
-    text = table.choose(params_key(params), precision, seqs_per_member, current_build(precision))
+    text = table.choose(params_key(params), precision, seqs_per_member, current_build(precision),
+                        also_register=rollout.TileConfig(precision=precision).gemm == "auto")
     source = f"table {table_path(table.device_name).name}"
     if text == FALLBACK:
         return (rollout.TileConfig(precision=precision), "fallback", source) if allow_fallback else None
     if text is None:
         return None
-    tl = dataclasses.replace(rollout.TileConfig.parse(text), precision=precision)
+    tl = dataclasses.replace(rollout.TileConfig.parse(text), precision=precision)  # ("-register": that GEMM)
     try:
         rollout.check_rollout_tiled(params, tl, limit_bytes)
     except ValueError:
@@ -208,7 +216,7 @@ def from_bench(paths: list[Path]) -> TilingTable:
     """A table of the learned/warp and learned/warp-graph records of bench runs of one GPU (each a
     bench.json); ValueError when they name several GPUs or hold no such record."""
     from .ensemble import paper_ensemble
-    from .kernels import ensemble_mlp
+    from .kernels import ensemble_mlp, rollout
     entries, names = [], set()
     for path in paths:
         run = json.loads(Path(path).read_text())
@@ -217,9 +225,15 @@ def from_bench(paths: list[Path]) -> TilingTable:
             if r["impl"] not in ("learned/warp", "learned/warp-graph") or not r.get("tiling"):
                 continue
             key = params_key(ensemble_mlp.params_from_torch(paper_ensemble(r["task"], "cpu", "det")))
-            tiling = FALLBACK if r.get("tiled") is False else r["tiling"].removeprefix("auto:").split("-")[0]
-            entries.append(Entry(key, r.get("precision", "fp32"), r["n_envs"] * r["n_particles"], tiling,
-                                 float(r["latency_ms"]), _record_gemm(run.get("gemm"), r.get("precision", "fp32")),
+            precision = r.get("precision", "fp32")
+            gemm = _record_gemm(run.get("gemm"), precision)
+            if r.get("tiled") is False:
+                tiling = FALLBACK
+            else:
+                tl = dataclasses.replace(rollout.TileConfig.parse(r["tiling"].removeprefix("auto:")), precision="fp32")
+                gemm = "register" if tl.gemm == "register" else gemm
+                tiling = str(tl)  # "64x32x256", or "32x32x256-register"
+            entries.append(Entry(key, precision, r["n_envs"] * r["n_particles"], tiling, float(r["latency_ms"]), gemm,
                                  int(run.get("stage_rows", 0)), int(run.get("min_blocks", 1))))
     if len(names) != 1:
         raise ValueError(f"the bench runs name {len(names)} GPUs ({', '.join(sorted(names))}); a table is one GPU's")

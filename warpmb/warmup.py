@@ -168,8 +168,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="learned networks: det, stoch (none: only mujoco-warp)")
     p.add_argument("--no-true", action="store_true", help="skip mujoco-warp")
     p.add_argument("--tiling", nargs="+", default=None, metavar="R,C,BD",
-                   help="tile sizes rows,chunk,block_dim of the fused rollout, or auto: the one auto_tiling picks "
-                        "for each of --envs (default: auto)")
+                   help="tile sizes rows,chunk,block_dim of the fused rollout (,register: the register GEMM), or "
+                        "auto: the one auto picks for each of --envs (default: auto)")
     p.add_argument("--envs", nargs="+", type=int, default=[5],
                    help="batch sizes whose auto tiling to compile (default: 5, evaluate's batch)")
     p.add_argument("--precision", nargs="+", default=None, choices=PRECISIONS,
