@@ -156,6 +156,15 @@ def test_bench_times_mixed_precision_in_warp_and_torch(tmp_path):
      "block of"),
     (["--tasks", "walker-walk", "--impls", "learned/warp", "--tiling", "64,128,256"],
      "; these fit: 32x128x256, 16x128x256, 8x128x256, 4x128x256, 64x16x256,"),
+    (["--tasks", "cartpole-swingup", "--impls", "learned/warp", "--tiling", "8,48,128"],  # a given tiling never falls back
+     "--tiling 8x48x128 at fp32: cartpole-swingup's det network cannot run it: TileConfig.chunk must divide the hidden "
+     "width 128, got chunk=48"),
+    (["--tasks", "cartpole-swingup", "--impls", "learned/warp", "--tiling", "8,32,128,register", "--precision", "tf32"],
+     "--tiling 8x32x128-register at tf32: cartpole-swingup's det network cannot run it: the register GEMM computes in "
+     "fp32, fp16 or bf16, not tf32"),
+    (["--tasks", "cartpole-swingup", "--impls", "learned/warp", "--tiling", "8,16,120,register"],
+     "the register GEMM needs a hidden width that is a multiple of 32 (got 128), a chunk that is a multiple of 4 (got "
+     "16) and whole warps per block (got block_dim 120)"),
 ])
 def test_bench_usage_errors(tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit) as e:

@@ -168,7 +168,9 @@ def fitting_tilings_text(params, tiling, limit_bytes: int | None = None) -> str:
 def check_tilings_fit(tasks: list[str], kinds: list[str], tilings: list, precisions: list[str], device) -> None:
     """ValueError naming the task, network, tiling and precision whose block of the fused rollout (the
     paper's ``kinds`` networks, "det" / "stoch") does not fit ``device``'s (torch device) shared memory
-    per block, and the tilings that do (as --tiling takes them)."""
+    per block, and the tilings that do (as --tiling takes them); or that the tiled rollout cannot run
+    for another reason (kernels.rollout.check_rollout_tiled: a chunk that does not divide the width, the
+    register GEMM's limits), with that reason. A given tiling never falls back to the per-step path."""
     import warp as wp
 
     from . import kernels
@@ -192,6 +194,10 @@ def check_tilings_fit(tasks: list[str], kinds: list[str], tilings: list, precisi
                         raise ValueError(f"--tiling {tl} at {pr}: {t}'s {kind} block needs {need} bytes of shared "
                                          f"memory, above the {limit} per block of {device_name(device)}; these fit: "
                                          f"{fits}")
+                    try:
+                        rollout.check_rollout_tiled(params, cand, limit)
+                    except ValueError as e:
+                        raise ValueError(f"--tiling {tl} at {pr}: {t}'s {kind} network cannot run it: {e}") from None
 
 
 def current_build(precision: str) -> tuple[str, int, int]:
