@@ -146,7 +146,9 @@ class TileConfig:
             launch), normalized inputs and activations -- are stored in 16 bits and multiplied with
             fp32 accumulation, which holds the pre-activations. The state, the biases, the Euler step
             and the rewards stay fp32 in every precision.
-        gemm: how the matmuls run on CUDA, one of GEMMS (gemm_for); default ``WARPMB_GEMM``, else "auto".
+        gemm: how the matmuls run, one of GEMMS (gemm_for); default ``WARPMB_GEMM``, else "auto".
+            "register" (kernels/dense_layer.py) runs on the CPU as well (the others are CUDA choices:
+            the CPU always runs the scalar GEMM) and changes the shared tiles (rollout_shared_bytes).
         stage_rows: weight rows per register tile on the way from global to shared memory (0: the
             whole chunk at once, as before 2026-12-16; stage_rows_for makes it divide each chunk);
             default ``WARPMB_STAGE_ROWS``, else 8. A weight slice reaches shared memory through a
