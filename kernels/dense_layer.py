@@ -72,7 +72,7 @@ constexpr int WC = [] {  // the split with the most multiply-adds per shared-mem
 constexpr int TN = H / (NC * WC);
 constexpr int TM = (ROWS + NW / WC - 1) / (NW / WC);
 constexpr int VEC = TN % 4 == 0 ? 4 : 1;
-constexpr int KS = TM * TN > 32 ? 2 : 4;  // activations read KS columns at a time (fewer where the accumulators are many)
+constexpr int KS = TM * TN > 32 ? 2 : 4;  // activation columns per read (fewer where accumulators are many)
 constexpr int NCH = (K + CH - 1) / CH;
 constexpr int SEG = 16 / (int)sizeof(EW);  // weight entries per 16-byte copy
 static_assert((CH * H) % SEG == 0 && H % SEG == 0, "16-byte weight copies");

@@ -3,10 +3,11 @@
 Block (e, k) owns ``rows`` slots of member e and keeps their state in shared memory for the whole
 horizon; every step streams the member's weights through one (chunk, H) shared tile (two, double
 buffered, with the register GEMM: kernels/dense_layer.py computes each hidden layer, the head keeps
-Warp's scalar GEMM), and one lane per row scores the reward. _fused_kernel builds (and caches in _FUSED_KERNELS) one kernel, in its own Warp
-module, per (task reward function, obs_dim, act_dim, width, depth, head, rows, chunk, matmul precision,
-register cap, weight staging rows); the GEMM is an option of that module (_with_gemm). launch_tiled
-launches it; compile_rollout_aot compiles it for a GPU without one.
+Warp's scalar GEMM), and one lane per row scores the reward. _fused_kernel builds (and caches in
+_FUSED_KERNELS) one kernel, in its own Warp module, per (task reward function, obs_dim, act_dim,
+width, depth, head, rows, chunk, matmul precision, register cap, weight staging rows, register GEMM);
+the scalar or cuBLASDx GEMM is an option of that module (_with_gemm). launch_tiled launches it;
+compile_rollout_aot compiles it for a GPU without one.
 
 Shapes: E members, B environments, N sequences, T steps, obs_dim D, act_dim A; planes = E (fixed
 mode) or 1 (random mode).
@@ -70,8 +71,8 @@ def _fused_kernel(
     ``max_registers`` per thread (register_cap; None: no cap), staging weights ``stage_rows`` rows at a
     time (TileConfig.stage_rows; stage_rows_for makes it divide each chunk), matmuls by
     gemm_for(precision, gemm) (TileConfig.gemm; "register": the hidden layers by dense_layer, its own
-    kernel of the cache, whose head multiplies with the scalar GEMM). None for stage_rows or gemm: the default a TileConfig
-    made now takes (WARPMB_STAGE_ROWS, WARPMB_GEMM).
+    kernel of the cache, whose head multiplies with the scalar GEMM). None for stage_rows or gemm: the
+    default a TileConfig made now takes (WARPMB_STAGE_ROWS, WARPMB_GEMM).
 
     Every matmul site calls ``wp.tile_matmul`` itself. A generic ``@wp.func`` wrapper (as before
     2026-12-16) compiles to one C++ template whose cuBLASDx GEMM Warp generates for the first call's
