@@ -5,14 +5,23 @@
 # memory and compute bounds apart; the published profile's build: the cuBLASDx GEMM (WARPMB_GEMM=mathdx,
 # fp32's default GEMM is now the scalar one) at tiling 8x32x128 (B = 1) and 64x32x256 (B = 64). Needs Nsight Compute's `ncu` on PATH and a quiet GPU. About 3
 # minutes on one H100 or H200 once the rollout is compiled.
-#   bash scripts/profile-ncu.sh OUT_DIR     # OUT_DIR/ncu_walker_b1.txt, OUT_DIR/ncu_walker_b64.txt
+# With GEMM "register" it profiles the register GEMM at auto's H200 tilings instead (8x32x256-register at B = 1,
+# 64x32x256-register at B = 64; not run yet).
+#   bash scripts/profile-ncu.sh OUT_DIR [mathdx|register]   # OUT_DIR/ncu_walker_b1.txt, OUT_DIR/ncu_walker_b64.txt
 set -euo pipefail
-dir=${1:?usage: bash scripts/profile-ncu.sh OUT_DIR}
+usage="usage: bash scripts/profile-ncu.sh OUT_DIR [mathdx|register]"
+dir=${1:?$usage}
+gemm=${2:-mathdx}
+case $gemm in mathdx|register) ;; *) echo "$usage" >&2; echo "GEMM $gemm is not known; allowed: mathdx, register" >&2; exit 2 ;; esac
 mkdir -p "$dir"
 
 for b in 1 64; do
-  tiling=8,32,128; [ "$b" = 64 ] && tiling=64,32,256
-  WARPMB_GEMM=mathdx ncu --target-processes all --kernel-name regex:rollout --launch-skip 2 --launch-count 1 \
+  if [ "$gemm" = register ]; then
+    tiling=8,32,256,register; [ "$b" = 64 ] && tiling=64,32,256,register
+  else
+    tiling=8,32,128; [ "$b" = 64 ] && tiling=64,32,256
+  fi
+  WARPMB_GEMM=$gemm ncu --target-processes all --kernel-name regex:rollout --launch-skip 2 --launch-count 1 \
     --section SpeedOfLight --section Occupancy --section LaunchStats --section WarpStateStats \
     --section MemoryWorkloadAnalysis --section SchedulerStats \
     python -m warpmb.bench --device cuda --tasks walker-walk --envs "$b" --impls learned/warp --repeats 3 \
