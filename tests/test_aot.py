@@ -50,7 +50,7 @@ def test_warmup_aot_writes_what_a_launch_on_the_target_gpu_looks_up(tmp_path, ca
     cubin = tmp_path / wp.config.version / entry / f"{entry}.sm90.cubin"
     assert cubin.is_file() and cubin.stat().st_size > 10_000
     err = capsys.readouterr().err
-    assert f"cartpole-swingup   learned/warp det   {tiling!s:11s} sm_90" in err
+    assert f"cartpole-swingup   learned/warp det   {tiling!s:24s} sm_90" in err
     assert f"run the GPU machine with WARP_CACHE_PATH={tmp_path} and warp-lang {wp.config.version}" in err
 
 

@@ -182,7 +182,7 @@ def test_bench_refuses_cuda_graphs_on_the_cpu(tmp_path, capsys):
 def test_warmup_compiles_the_paper_network(capsys):
     from warpmb import warmup
     assert warmup.main(["--device", "cpu", "--tasks", "cartpole-swingup", "--models", "det", "--no-true"]) == 0
-    assert "learned/warp det   auto B=5    tiled" in capsys.readouterr().err
+    assert f"learned/warp det   {'auto B=5':24s} tiled" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
         warmup.main(["--device", "cpu", "--models", "bayes"])
     assert e.value.code == 2

@@ -394,7 +394,7 @@ def main(argv: list[str] | None = None) -> int:
                                threads=threads)
         records.append(r)
         src = f" [{r['tiling_source']}]" if r.get("tiling_source") not in (None, "given") else ""
-        tqdm.write(f"{t:18s} {r['impl']:20s} {r['tiling'] or '':11s} B={b:3d}  {r['latency_ms']:9.2f} ms  "
+        tqdm.write(f"{t:18s} {r['impl']:20s} {r['tiling'] or '':24s} B={b:3d}  {r['latency_ms']:9.2f} ms  "
                    f"{r['steps_per_s']:8.1f} plans/s  (warm-up {r['warmup_s']:.1f} s){src}", file=sys.stderr)
         storage.write_json(args.out / "bench.json", dict(header, records=records))  # partial results survive
     md = to_markdown(records, header)

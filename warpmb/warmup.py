@@ -238,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
                     paths = compile_rollout_aot(params, t, tiling, target.arch)
                     if target.ptx_arch:
                         paths += compile_rollout_aot(params, t, tiling, target.ptx_arch, use_ptx=True)
-                print(f"{t:18s} learned/warp {k:5s} {str(tiling):11s} sm_{target.arch} "
+                print(f"{t:18s} learned/warp {k:5s} {str(tiling):24s} sm_{target.arch} "
                       f"{time.perf_counter() - t0:7.1f} s  {paths[0].parent.name}", file=sys.stderr)
         if not args.no_true:
             t0 = time.perf_counter()
@@ -259,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
                     t0 = time.perf_counter()
                     tiled = warm_up_learned(t, k, device, tl, b, precision)
                     name = (str(tl) if tl else f"auto B={b}") + (f" {precision}" if precision else "")
-                    print(f"{t:18s} learned/warp {k:5s} {name:11s} {'tiled' if tiled else 'fallback':8s} "
+                    print(f"{t:18s} learned/warp {k:5s} {name:24s} {'tiled' if tiled else 'fallback':8s} "
                           f"{time.perf_counter() - t0:7.1f} s", file=sys.stderr)
     return 0
 
