@@ -100,6 +100,21 @@ def test_mixed_precision_gemms_take_16_bit_inputs_and_accumulate_in_fp32():
     assert not _has_cublasdx_gemm(scalar) and scalar.stat().st_size > 10_000
 
 
+def test_register_gemm_copies_weights_asynchronously_on_sm_90():
+    """The register GEMM's CUDA-only code (kernels/dense_layer.py; the CPU tests run its plain copies):
+    its sm_90 PTX stages the weight slices with cp.async (committed and waited for in groups) and reads
+    shared memory in 16-byte vectors, and it holds no cuBLASDx GEMM (the head keeps the scalar one)."""
+    params = _small_cartpole_params()
+    tiling = rollout.TileConfig(32, 16, 128, gemm="register")
+    ptx = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90, use_ptx=True)[0]
+    text = ptx.read_text()
+    assert ptx.suffix == ".ptx" and "cp.async.cg.shared.global" in text
+    assert "cp.async.commit_group" in text and "cp.async.wait_group" in text
+    assert "ld.shared.v4.f32" in text
+    cubin = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0]
+    assert not _has_cublasdx_gemm(cubin)
+
+
 def _cubin_register_count(path) -> int:
     """Registers per thread of the (single) kernel in an sm_XX cubin: EIATTR_REGCOUNT (0x2f) of its .nv.info."""
     import struct
