@@ -91,9 +91,10 @@ def _fused_kernel(
     sub_in = stage_rows_for(stage, in_chunk)  # and of the input layer's (in_chunk x h) ones
     gemm = gemm_for(precision, gemm)
     reg = gemm == "register"  # the hidden layers by dense_layer, the head by the scalar GEMM
+    module_gemm = "scalar" if reg else gemm  # what the module's tile_matmul sites use
     key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers, sub_h, sub_in, reg)
     if key in _FUSED_KERNELS:
-        return _with_gemm(_FUSED_KERNELS[key], "scalar" if reg else gemm)
+        return _with_gemm(_FUSED_KERNELS[key], module_gemm)
     tf32 = precision == "tf32"  # a bool: Warp hashes no str constants
     low = precision in LOW_PRECISIONS  # matmul inputs in 16 bits, fp32 accumulation
     wdt = storage_dtype(precision)
@@ -328,7 +329,7 @@ def _fused_kernel(
                     step_rewards_out[plane, t, n] = rew
 
     _FUSED_KERNELS[key] = _fused_rollout
-    return _with_gemm(_fused_rollout, "scalar" if reg else gemm)
+    return _with_gemm(_fused_rollout, module_gemm)
 
 
 

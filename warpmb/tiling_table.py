@@ -237,10 +237,11 @@ def from_bench(paths: list[Path]) -> TilingTable:
                 tiling = FALLBACK
             else:
                 text = r["tiling"].removeprefix("auto:")
-                register = "-register" in text  # (the name says it, whatever WARPMB_GEMM is now)
-                tl = rollout.TileConfig.parse(text)
-                gemm = "register" if register else gemm
-                tiling = str(dataclasses.replace(tl, precision="fp32", gemm="register" if register else "scalar"))
+                if "-register" in text:  # (the name says it, whatever WARPMB_GEMM is now)
+                    gemm = "register"
+                tl = dataclasses.replace(rollout.TileConfig.parse(text), precision="fp32",
+                                         gemm="register" if gemm == "register" else "scalar")
+                tiling = str(tl)  # "64x32x256", or "32x32x256-register"
             entries.append(Entry(key, precision, r["n_envs"] * r["n_particles"], tiling, float(r["latency_ms"]), gemm,
                                  int(run.get("stage_rows", 0)), int(run.get("min_blocks", 1))))
     if len(names) != 1:
