@@ -26,8 +26,9 @@ the operands are widened, as Warp's scalar GEMM does); ``o`` is written in its o
 of the block must call it (it synchronizes the block at its start, per slice and at its end).
 
 Shapes: a (rows, K) shared tile (row-major, K a multiple of 4), w (K_w, H) with K_w <= K, bias (H,),
-buf (2 CH, H) shared tile of w's dtype, o (rows, H) shared tile; H a multiple of min(BD, 32).
-Activation codes as kernels.ensemble_mlp.ACTIVATION_CODES: 0 swish, 1 relu, 2 elu.
+buf (2 CH, H) shared tile of w's dtype (or a view of the first H columns of a wider one), o (rows, H)
+shared tile; H a multiple of min(BD, 32). Activation codes as kernels.ensemble_mlp.ACTIVATION_CODES: 0
+swish, 1 relu, 2 elu; and 3, none (the fused rollout's head: a @ W + b into an fp32 o).
 """
 
 from __future__ import annotations
@@ -49,7 +50,9 @@ constexpr int H = TO::Layout::Shape::dim(1);
 constexpr int CH = TB::Layout::Shape::dim(0) / 2;
 constexpr int SA = TA::Layout::Stride::dim(0);
 constexpr int SO = TO::Layout::Stride::dim(0);
-static_assert(TA::Layout::Stride::dim(1) == 1 && TO::Layout::Stride::dim(1) == 1, "row-major tiles");
+constexpr int SB = TB::Layout::Stride::dim(0);  // buf may be a view of a wider tile
+static_assert(TA::Layout::Stride::dim(1) == 1 && TO::Layout::Stride::dim(1) == 1 && TB::Layout::Stride::dim(1) == 1,
+              "row-major tiles");
 static_assert(TO::Layout::Shape::dim(0) == ROWS, "a and o have the same rows");
 static_assert(TB::Layout::Shape::dim(1) == H && TB::Layout::Shape::dim(0) == 2 * CH, "buf is (2 CH, H)");
 static_assert(K % 4 == 0 && CH % 4 == 0, "K and CH are multiples of 4");
@@ -109,20 +112,21 @@ for (int j = 0; j < TN; ++j) {
 
 // Copy weight slice c into buffer c % 2, 16 bytes per thread at a time.
 auto stage = [&](int c) {
-    EW* dst = bp + (c % 2) * CH * H;
+    EW* dst = bp + (c % 2) * CH * SB;
     for (int s = tid; s < CH * H / SEG; s += BD) {
         const int e = s * SEG;
         const int kr = c * CH + e / H;
+        const int se = (e / H) * SB + e % H;  // its place in the slice
         if (kr < w_rows) {
             const EW* src = reinterpret_cast<const EW*>(wbase + (long long)kr * w_stride) + e % H;
 #if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
-            const unsigned int d = static_cast<unsigned int>(__cvta_generic_to_shared(dst + e));
+            const unsigned int d = static_cast<unsigned int>(__cvta_generic_to_shared(dst + se));
             asm volatile("cp.async.cg.shared.global [%0], [%1], 16;\n" ::"r"(d), "l"(src));
 #else
-            for (int u = 0; u < SEG; ++u) dst[e + u] = src[u];
+            for (int u = 0; u < SEG; ++u) dst[se + u] = src[u];
 #endif
         } else {
-            for (int u = 0; u < SEG; ++u) dst[e + u] = EW(0.0f);
+            for (int u = 0; u < SEG; ++u) dst[se + u] = EW(0.0f);
         }
     }
 #if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 800
@@ -144,7 +148,7 @@ for (int c = 0; c < NCH; ++c) {
 #endif
     }
     WP_TILE_SYNC();  // slice c is in buffer c % 2 for every thread
-    const EW* wb = bp + (c % 2) * CH * H;
+    const EW* wb = bp + (c % 2) * CH * SB;
     const int k0 = c * CH;
     WP_PRAGMA_NO_UNROLL
     for (int k = 0; k < CH; k += KS) {
@@ -173,14 +177,14 @@ for (int c = 0; c < NCH; ++c) {
                 if constexpr (F32 && VEC == 4) {
                     WP_PRAGMA_UNROLL
                     for (int q = 0; q < TN / 4; ++q) {
-                        const float4 v = *reinterpret_cast<const float4*>(wb + (k + u) * H + col[4 * q]);
+                        const float4 v = *reinterpret_cast<const float4*>(wb + (k + u) * SB + col[4 * q]);
                         bv[4 * q] = v.x; bv[4 * q + 1] = v.y; bv[4 * q + 2] = v.z; bv[4 * q + 3] = v.w;
                     }
                 } else
 #endif
                 {
                     WP_PRAGMA_UNROLL
-                    for (int j = 0; j < TN; ++j) bv[j] = static_cast<float>(wb[(k + u) * H + col[j]]);
+                    for (int j = 0; j < TN; ++j) bv[j] = static_cast<float>(wb[(k + u) * SB + col[j]]);
                 }
                 WP_PRAGMA_UNROLL
                 for (int i = 0; i < TM; ++i)
@@ -201,7 +205,7 @@ for (int i = 0; i < TM; ++i) {
             float x = acc[i][j];
             if (activation == 0) x = x / (1.0f + wp::exp(-x));
             else if (activation == 1) x = x > 0.0f ? x : 0.0f;
-            else if (x <= 0.0f) x = wp::exp(x) - 1.0f;
+            else if (activation == 2 && x <= 0.0f) x = wp::exp(x) - 1.0f;  // 3: none (the head)
             op[r * SO + col[j]] = EO(x);
         }
     }
@@ -210,7 +214,20 @@ WP_TILE_SYNC();
 """
 
 
+NO_ACTIVATION = 3
+"""dense_layer's activation code for a plain affine layer (the head), beside ACTIVATION_CODES'."""
+
+
 @wp.func_native(_SNIPPET)
 def dense_layer(a: Any, w: Any, bias: Any, buf: Any, o: Any, activation: int):
     """o = act(a @ w + bias) with register accumulators (see the module docstring for the shapes)."""
+    ...
+
+
+@wp.func_native(_SNIPPET)
+def dense_head(a: Any, w: Any, bias: Any, buf: Any, o: Any, activation: int):
+    """dense_layer under another name, for a call whose tiles differ from dense_layer's calls in a dtype
+    (the fused rollout's fp32 head output after 16-bit hidden layers): Warp names the C++ overloads of a
+    native function by the arguments other than tiles, so one function called with tiles of two dtypes
+    and the same arrays would be defined twice under one name."""
     ...

@@ -170,6 +170,29 @@ def _cast_to_bf16(src: wp.array(dtype=float), dst: wp.array(dtype=wp.bfloat16)):
     dst[i] = wp.bfloat16(src[i])
 
 
+@wp.kernel
+def _pad_head(w: wp.array3d(dtype=Any), b: wp.array2d(dtype=float), w_out: wp.array3d(dtype=Any),
+              b_out: wp.array2d(dtype=float)):
+    """w_out[e, k, j] = w[e, k, j] and, for k == H, b_out[e, j] = b[e, j]; launch dim (E, H + 1, O)."""
+    e, k, j = wp.tid()
+    if k < w.shape[1]:
+        w_out[e, k, j] = w[e, k, j]
+    else:
+        b_out[e, j] = b[e, j]
+
+
+for _dtype in (wp.float32, wp.float16, wp.bfloat16):  # concrete overloads, compiled ahead of time with the module
+    wp.overload(_pad_head, [wp.array3d(dtype=_dtype), wp.array2d(dtype=float), wp.array3d(dtype=_dtype),
+                            wp.array2d(dtype=float)])
+
+
+def pad_head(w: wp.array, b: wp.array, w_out: wp.array, b_out: wp.array, device) -> None:
+    """Copy the head's weights w (E, H, O) and biases b (E, O) into the first O columns of w_out (E, H, O')
+    and b_out (E, O'), O' >= O, whose other columns stay as they are (zero: RolloutWorkspace.head)."""
+    e, h, o = w.shape
+    wp.launch(_pad_head, dim=(e, h + 1, o), inputs=[w, b], outputs=[w_out, b_out], device=device)
+
+
 def cast_weights(weights: tuple[wp.array, ...], low_out: tuple[wp.array, ...], device) -> None:
     """Round each float32 weight array into its fp16 or bf16 twin of the same shape (one launch per
     array): the low-precision rollouts read these, refreshed before every launch so that in-place

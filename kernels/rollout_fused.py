@@ -2,8 +2,8 @@
 
 Block (e, k) owns ``rows`` slots of member e and keeps their state in shared memory for the whole
 horizon; every step streams the member's weights through one (chunk, H) shared tile (two, double
-buffered, with the register GEMM: kernels/dense_layer.py computes each hidden layer, the head keeps
-Warp's scalar GEMM), and one lane per row scores the reward. _fused_kernel builds (and caches in
+buffered, with the register GEMM: kernels/dense_layer.py computes every layer, the head from a copy of
+its weights padded to a multiple of 32 columns, head_width), and one lane per row scores the reward. _fused_kernel builds (and caches in
 _FUSED_KERNELS) one kernel, in its own Warp module, per (task reward function, obs_dim, act_dim,
 width, depth, head, rows, chunk, matmul precision, register cap, weight staging rows, register GEMM);
 the scalar or cuBLASDx GEMM is an option of that module (_with_gemm). launch_tiled launches it;
@@ -21,12 +21,13 @@ from typing import Any
 import warp as wp
 
 from . import init_warp
-from .dense_layer import dense_layer
+from .dense_layer import NO_ACTIVATION, dense_head, dense_layer
 from .ensemble_mlp import EnsembleMLPParams, _activate, _det_update, _gauss_update, _normalize, _round_up
 from .rewards import clamp_unit, task_reward_func
 from .rollout_common import (
     _env_of,
     cast_weights,
+    pad_head,
     _noise_key,
     _noise_of_key,
     _plane_row,
@@ -41,6 +42,7 @@ from .rollout_tiling import (
     _stage_rows_from_env,
     check_rollout_tiled,
     gemm_for,
+    head_width,
     input_chunk,
     stage_rows_for,
     storage_dtype,
@@ -70,8 +72,8 @@ def _fused_kernel(
     """The tiled rollout kernel of one network shape, task reward, tiling and matmul precision, with
     ``max_registers`` per thread (register_cap; None: no cap), staging weights ``stage_rows`` rows at a
     time (TileConfig.stage_rows; stage_rows_for makes it divide each chunk), matmuls by
-    gemm_for(precision, gemm) (TileConfig.gemm; "register": the hidden layers by dense_layer, its own
-    kernel of the cache, whose head multiplies with the scalar GEMM). None for stage_rows or gemm: the
+    gemm_for(precision, gemm) (TileConfig.gemm; "register": every layer by dense_layer, its own kernel
+    of the cache, whose head reads weights (E, H, head_width(O)) and biases (E, head_width(O))). None for stage_rows or gemm: the
     default a TileConfig made now takes (WARPMB_STAGE_ROWS, WARPMB_GEMM).
 
     Every matmul site calls ``wp.tile_matmul`` itself. A generic ``@wp.func`` wrapper (as before
@@ -90,8 +92,8 @@ def _fused_kernel(
     sub_h = stage_rows_for(stage, chunk)  # rows per staging tile of the (chunk x h) weight slices
     sub_in = stage_rows_for(stage, in_chunk)  # and of the input layer's (in_chunk x h) ones
     gemm = gemm_for(precision, gemm)
-    reg = gemm == "register"  # the hidden layers by dense_layer, the head by the scalar GEMM
-    module_gemm = "scalar" if reg else gemm  # what the module's tile_matmul sites use
+    reg = gemm == "register"  # every layer by dense_layer
+    module_gemm = "scalar" if reg else gemm  # what the module's tile_matmul sites (none under reg) use
     key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers, sub_h, sub_in, reg)
     if key in _FUSED_KERNELS:
         return _with_gemm(_FUSED_KERNELS[key], module_gemm)
@@ -102,6 +104,7 @@ def _fused_kernel(
     in_pad = _round_up(d + a, in_chunk)
     buf_rows = 2 * chunk  # register GEMM: the double buffer of (chunk x h) weight slices
     out = 2 * d if gaussian else d
+    head_out = head_width(out) if reg else out  # the head's columns (zero padded with the register GEMM)
 
     @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_registers)
     def _fused_rollout(
@@ -122,8 +125,8 @@ def _fused_kernel(
         b2_in: wp.array2d(dtype=float),
         w3_in: wp.array3d(dtype=wdt),
         b3_in: wp.array2d(dtype=float),
-        w_head_in: wp.array3d(dtype=wdt),
-        b_head_in: wp.array2d(dtype=float),
+        w_head_in: wp.array3d(dtype=wdt),  # (E, H, head_out): padded with the register GEMM
+        b_head_in: wp.array2d(dtype=float),  # (E, head_out)
         out_mean_in: wp.array(dtype=float),
         out_std_in: wp.array(dtype=float),
         n_particles: int,
@@ -182,18 +185,24 @@ def _fused_kernel(
             bias1 = wp.tile_broadcast(wp.tile_load(b1_in[e], shape=h), shape=(rows, h))
             bias2 = wp.tile_broadcast(wp.tile_load(b2_in[e], shape=h), shape=(rows, h))
             bias3 = wp.tile_broadcast(wp.tile_load(b3_in[e], shape=h), shape=(rows, h))
-        bias_head = wp.tile_broadcast(wp.tile_load(b_head_in[e], shape=out), shape=(rows, out))
+        if wp.static(not reg):
+            bias_head = wp.tile_broadcast(wp.tile_load(b_head_in[e], shape=out), shape=(rows, out))
 
         hid = wp.tile_zeros(shape=(rows, h), dtype=wdt, storage="shared")  # activations: the next matmul's input
         if wp.static(reg):
             w_buf = wp.tile_zeros(shape=(buf_rows, h), dtype=wdt, storage="shared")
+            if wp.static(head_out > h):  # the head's slices do not fit in the hidden layers' buffer
+                w_head_buf = wp.tile_zeros(shape=(buf_rows, head_out), dtype=wdt, storage="shared")
+            else:
+                w_head_buf = wp.tile_view(w_buf, offset=(0, 0), shape=(buf_rows, head_out))
         else:
             acc = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")  # pre-activations, fp32
             w_chunk = wp.tile_zeros(shape=(chunk, h), dtype=wdt, storage="shared")
             if wp.static(in_chunk != chunk):  # the narrow input layer streams in its own, smaller chunks
                 w_in = wp.tile_zeros(shape=(in_chunk, h), dtype=wdt, storage="shared")
-        acc_head = wp.tile_zeros(shape=(rows, out), dtype=float, storage="shared")
-        w_head = wp.tile_zeros(shape=(chunk, out), dtype=wdt, storage="shared")
+        acc_head = wp.tile_zeros(shape=(rows, head_out), dtype=float, storage="shared")
+        if wp.static(not reg):
+            w_head = wp.tile_zeros(shape=(chunk, out), dtype=wdt, storage="shared")
 
         if wp.static(gaussian):
             xi = wp.tile_zeros(shape=(rows, d), dtype=float, storage="shared")
@@ -293,13 +302,16 @@ def _fused_kernel(
                             wp.tile_assign(hid, wp.tile_map(_activate, pre, activation), offset=(q * act_rows, 0))
 
             # Head: hid -> acc_head.
-            wp.tile_assign(acc_head, bias_head)
-            for c in range(n_h_chunks):
-                wp.tile_assign(w_head, wp.tile_load(w_head_in[e], shape=(chunk, out), offset=(c * chunk, 0)))
-                if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
-                    wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head, precision="tf32")
-                else:
-                    wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
+            if wp.static(reg):
+                dense_head(hid, w_head_in[e], b_head_in[e], w_head_buf, acc_head, NO_ACTIVATION)
+            else:
+                wp.tile_assign(acc_head, bias_head)
+                for c in range(n_h_chunks):
+                    wp.tile_assign(w_head, wp.tile_load(w_head_in[e], shape=(chunk, out), offset=(c * chunk, 0)))
+                    if wp.static(tf32):  # each call site its own GEMM (see _fused_kernel)
+                        wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head, precision="tf32")
+                    else:
+                        wp.tile_matmul(wp.tile_view(hid, offset=(0, c * chunk), shape=(rows, chunk)), w_head, acc_head)
 
             # Euler step of the state, in place.
             mu = wp.tile_view(acc_head, offset=(0, 0), shape=(rows, d))
@@ -399,6 +411,10 @@ def launch_tiled(
     if ws.low_weights is not None:  # fp16/bf16: this launch's weights, rounded from the fp32 ones now
         cast_weights(params.weights, ws.low_weights, params.device)
         weights = ws.low_weights
+    w_head, b_head = weights[-1], params.biases[-1]
+    if ws.head is not None:  # the register GEMM's head: this launch's head weights, padded with zero columns
+        pad_head(w_head, b_head, *ws.head, params.device)
+        w_head, b_head = ws.head
     hidden_w = list(weights[1:-1]) + [weights[1]] * (3 - (depth - 1))  # unread fillers
     hidden_b = list(params.biases[1:-1]) + [params.biases[1]] * (3 - (depth - 1))
     n_slots = ws.slots.shape[1] if ws.member_mode == "random" else ws.n_seq
@@ -422,8 +438,8 @@ def launch_tiled(
             hidden_b[1],
             hidden_w[2],
             hidden_b[2],
-            weights[-1],
-            params.biases[-1],
+            w_head,
+            b_head,
             params.out_mean,
             params.out_std,
             ws.n_particles,

@@ -283,6 +283,12 @@ def tilings_that_fit(params: EnsembleMLPParams, tiling: TileConfig, limit_bytes:
     return out
 
 
+def head_width(out: int) -> int:
+    """Columns of the head under the register GEMM: its O = D or 2 D outputs rounded up to a multiple of
+    32 (a warp's lanes), the extra columns zero weights and biases (RolloutWorkspace.head)."""
+    return _round_up(out, 32)
+
+
 def input_chunk(chunk: int) -> int:
     """Weight rows per streamed chunk of the input layer: at most 16, so the input (obs + act, often
     under 32 wide) is padded little while the hidden layers stream in larger chunks."""
@@ -299,11 +305,13 @@ def rollout_shared_bytes(params: EnsembleMLPParams, tiling: TileConfig | None = 
     the pre-activations (rows, H) and the activations (rows, H); the weight chunk (chunk, H), and the
     input layer's (input_chunk, H) when that is smaller; the head accumulator (rows, O) and weight
     chunk (chunk, O) with O = D or 2 D; the padded input, the activations and the weight chunks in 2
-    bytes per entry at fp16/bf16 (storage_dtype), everything else in 4; the broadcast sources (normalization vectors, four hidden biases
-    -- unused ones are still loaded -- and the head bias); with the register GEMM no pre-activations, no
-    input-layer chunk and no hidden biases, but two (chunk, H) weight slices; for the Gaussian head the noise tile and
-    noise keys (rows, D), the noise row tile (rows,) and the column index (D,); views (the
-    reshaped sequence tile) and register tiles take none. Matches Warp 1.19's own count byte for
+    bytes per entry at fp16/bf16 (storage_dtype), everything else in 4; the broadcast sources
+    (normalization vectors, four hidden biases -- unused ones are still loaded -- and the head bias).
+    With the register GEMM: no pre-activations, no input-layer chunk, no biases, no head weight chunk,
+    but two (chunk, H) weight slices (the head reads a view of them, or two (chunk, O') slices of its
+    own when O' = head_width(O) > H) and a head accumulator (rows, O'). For the Gaussian head the noise
+    tile and noise keys (rows, D), the noise row tile (rows,) and the column index (D,); views (the
+    reshaped sequence tile, the head's view of the weight slices) and register tiles take none. Matches Warp 1.19's own count byte for
     byte (tests/test_kernel_rollout.py reads it from the kernel cache).
     """
     tiling = TileConfig() if tiling is None else tiling
@@ -315,15 +323,18 @@ def rollout_shared_bytes(params: EnsembleMLPParams, tiling: TileConfig | None = 
     total = 3 * _tile_bytes(rows)
     in_chunk = input_chunk(chunk)
     total += _tile_bytes(rows, d) + _tile_bytes(rows, a) + _tile_bytes(rows, _round_up(d + a, in_chunk), itemsize=lo)
-    if tiling.gemm == "register":  # the activations and the double buffer of weight slices only
-        total += _tile_bytes(rows, h, itemsize=lo) + _tile_bytes(2 * chunk, h, itemsize=lo)
+    if tiling.gemm == "register":  # the activations, the double buffer of weight slices, the head's output
+        o = head_width(out)
+        total += _tile_bytes(rows, h, itemsize=lo) + _tile_bytes(2 * chunk, h, itemsize=lo) + _tile_bytes(rows, o)
+        if o > h:
+            total += _tile_bytes(2 * chunk, o, itemsize=lo)
     else:
         total += _tile_bytes(rows, h) + _tile_bytes(rows, h, itemsize=lo) + _tile_bytes(chunk, h, itemsize=lo)
         if in_chunk != chunk:
             total += _tile_bytes(in_chunk, h, itemsize=lo)
-    total += _tile_bytes(rows, out) + _tile_bytes(chunk, out, itemsize=lo)
+        total += _tile_bytes(rows, out) + _tile_bytes(chunk, out, itemsize=lo)
+        total += 4 * _tile_bytes(h) + _tile_bytes(out)  # biases
     total += 2 * _tile_bytes(d) + 2 * _tile_bytes(a) + 2 * _tile_bytes(d)  # normalization
-    total += (0 if tiling.gemm == "register" else 4 * _tile_bytes(h)) + _tile_bytes(out)  # biases
     if params.gaussian:
         total += 2 * _tile_bytes(rows, d) + _tile_bytes(rows) + _tile_bytes(d)
     return total
@@ -380,6 +391,9 @@ class RolloutWorkspace:
         low_weights: the tiled path at fp16/bf16: one array per weight of params.weights, same shape,
             in storage_dtype(tiling.precision), refreshed from the fp32 weights before every launch;
             else None. (The fallback computes in fp32 at every precision.)
+        head: the tiled path with the register GEMM: the head's weights (E, H, O') in
+            storage_dtype(tiling.precision) and biases (E, O') float32, O' = head_width(O), refreshed
+            before every launch (columns past O stay zero); else None.
         placeholder_f2: (1, 1) float32 stand-in for absent 2-D inputs and outputs.
         placeholder_seed: (1,) int32 stand-in for an absent seed.
     """
@@ -396,6 +410,7 @@ class RolloutWorkspace:
     members: wp.array
     fallback: tuple | None
     low_weights: tuple | None
+    head: tuple | None
     placeholder_f2: wp.array
     placeholder_seed: wp.array
 
@@ -460,6 +475,11 @@ def allocate_rollout_workspace(
     if tiled and tiling.precision in LOW_PRECISIONS:
         dtype = storage_dtype(tiling.precision)
         low_weights = tuple(wp.zeros(w.shape, dtype=dtype, device=device) for w in params.weights)
+    head = None
+    if tiled and tiling.gemm == "register":
+        o = head_width(params.weights[-1].shape[2])
+        head = (wp.zeros((e, params.weights[-1].shape[1], o), dtype=storage_dtype(tiling.precision), device=device),
+                wp.zeros((e, o), dtype=wp.float32, device=device))
     return RolloutWorkspace(
         n_envs=n_envs,
         n_particles=n_particles,
@@ -473,6 +493,7 @@ def allocate_rollout_workspace(
         members=members,
         fallback=fallback,
         low_weights=low_weights,
+        head=head,
         placeholder_f2=wp.zeros((1, 1), dtype=wp.float32, device=device),
         placeholder_seed=wp.zeros(1, dtype=wp.int32, device=device),
     )

@@ -138,11 +138,28 @@ def test_bench_times_mixed_precision_in_warp_and_torch(tmp_path):
     assert got == [("learned/warp", "fp16", "auto:16x16x128-fp16"), ("learned/torch-eager", "fp16", None),
                    ("learned/warp", "bf16", "auto:16x16x128-bf16"), ("learned/torch-eager", "bf16", None)]
     md = (out / "bench.md").read_text()
-    assert "fp16 (fp16 operands, fp32 accumulation) matmul peak (measured)" in md and "| learned/warp | bf16 |" in md
+    assert "fp16 (fp16 operands, fp32 accumulation) matmul peak (measured)" in md and "| learned/warp | det | bf16 |" in md
+
+
+def test_bench_times_the_stochastic_networks_beside_the_deterministic(tmp_path):
+    """--models det stoch: each learned implementation on both paper networks, the record naming its model
+    and counting its network's FLOPs (the Gaussian head's 2 D outputs); the true model once."""
+    out = tmp_path / "b"
+    assert bench.main(["--device", "cpu", "--tasks", "cartpole-swingup", "--envs", "1", "--repeats", "1",
+                       "--particles", "4", "--impls", "true/mujoco-c", "learned/warp", "--models", "det", "stoch",
+                       "--out", str(out)]) == 0
+    recs = json.loads((out / "bench.json").read_text())["records"]
+    assert [(r["impl"], r["model"]) for r in recs] == [("true/mujoco-c", None), ("learned/warp", "det"),
+                                                       ("learned/warp", "stoch")]
+    # the paper's cartpole stoch network: 3 x 256 hidden, a Gaussian head; 4 particles x 125 steps x 5 members
+    flops = 5 * 4 * 125 * 2 * (6 * 256 + 2 * 256 * 256 + 256 * 10)
+    assert recs[2]["flop_per_s"] == pytest.approx(flops / (recs[2]["latency_ms"] / 1e3))
+    assert "| cartpole-swingup | learned/warp | stoch | fp32 |" in (out / "bench.md").read_text()
 
 
 @pytest.mark.parametrize("argv,message", [
     (["--tasks", "pendulum"], "known tasks"),
+    (["--models", "bayes"], "argument --models: invalid choice: 'bayes'"),
     (["--impls", "jax"], "--impls 'jax' is not known"),
     (["--envs", "0"], "--envs [0] must be >= 1"),
     (["--tiling", "16,16"], "tiling '16,16' must be three integers"),

@@ -2,7 +2,8 @@
 CPU device with CPU blocks of 1, 64 and 256 lanes: the thread layouts of the GPU's 256-thread blocks,
 a row count that is no multiple of the row groups (the clamped reads), an input width that is no
 multiple of the weight slice (a partial last slice), weight rows past W's own (read as 0), the hidden
-layers' in-place update and every activation.
+layers' in-place update, every activation (and none, the head's), and the head's call: an fp32 output
+after 16-bit inputs, its weight slices a view of a wider buffer.
 
 Tolerances: fp32 1e-5 (dot products of <= 64 terms of magnitude ~1 summed in another order: ~1e-6
 measured); fp16/bf16 storage: the reference rounds the same operands and the output to 16 bits, so
@@ -19,9 +20,9 @@ import pytest
 import torch
 import warp as wp
 
-from warpmb.kernels.dense_layer import dense_layer  # conftest.py sets the kernel cache and initialises Warp
+from warpmb.kernels.dense_layer import NO_ACTIVATION, dense_head, dense_layer  # conftest.py sets the kernel cache and initialises Warp
 
-ACTIVATIONS = {0: lambda z: z * torch.sigmoid(z), 1: torch.relu, 2: torch.nn.functional.elu}
+ACTIVATIONS = {0: lambda z: z * torch.sigmoid(z), 1: torch.relu, 2: torch.nn.functional.elu, NO_ACTIVATION: lambda z: z}
 TORCH_DTYPE = {wp.float32: torch.float32, wp.float16: torch.float16, wp.bfloat16: torch.bfloat16}
 
 
@@ -105,3 +106,59 @@ def test_dense_layer_matches_torch(shape, dtype):
             assert float((got[0] - got[1]).abs().max()) > 0.1  # the members' weights are really used
     finally:
         wp.config.enable_cpu_blocks = previous
+
+
+@functools.cache
+def _head_kernel(rows: int, k: int, h: int, wide: int, chunk: int, dtype):
+    """The fused rollout's head: a 16-bit (rows, k) input, the weight slices a (2 chunk, h) view of a
+    (2 chunk, wide) buffer, an fp32 (rows, h) output (dense_head), after a dense_layer call on the same
+    input (two native functions, tiles of two output dtypes, in one module)."""
+    buf_rows = 2 * chunk
+
+    @wp.kernel(enable_backward=False, module="unique")
+    def run(x: wp.array2d(dtype=float), w: wp.array3d(dtype=dtype), w_wide: wp.array3d(dtype=dtype),
+            b: wp.array2d(dtype=float), b_wide: wp.array2d(dtype=float), y: wp.array2d(dtype=float),
+            y_wide: wp.array2d(dtype=float)):
+        e = wp.tid()
+        a = wp.tile_zeros(shape=(rows, k), dtype=dtype, storage="shared")
+        wp.tile_assign(a, wp.tile_astype(wp.tile_load(x, shape=(rows, k)), dtype))
+        buf = wp.tile_zeros(shape=(buf_rows, wide), dtype=dtype, storage="shared")
+        o16 = wp.tile_zeros(shape=(rows, wide), dtype=dtype, storage="shared")
+        dense_layer(a, w_wide[e], b_wide[e], buf, o16, 1)
+        o = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")
+        dense_head(a, w[e], b[e], wp.tile_view(buf, offset=(0, 0), shape=(buf_rows, h)), o, NO_ACTIVATION)
+        wp.tile_store(y, o, offset=(e * rows, 0))
+        wp.tile_store(y_wide, wp.tile_astype(o16, float), offset=(e * rows, 0))
+
+    return run
+
+
+@pytest.mark.parametrize("dtype", [wp.float32, wp.float16], ids=["fp32", "fp16"])
+@pytest.mark.parametrize("block_dim", [1, 64])
+def test_dense_head_into_fp32_through_a_view_of_the_buffer(dtype, block_dim):
+    rows, k, h, wide, chunk = 8, 64, 32, 96, 16
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(rows, k, generator=g)
+    w = torch.randn(2, k, h, generator=g) / k ** 0.5
+    w_wide = torch.randn(2, k, wide, generator=g) / k ** 0.5
+    b, b_wide = torch.randn(2, h, generator=g), torch.randn(2, wide, generator=g)
+    tdt = TORCH_DTYPE[dtype]
+    y = wp.zeros((2 * rows, h), dtype=float, device="cpu")
+    y_wide = wp.zeros((2 * rows, wide), dtype=float, device="cpu")
+    previous = wp.config.enable_cpu_blocks
+    wp.config.enable_cpu_blocks = block_dim > 1
+    try:
+        wp.launch_tiled(_head_kernel(rows, k, h, wide, chunk, dtype), dim=(2,),
+                        inputs=[wp.from_torch(x), wp.from_torch(w.to(tdt).contiguous()),
+                                wp.from_torch(w_wide.to(tdt).contiguous()), wp.from_torch(b), wp.from_torch(b_wide)],
+                        outputs=[y, y_wide], block_dim=block_dim, device="cpu")
+    finally:
+        wp.config.enable_cpu_blocks = previous
+    xr = x.to(tdt).double()
+    ref = torch.stack([xr @ w[e].to(tdt).double() + b[e].double() for e in range(2)]).reshape(2 * rows, h)
+    # fp32 output of 16-bit operands: only the summation order differs (no output rounding)
+    torch.testing.assert_close(wp.to_torch(y), ref.float(), rtol=0.0, atol=1e-5)
+    ref_wide = torch.stack([torch.relu(xr @ w_wide[e].to(tdt).double() + b_wide[e].double()) for e in range(2)])
+    step = {wp.float32: 1e-6, wp.float16: 2.0 ** -10}[dtype]
+    got_wide = wp.to_torch(y_wide).reshape(2, rows, wide)
+    assert bool(((got_wide - ref_wide.float()).abs() <= 1.5 * step * ref_wide.float().abs().clamp(min=1.0)).all())

@@ -661,6 +661,44 @@ def test_register_gemm_at_mixed_precision_matches_torch_at_that_precision(precis
     assert float((got["obs"] - fp32["obs"]).abs().max()) > 3 * float((got["obs"] - ref["obs"]).abs().max())
 
 
+def test_register_gemm_head_is_padded_per_launch_and_may_be_wider_than_the_layers():
+    """The register GEMM's head reads a zero-padded copy of the head's weights (RolloutWorkspace.head,
+    head_width columns): refreshed before every launch, so an in-place update of the head shows in the
+    next rollout; and a Gaussian head wider than the hidden layers (walker 2x32: 48 outputs, 64 padded
+    columns > 32) streams through slices of its own, counted as Warp counts them."""
+    model, task = _model("walker-3x256-det")
+    start, actions = _task_data(task.name)[0], _actions(task)
+    params = ensemble_mlp.params_from_torch(model)
+    ws = rollout.allocate_rollout_workspace(params, B, P, T, "fixed", "tiled", REGISTER)
+    assert ws.head[0].shape == (5, 256, rollout.head_width(task.obs_dim)) == (5, 256, 32)
+    ret = torch.zeros(B, P)
+    dev = lambda x: wp.from_torch(x.contiguous())  # noqa: E731
+    rollout.ensemble_rollout(params, task.name, dev(start), dev(actions), wp.from_torch(ret), ws)
+    first = ret.clone()
+    with torch.no_grad():
+        model.weights[-1].mul_(0.5)
+        model.biases[-1].add_(0.5)
+    rollout.ensemble_rollout(params, task.name, dev(start), dev(actions), wp.from_torch(ret), ws)
+    torch.testing.assert_close(ret, _reference(model, task, start, actions)["returns"], rtol=0.0, atol=RETURN_TOL)
+    assert float((ret - first).abs().max()) > 0.01
+
+    name, _, _, activation, _, dt = CASES["walker-3x512-gauss"]
+    torch.manual_seed(3)
+    narrow = EnsembleMLP(task.obs_dim, task.act_dim, ensemble_size=5, hidden_layers=2, hidden_units=32,
+                         activation=activation, head="gaussian", dt=dt, s_min=0.01, s_max=0.8)
+    _, mean, std = _task_data(name)
+    narrow.set_normalization(torch.cat([mean, torch.zeros(task.act_dim)]), torch.cat([std, torch.ones(task.act_dim)]),
+                             torch.zeros(task.obs_dim), 5.0 * std)
+    xi = torch.randn(5, B * P, T, task.obs_dim, generator=torch.Generator().manual_seed(5))
+    got, ws = _run(narrow, task, start, actions, xi=xi, tiling=REGISTER)
+    assert ws.tiled and ws.head[0].shape == (5, 32, 64)
+    _assert_matches(got, _reference(narrow, task, start, actions, xi=xi))
+    params = ensemble_mlp.params_from_torch(narrow)
+    kernel = rollout._fused_kernel_for(params, task.name, REGISTER)[0]
+    kernel.module.load(wp.get_device("cpu"), block_dim=1)
+    assert rollout.rollout_shared_bytes(params, REGISTER) == _warp_shared_bytes(kernel)
+
+
 @pytest.mark.parametrize("case", ["walker-3x256-det", "walker-3x512-gauss"])
 def test_register_gemm_shared_estimate_matches_warp(case):
     """No pre-activation tile, no hidden biases and no input-layer chunk, but two weight slices: the

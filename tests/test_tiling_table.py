@@ -87,16 +87,19 @@ def test_table_from_bench_runs(tmp_path, capsys):
         _rec("cartpole-swingup", "learned/warp-graph", 16, "auto:16x16x128", 7.0, tiled=False),
         _rec("walker-walk", "learned/warp-graph", 64, "64x32x256-register", 42.0),
         _rec("walker-walk", "learned/warp-graph", 64, "auto:32x32x256-register-fp16", 48.9, "fp16"),
+        dict(_rec("walker-walk", "learned/warp-graph", 64, "64x32x256-register", 80.0), model="stoch"),
     ], gemm="auto (fp32 scalar, tf32 mathdx, fp16 mathdx, bf16 mathdx)", stage_rows=8, min_blocks=1)
     old = _bench(tmp_path / "b.json", "NVIDIA H200", [_rec("walker-walk", "learned/warp-graph", 1, "8x32x256", 3.4)],
                  gemm="scalar", stage_rows=8)
     t = T.from_bench([new, old])
     cart = T.params_key(ensemble_mlp.params_from_torch(paper_ensemble("cartpole-swingup", "cpu")))
+    stoch = T.params_key(ensemble_mlp.params_from_torch(paper_ensemble("walker-walk", "cpu", "stoch")))
     got = {(e.network, e.precision, e.seqs_per_member, e.tiling, e.latency_ms, e.gemm) for e in t.entries}
     assert got == {(WALKER, "fp32", 200, "8x32x128", 4.1, "scalar"), (WALKER, "fp32", 200, "8x32x512", 3.0, "scalar"),
                    (WALKER, "fp32", 200, "8x32x256", 3.4, "scalar"), (cart, "fp16", 12800, "64x32x256", 9.0, "mathdx"),
                    (cart, "fp32", 3200, "fallback", 7.0, "scalar"), (WALKER, "fp32", 12800, "64x32x256-register", 42.0, "register"),
-                   (WALKER, "fp16", 12800, "32x32x256-register", 48.9, "register")}
+                   (WALKER, "fp16", 12800, "32x32x256-register", 48.9, "register"),
+                   (stoch, "fp32", 12800, "64x32x256-register", 80.0, "register")}  # a record's model: its network
     assert t.device_name == "NVIDIA H200" and t.choose(WALKER, "fp32", 200, BUILD) == "8x32x512"
     assert t.choose(cart, "fp16", 12800, BUILD) is None  # one tiling timed there: nothing compared
     other = _bench(tmp_path / "c.json", "NVIDIA H100 80GB HBM3", [_rec("walker-walk", "learned/warp", 1, "8x32x256", 3)])

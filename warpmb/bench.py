@@ -9,8 +9,8 @@ step (sampling, rollout, elite update) of B environments at once: the median lat
 Implementations: the true model in mujoco-warp, in C MuJoCo's threaded rollout (``--threads``, default
 every core) and, opt-in, in MJX (``true/mjx``, MuJoCo's JAX port: one jit-compiled vmap over the worlds of
 a scan over the horizon; it needs ``pip install -e ".[peers]"`` and is skipped with a notice without it);
-the paper's deterministic 5-member network per task (randomly initialised: timing does not depend on the
-weights) in Warp (``learned/warp-graph``: the whole planning step as Warp launches, one CUDA graph;
+the paper's 5-member network per task (``--models``: deterministic by default, ``stoch`` the Gaussian
+one; randomly initialised: timing does not depend on the weights) in Warp (``learned/warp-graph``: the whole planning step as Warp launches, one CUDA graph;
 ``learned/warp``: the fused Warp rollout under the torch CEM), and in torch: eager, with the horizon
 under a CUDA graph (``learned/torch-graph``), and with each step fused by torch.compile and the
 horizon under a CUDA graph (``learned/torch-compile``, the strongest torch baseline; its first
@@ -43,7 +43,7 @@ from .backends import PEER_BACKENDS, TRUE_BACKENDS, Dynamics, make_true_dynamics
 from .backends.learned import TorchEnsembleDynamics, torch_matmul_precision
 from .ensemble import LOW_PRECISION_DTYPES
 from .backends.mujoco_c import default_threads
-from .config import default_elites, paper_model, paper_planner
+from .config import MODEL_TYPES, default_elites, paper_model, paper_planner
 from .ensemble import paper_ensemble
 from .devices import device_name, resolve_device
 from .evaluate import episode_seed
@@ -125,15 +125,16 @@ def share_of_peak(flop_per_s: float, peak_tflops: float) -> str:
 
 def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,
               tiling: TileConfig | None = None, precision: str = "fp32",
-              threads: int | None = None) -> tuple[Dynamics, torch.device]:
+              threads: int | None = None, model: str = "det") -> tuple[Dynamics, torch.device]:
     """The dynamics of implementation ``impl`` (one of ``IMPLS``) and the device it runs on; ``tiling``
     sets the Warp rollout's tile sizes (None: "auto", chosen per batch shape), ``precision`` its
-    matmuls' (torch's follow torch_matmul_precision), ``threads`` true/mujoco-c's (None: every core)."""
+    matmuls' (torch's follow torch_matmul_precision), ``threads`` true/mujoco-c's (None: every core),
+    ``model`` the learned implementations' paper network ("det" or "stoch", MODEL_TYPES)."""
     task = get_task(task_name)
     if impl.startswith("true/"):
         dev = device if impl in ON_DEVICE_TRUE else torch.device("cpu")
         return make_true_dynamics(impl.removeprefix("true/"), task, plan_dt, dev, nthread=threads), dev
-    model = paper_ensemble(task_name, device)
+    model = paper_ensemble(task_name, device, model)
     if impl in ("learned/warp", "learned/warp-graph"):
         from .backends.learned_warp import WarpEnsembleDynamics
         return WarpEnsembleDynamics(model, task, tiling=tiling or "auto", precision=precision), device
@@ -157,30 +158,31 @@ def _reset_envs(task_name: str, n_envs: int) -> tuple:
 
 def time_planning_step(task_name: str, impl: str, n_envs: int, device: torch.device, repeats: int,
                        warmup: int = 2, particles: int | None = None, tiling: TileConfig | None = None,
-                       precision: str = "fp32", threads: int | None = None) -> dict:
+                       precision: str = "fp32", threads: int | None = None, model: str = "det") -> dict:
     """Times ``repeats`` planning steps of ``impl`` for ``n_envs`` environments (paper MPC settings);
     ``tiling`` applies to the Warp implementations, ``precision`` (one of PRECISIONS) to the learned
-    models' matmuls, ``threads`` to true/mujoco-c (None: every core). The record's ``warmup_s`` is the
+    models' matmuls, ``threads`` to true/mujoco-c (None: every core), ``model`` ("det" or "stoch") names the
+    learned implementations' paper network (the record's ``model``). The record's ``warmup_s`` is the
     time from building the implementation to the end of its ``warmup`` untimed planning steps."""
     with torch_matmul_precision(precision):
         return _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, particles, tiling, precision,
-                                   threads)
+                                   threads, model)
 
 
 def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, particles, tiling, precision,
-                        threads) -> dict:
+                        threads, model) -> dict:
     task = get_task(task_name)
     cfg = paper_planner(task.domain)
     learned = impl.startswith("learned/")
     if learned:  # plan at the learned model's time step, over the same horizon
-        cfg = cfg.replace(plan_dt=paper_model(task.domain, "det").dt)
+        cfg = cfg.replace(plan_dt=paper_model(task.domain, model).dt)
     if particles:
         cfg = cfg.replace(n_particles=particles, n_elites=default_elites(particles, cfg.n_elites))
     warp = impl in WARP_IMPLS
     envs = _reset_envs(task_name, n_envs)  # (built once per run: not part of any implementation's warm-up)
     t_build = time.perf_counter()
     dynamics, dyn_device = make_impl(impl, task_name, cfg.plan_dt, device, tiling if warp else None, precision,
-                                     threads)
+                                     threads, model)
     if warp:  # compiles the network's kernels (minutes on a fresh GPU machine), outside the timing
         dynamics.warm_up(n_envs, cfg.n_particles)
     agent = MPCAgent(task, cfg, dynamics, n_envs, dyn_device, warp_planner=impl == "learned/warp-graph")
@@ -198,7 +200,7 @@ def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, partic
     lat = statistics.median(times)
     rows = n_envs * cfg.n_particles * cfg.n_steps  # (environment, particle, step) triples per plan
     if learned:
-        m = paper_model(task.domain, "det")
+        m = paper_model(task.domain, model)
         flops = rows * m.ensemble_size * m.flops_per_row_step(task.obs_dim, task.act_dim)
         ran = precision if not warp or dynamics.tiled else "fp32"  # the per-step fallback computes in fp32
         extra = dict(flop_per_s=flops / lat, physics_steps_per_s=None, precision=ran)
@@ -206,7 +208,8 @@ def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, partic
         extra = dict(flop_per_s=None, physics_steps_per_s=rows * task.substeps(cfg.plan_dt) / lat,
                      precision=getattr(dynamics, "precision", "fp32" if impl == "true/mujoco-warp" else "fp64"))
     chosen, _, source = dynamics.tiling_choice(n_envs, cfg.n_particles) if warp else (None, None, None)
-    return dict(task=task_name, impl=impl, device=str(dyn_device), device_name=device_name(dyn_device),
+    return dict(task=task_name, impl=impl, model=model if learned else None, device=str(dyn_device),
+                device_name=device_name(dyn_device),
                 n_envs=n_envs, n_particles=cfg.n_particles, n_elites=cfg.n_elites,
                 tiling=(str(chosen) if tiling else f"auto:{chosen}") if warp else None,
                 tiling_source=source,
@@ -294,16 +297,16 @@ def to_markdown(records: list[dict], header: dict) -> str:
               f"register cap for {header.get('min_blocks', 1)} block(s) per SM (WARPMB_MIN_BLOCKS); true/mujoco-c "
               f"threads: {header.get('threads', '-')}; warm-up: building, compiling and the untimed planning steps "
               "before the timing", "",
-              "| task | impl | precision | tiling | device | B | particles | warm-up [s] | latency [ms] | "
+              "| task | impl | model | precision | tiling | device | B | particles | warm-up [s] | latency [ms] | "
               "planning steps/s | physics steps/s | TFLOP/s (% of peak) |",
-              "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
+              "|---|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in records:
         phys = f"{r['physics_steps_per_s']:.3g}" if r["physics_steps_per_s"] else "-"
         peak = peaks.get(r.get("precision")) or peaks["fp32"]
         fl = share_of_peak(r["flop_per_s"], peak) if r["flop_per_s"] else "-"
         tiling = (r.get("tiling") or "-") + (" (fallback)" if r.get("tiled") is False else "")
         warm = f"{r['warmup_s']:.3g}" if r.get("warmup_s") is not None else "-"
-        lines.append(f"| {r['task']} | {r['impl']} | {r.get('precision', '-')} | {tiling} | {r['device_name']} | "
+        lines.append(f"| {r['task']} | {r['impl']} | {r.get('model') or '-'} | {r.get('precision', '-')} | {tiling} | {r['device_name']} | "
                      f"{r['n_envs']} | {r['n_particles']} | {warm} | "
                      f"{r['latency_ms']:.2f} | {r['steps_per_s']:.1f} | {phys} | {fl} |")
     return "\n".join(lines) + "\n"
@@ -335,6 +338,9 @@ def main(argv: list[str] | None = None) -> int:
                         "rollout TF32 tile matmuls and torch TF32 matmuls; fp16 and bf16 mixed precision in "
                         "both (16-bit weights, inputs and activations, fp32 accumulation, state and rewards); "
                         "the true model runs once")
+    p.add_argument("--models", nargs="+", default=["det"], choices=MODEL_TYPES,
+                   help="the learned implementations' paper networks: det (deterministic, the default), stoch "
+                        "(Gaussian head), or both")
     p.add_argument("--out", type=Path, default=Path("runs/bench"),
                    help="folder for bench.json and bench.md (default runs/bench)")
     args = p.parse_args(argv)
@@ -355,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"--tiling {tl}: give the precision with --precision {tl.precision} (it applies "
                                  "to torch too), not in the tiling")
         if any(i in WARP_IMPLS for i in (args.impls or default_impls(device))):
-            check_tilings_fit(tasks, ["det"], [tl for tl in tilings if tl is not None],
+            check_tilings_fit(tasks, list(dict.fromkeys(args.models)), [tl for tl in tilings if tl is not None],
                               list(dict.fromkeys(args.precision)), device)
         threads = args.threads or default_threads()
         for name, vals in (("--envs", envs), ("--repeats", [repeats]), ("--particles", [particles or 1]),
@@ -386,15 +392,16 @@ def main(argv: list[str] | None = None) -> int:
         f"{pr} {header[peak_key(pr)]:.3g}" for pr in PRECISIONS if peak_key(pr) in header) + " TFLOP/s",
         file=sys.stderr)
     records = []
-    jobs = [(t, i, b, tl, pr) for t in tasks for pr in precisions for i in impls for b in envs
+    models = list(dict.fromkeys(args.models))
+    jobs = [(t, i, b, tl, pr, m) for t in tasks for pr in precisions for m in models for i in impls for b in envs
             for tl in (tilings if i in WARP_IMPLS else [None])
-            if i.startswith("learned/") or pr == precisions[0]]
-    for t, impl, b, tl, pr in progress_bar(jobs, desc="bench", unit="config"):
+            if i.startswith("learned/") or (pr == precisions[0] and m == models[0])]
+    for t, impl, b, tl, pr, m in progress_bar(jobs, desc="bench", unit="config"):
         r = time_planning_step(t, impl, b, device, repeats, particles=particles, tiling=tl, precision=pr,
-                               threads=threads)
+                               threads=threads, model=m)
         records.append(r)
         src = f" [{r['tiling_source']}]" if r.get("tiling_source") not in (None, "given") else ""
-        tqdm.write(f"{t:18s} {r['impl']:20s} {r['tiling'] or '':24s} B={b:3d}  {r['latency_ms']:9.2f} ms  "
+        tqdm.write(f"{t:18s} {r['impl']:20s} {r['model'] or '':5s} {r['tiling'] or '':24s} B={b:3d}  {r['latency_ms']:9.2f} ms  "
                    f"{r['steps_per_s']:8.1f} plans/s  (warm-up {r['warmup_s']:.1f} s){src}", file=sys.stderr)
         storage.write_json(args.out / "bench.json", dict(header, records=records))  # partial results survive
     md = to_markdown(records, header)

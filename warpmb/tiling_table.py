@@ -230,7 +230,7 @@ def from_bench(paths: list[Path]) -> TilingTable:
         for r in run["records"]:
             if r["impl"] not in ("learned/warp", "learned/warp-graph") or not r.get("tiling"):
                 continue
-            key = params_key(ensemble_mlp.params_from_torch(paper_ensemble(r["task"], "cpu", "det")))
+            key = params_key(ensemble_mlp.params_from_torch(paper_ensemble(r["task"], "cpu", r.get("model") or "det")))
             precision = r.get("precision", "fp32")
             gemm = _record_gemm(run.get("gemm"), precision)
             if r.get("tiled") is False:
