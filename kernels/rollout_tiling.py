@@ -60,7 +60,7 @@ def _stage_rows_from_env() -> int:
 GEMMS: tuple[str, ...] = ("auto", "scalar", "mathdx", "register")
 """How the tiled path's matmuls run (TileConfig.gemm, default ``WARPMB_GEMM``): "register",
 kernels/dense_layer.py's layer with its accumulators in registers and a double-buffered weight slice
-(on the CPU too; no TF32; the head keeps the scalar GEMM), "scalar", Warp's
+(on the CPU too; no TF32; the head too, zero-padded to head_width columns), "scalar", Warp's
 register-blocked scalar GEMM (module option ``enable_mathdx_gemm=False``; what the CPU always runs; an
 sm_90 variant compiled in 2-7 s on the 2-core development CPU against 8-38 s with cuBLASDx; with fp16 or
 bf16 inputs it converts them to fp32 and uses no tensor cores), "mathdx", Warp's cuBLASDx GEMM (LTO; the

@@ -605,7 +605,7 @@ def test_mixed_precision_sees_weight_updates_and_fits_where_fp32_does_not():
 
 
 REGISTER = rollout.TileConfig(16, 16, 128, gemm="register")
-"""The register GEMM (kernels/dense_layer.py) for the hidden layers, on the CPU's one-lane blocks."""
+"""The register GEMM (kernels/dense_layer.py) for every layer, on the CPU's one-lane blocks."""
 
 
 @pytest.mark.parametrize("mode", rollout.MEMBER_MODES)
