@@ -2,8 +2,9 @@
 
 Block (e, k) owns ``rows`` slots of member e and keeps their state in shared memory for the whole
 horizon; every step streams the member's weights through one (chunk, H) shared tile (two, double
-buffered, with the register GEMM: kernels/dense_layer.py computes every layer, the head from a copy of
-its weights padded to a multiple of 32 columns, head_width), and one lane per row scores the reward. _fused_kernel builds (and caches in
+buffered, with the register GEMM: kernels/dense_layer.py computes the hidden layers and, where few
+columns are padding (register_head), the head from a copy of its weights padded to head_width columns),
+and one lane per row scores the reward. _fused_kernel builds (and caches in
 _FUSED_KERNELS) one kernel, in its own Warp module, per (task reward function, obs_dim, act_dim,
 width, depth, head, rows, chunk, matmul precision, register cap, weight staging rows, register GEMM);
 the scalar or cuBLASDx GEMM is an option of that module (_with_gemm). launch_tiled launches it;
@@ -43,6 +44,7 @@ from .rollout_tiling import (
     check_rollout_tiled,
     gemm_for,
     head_width,
+    register_head,
     input_chunk,
     stage_rows_for,
     storage_dtype,
@@ -72,8 +74,9 @@ def _fused_kernel(
     """The tiled rollout kernel of one network shape, task reward, tiling and matmul precision, with
     ``max_registers`` per thread (register_cap; None: no cap), staging weights ``stage_rows`` rows at a
     time (TileConfig.stage_rows; stage_rows_for makes it divide each chunk), matmuls by
-    gemm_for(precision, gemm) (TileConfig.gemm; "register": every layer by dense_layer, its own kernel
-    of the cache, whose head reads weights (E, H, head_width(O)) and biases (E, head_width(O))). None for stage_rows or gemm: the
+    gemm_for(precision, gemm) (TileConfig.gemm; "register": the hidden layers by dense_layer, its own
+    kernel of the cache, and the head too where register_head(O): it then reads weights
+    (E, H, head_width(O)) and biases (E, head_width(O)); else the head by the scalar GEMM). None for stage_rows or gemm: the
     default a TileConfig made now takes (WARPMB_STAGE_ROWS, WARPMB_GEMM).
 
     Every matmul site calls ``wp.tile_matmul`` itself. A generic ``@wp.func`` wrapper (as before
@@ -92,8 +95,8 @@ def _fused_kernel(
     sub_h = stage_rows_for(stage, chunk)  # rows per staging tile of the (chunk x h) weight slices
     sub_in = stage_rows_for(stage, in_chunk)  # and of the input layer's (in_chunk x h) ones
     gemm = gemm_for(precision, gemm)
-    reg = gemm == "register"  # every layer by dense_layer
-    module_gemm = "scalar" if reg else gemm  # what the module's tile_matmul sites (none under reg) use
+    reg = gemm == "register"  # the hidden layers by dense_layer
+    module_gemm = "scalar" if reg else gemm  # what the module's tile_matmul sites use
     key = (reward_fn.key, d, a, h, depth, gaussian, rows, chunk, precision, max_registers, sub_h, sub_in, reg)
     if key in _FUSED_KERNELS:
         return _with_gemm(_FUSED_KERNELS[key], module_gemm)
@@ -104,7 +107,8 @@ def _fused_kernel(
     in_pad = _round_up(d + a, in_chunk)
     buf_rows = 2 * chunk  # register GEMM: the double buffer of (chunk x h) weight slices
     out = 2 * d if gaussian else d
-    head_out = head_width(out) if reg else out  # the head's columns (zero padded with the register GEMM)
+    reg_head = reg and register_head(out)  # the head by dense_layer too, from zero-padded weights
+    head_out = head_width(out) if reg_head else out  # the head's columns
 
     @wp.kernel(enable_backward=False, module="unique", cuda_max_registers=max_registers)
     def _fused_rollout(
@@ -125,7 +129,7 @@ def _fused_kernel(
         b2_in: wp.array2d(dtype=float),
         w3_in: wp.array3d(dtype=wdt),
         b3_in: wp.array2d(dtype=float),
-        w_head_in: wp.array3d(dtype=wdt),  # (E, H, head_out): padded with the register GEMM
+        w_head_in: wp.array3d(dtype=wdt),  # (E, H, head_out): padded when reg_head
         b_head_in: wp.array2d(dtype=float),  # (E, head_out)
         out_mean_in: wp.array(dtype=float),
         out_std_in: wp.array(dtype=float),
@@ -185,15 +189,15 @@ def _fused_kernel(
             bias1 = wp.tile_broadcast(wp.tile_load(b1_in[e], shape=h), shape=(rows, h))
             bias2 = wp.tile_broadcast(wp.tile_load(b2_in[e], shape=h), shape=(rows, h))
             bias3 = wp.tile_broadcast(wp.tile_load(b3_in[e], shape=h), shape=(rows, h))
-        if wp.static(not reg):
+        if wp.static(not reg_head):
             bias_head = wp.tile_broadcast(wp.tile_load(b_head_in[e], shape=out), shape=(rows, out))
 
         hid = wp.tile_zeros(shape=(rows, h), dtype=wdt, storage="shared")  # activations: the next matmul's input
         if wp.static(reg):
             w_buf = wp.tile_zeros(shape=(buf_rows, h), dtype=wdt, storage="shared")
-            if wp.static(head_out > h):  # the head's slices do not fit in the hidden layers' buffer
+            if wp.static(reg_head and head_out > h):  # the head's slices do not fit in the hidden layers' buffer
                 w_head_buf = wp.tile_zeros(shape=(buf_rows, head_out), dtype=wdt, storage="shared")
-            else:
+            elif wp.static(reg_head):
                 w_head_buf = wp.tile_view(w_buf, offset=(0, 0), shape=(buf_rows, head_out))
         else:
             acc = wp.tile_zeros(shape=(rows, h), dtype=float, storage="shared")  # pre-activations, fp32
@@ -201,7 +205,7 @@ def _fused_kernel(
             if wp.static(in_chunk != chunk):  # the narrow input layer streams in its own, smaller chunks
                 w_in = wp.tile_zeros(shape=(in_chunk, h), dtype=wdt, storage="shared")
         acc_head = wp.tile_zeros(shape=(rows, head_out), dtype=float, storage="shared")
-        if wp.static(not reg):
+        if wp.static(not reg_head):
             w_head = wp.tile_zeros(shape=(chunk, out), dtype=wdt, storage="shared")
 
         if wp.static(gaussian):
@@ -302,7 +306,7 @@ def _fused_kernel(
                             wp.tile_assign(hid, wp.tile_map(_activate, pre, activation), offset=(q * act_rows, 0))
 
             # Head: hid -> acc_head.
-            if wp.static(reg):
+            if wp.static(reg_head):
                 dense_head(hid, w_head_in[e], b_head_in[e], w_head_buf, acc_head, NO_ACTIVATION)
             else:
                 wp.tile_assign(acc_head, bias_head)

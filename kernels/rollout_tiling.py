@@ -60,7 +60,7 @@ def _stage_rows_from_env() -> int:
 GEMMS: tuple[str, ...] = ("auto", "scalar", "mathdx", "register")
 """How the tiled path's matmuls run (TileConfig.gemm, default ``WARPMB_GEMM``): "register",
 kernels/dense_layer.py's layer with its accumulators in registers and a double-buffered weight slice
-(on the CPU too; no TF32; the head too, zero-padded to head_width columns), "scalar", Warp's
+(on the CPU too; no TF32; the head too where register_head), "scalar", Warp's
 register-blocked scalar GEMM (module option ``enable_mathdx_gemm=False``; what the CPU always runs; an
 sm_90 variant compiled in 2-7 s on the 2-core development CPU against 8-38 s with cuBLASDx; with fp16 or
 bf16 inputs it converts them to fp32 and uses no tensor cores), "mathdx", Warp's cuBLASDx GEMM (LTO; the
@@ -289,6 +289,13 @@ def head_width(out: int) -> int:
     return _round_up(out, 32)
 
 
+def register_head(out: int) -> bool:
+    """Whether the register GEMM computes the head too (from weights padded to head_width(O) columns):
+    where the padding adds at most a third to its O outputs (walker's 24 -> 32 and 48 -> 64; not
+    cartpole's 5 -> 32, whose padded head was slower than the scalar GEMM's; docs/performance.md)."""
+    return 3 * head_width(out) <= 4 * out
+
+
 def input_chunk(chunk: int) -> int:
     """Weight rows per streamed chunk of the input layer: at most 16, so the input (obs + act, often
     under 32 wide) is padded little while the hidden layers stream in larger chunks."""
@@ -307,9 +314,10 @@ def rollout_shared_bytes(params: EnsembleMLPParams, tiling: TileConfig | None = 
     chunk (chunk, O) with O = D or 2 D; the padded input, the activations and the weight chunks in 2
     bytes per entry at fp16/bf16 (storage_dtype), everything else in 4; the broadcast sources
     (normalization vectors, four hidden biases -- unused ones are still loaded -- and the head bias).
-    With the register GEMM: no pre-activations, no input-layer chunk, no biases, no head weight chunk,
-    but two (chunk, H) weight slices (the head reads a view of them, or two (chunk, O') slices of its
-    own when O' = head_width(O) > H) and a head accumulator (rows, O'). For the Gaussian head the noise
+    With the register GEMM: no pre-activations, no input-layer chunk and no hidden biases, but two
+    (chunk, H) weight slices; where register_head(O) also no head bias and weight chunk: the head reads a
+    view of the slices (or two (chunk, O') slices of its own when O' = head_width(O) > H) into a head
+    accumulator (rows, O'). For the Gaussian head the noise
     tile and noise keys (rows, D), the noise row tile (rows,) and the column index (D,); views (the
     reshaped sequence tile, the head's view of the weight slices) and register tiles take none. Matches Warp 1.19's own count byte for
     byte (tests/test_kernel_rollout.py reads it from the kernel cache).
@@ -323,17 +331,18 @@ def rollout_shared_bytes(params: EnsembleMLPParams, tiling: TileConfig | None = 
     total = 3 * _tile_bytes(rows)
     in_chunk = input_chunk(chunk)
     total += _tile_bytes(rows, d) + _tile_bytes(rows, a) + _tile_bytes(rows, _round_up(d + a, in_chunk), itemsize=lo)
-    if tiling.gemm == "register":  # the activations, the double buffer of weight slices, the head's output
-        o = head_width(out)
-        total += _tile_bytes(rows, h, itemsize=lo) + _tile_bytes(2 * chunk, h, itemsize=lo) + _tile_bytes(rows, o)
-        if o > h:
-            total += _tile_bytes(2 * chunk, o, itemsize=lo)
+    if tiling.gemm == "register":  # the activations and the double buffer of weight slices
+        total += _tile_bytes(rows, h, itemsize=lo) + _tile_bytes(2 * chunk, h, itemsize=lo)
     else:
         total += _tile_bytes(rows, h) + _tile_bytes(rows, h, itemsize=lo) + _tile_bytes(chunk, h, itemsize=lo)
         if in_chunk != chunk:
             total += _tile_bytes(in_chunk, h, itemsize=lo)
-        total += _tile_bytes(rows, out) + _tile_bytes(chunk, out, itemsize=lo)
-        total += 4 * _tile_bytes(h) + _tile_bytes(out)  # biases
+        total += 4 * _tile_bytes(h)  # hidden biases
+    if tiling.gemm == "register" and register_head(out):  # the head's output (and slices, when wider than H)
+        o = head_width(out)
+        total += _tile_bytes(rows, o) + (_tile_bytes(2 * chunk, o, itemsize=lo) if o > h else 0)
+    else:  # its accumulator, weight chunk and bias
+        total += _tile_bytes(rows, out) + _tile_bytes(chunk, out, itemsize=lo) + _tile_bytes(out)
     total += 2 * _tile_bytes(d) + 2 * _tile_bytes(a) + 2 * _tile_bytes(d)  # normalization
     if params.gaussian:
         total += 2 * _tile_bytes(rows, d) + _tile_bytes(rows) + _tile_bytes(d)
@@ -391,7 +400,7 @@ class RolloutWorkspace:
         low_weights: the tiled path at fp16/bf16: one array per weight of params.weights, same shape,
             in storage_dtype(tiling.precision), refreshed from the fp32 weights before every launch;
             else None. (The fallback computes in fp32 at every precision.)
-        head: the tiled path with the register GEMM: the head's weights (E, H, O') in
+        head: the tiled path with the register GEMM where register_head(O): the head's weights (E, H, O') in
             storage_dtype(tiling.precision) and biases (E, O') float32, O' = head_width(O), refreshed
             before every launch (columns past O stay zero); else None.
         placeholder_f2: (1, 1) float32 stand-in for absent 2-D inputs and outputs.
@@ -476,7 +485,7 @@ def allocate_rollout_workspace(
         dtype = storage_dtype(tiling.precision)
         low_weights = tuple(wp.zeros(w.shape, dtype=dtype, device=device) for w in params.weights)
     head = None
-    if tiled and tiling.gemm == "register":
+    if tiled and tiling.gemm == "register" and register_head(params.weights[-1].shape[2]):
         o = head_width(params.weights[-1].shape[2])
         head = (wp.zeros((e, params.weights[-1].shape[1], o), dtype=storage_dtype(tiling.precision), device=device),
                 wp.zeros((e, o), dtype=wp.float32, device=device))

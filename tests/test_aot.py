@@ -103,7 +103,7 @@ def test_mixed_precision_gemms_take_16_bit_inputs_and_accumulate_in_fp32():
 def test_register_gemm_copies_weights_asynchronously_on_sm_90():
     """The register GEMM's CUDA-only code (kernels/dense_layer.py; the CPU tests run its plain copies):
     its sm_90 PTX stages the weight slices with cp.async (committed and waited for in groups) and reads
-    shared memory in 16-byte vectors, and it holds no cuBLASDx GEMM (the head is a dense_layer too)."""
+    shared memory in 16-byte vectors, and it holds no cuBLASDx GEMM (cartpole's head keeps the scalar one: register_head)."""
     params = _small_cartpole_params()
     tiling = rollout.TileConfig(32, 16, 128, gemm="register")
     ptx = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90, use_ptx=True)[0]

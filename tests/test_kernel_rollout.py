@@ -605,7 +605,8 @@ def test_mixed_precision_sees_weight_updates_and_fits_where_fp32_does_not():
 
 
 REGISTER = rollout.TileConfig(16, 16, 128, gemm="register")
-"""The register GEMM (kernels/dense_layer.py) for every layer, on the CPU's one-lane blocks."""
+"""The register GEMM (kernels/dense_layer.py) for the hidden layers and (walker, not cartpole: register_head)
+the head, on the CPU's one-lane blocks."""
 
 
 @pytest.mark.parametrize("mode", rollout.MEMBER_MODES)
@@ -662,15 +663,19 @@ def test_register_gemm_at_mixed_precision_matches_torch_at_that_precision(precis
 
 
 def test_register_gemm_head_is_padded_per_launch_and_may_be_wider_than_the_layers():
-    """The register GEMM's head reads a zero-padded copy of the head's weights (RolloutWorkspace.head,
-    head_width columns): refreshed before every launch, so an in-place update of the head shows in the
-    next rollout; and a Gaussian head wider than the hidden layers (walker 2x32: 48 outputs, 64 padded
-    columns > 32) streams through slices of its own, counted as Warp counts them."""
+    """The register GEMM's head (where register_head: walker's, not cartpole's) reads a zero-padded copy
+    of the head's weights (RolloutWorkspace.head, head_width columns): refreshed before every launch, so
+    an in-place update of the head shows in the next rollout; and a Gaussian head wider than the hidden
+    layers (walker 2x32: 48 outputs, 64 padded columns > 32) streams through slices of its own, counted
+    as Warp counts them."""
     model, task = _model("walker-3x256-det")
     start, actions = _task_data(task.name)[0], _actions(task)
     params = ensemble_mlp.params_from_torch(model)
     ws = rollout.allocate_rollout_workspace(params, B, P, T, "fixed", "tiled", REGISTER)
     assert ws.head[0].shape == (5, 256, rollout.head_width(task.obs_dim)) == (5, 256, 32)
+    assert rollout.register_head(24) and rollout.register_head(48) and not rollout.register_head(5)
+    cart = ensemble_mlp.params_from_torch(_model("cartpole-2x128-det")[0])
+    assert rollout.allocate_rollout_workspace(cart, B, P, T, "fixed", "tiled", REGISTER).head is None
     ret = torch.zeros(B, P)
     dev = lambda x: wp.from_torch(x.contiguous())  # noqa: E731
     rollout.ensemble_rollout(params, task.name, dev(start), dev(actions), wp.from_torch(ret), ws)
@@ -699,7 +704,7 @@ def test_register_gemm_head_is_padded_per_launch_and_may_be_wider_than_the_layer
     assert rollout.rollout_shared_bytes(params, REGISTER) == _warp_shared_bytes(kernel)
 
 
-@pytest.mark.parametrize("case", ["walker-3x256-det", "walker-3x512-gauss"])
+@pytest.mark.parametrize("case", ["walker-3x256-det", "walker-3x512-gauss", "cartpole-2x128-det"])
 def test_register_gemm_shared_estimate_matches_warp(case):
     """No pre-activation tile, no hidden biases and no input-layer chunk, but two weight slices: the
     count (rollout_shared_bytes) equals Warp's own, and it is below the scalar GEMM's."""
