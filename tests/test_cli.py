@@ -157,6 +157,14 @@ def test_bench_times_the_stochastic_networks_beside_the_deterministic(tmp_path):
     assert "| cartpole-swingup | learned/warp | stoch | fp32 |" in (out / "bench.md").read_text()
 
 
+def test_bench_skips_torch_compile_for_the_stochastic_networks(capsys):
+    jobs = bench.bench_jobs(["walker-walk"], ["fp32"], ["det", "stoch"],
+                            ["true/mujoco-warp", "learned/warp-graph", "learned/torch-compile"], [1], [None])
+    assert [(j[1], j[5]) for j in jobs] == [("true/mujoco-warp", "det"), ("learned/warp-graph", "det"),
+                                            ("learned/torch-compile", "det"), ("learned/warp-graph", "stoch")]
+    assert "skipping learned/torch-compile for the stoch networks: torch.compile cannot trace" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("argv,message", [
     (["--tasks", "pendulum"], "known tasks"),
     (["--models", "bayes"], "argument --models: invalid choice: 'bayes'"),

@@ -131,6 +131,24 @@ def test_the_shipped_h200_table_picks_what_was_measured_fastest():
     assert t.choose(WALKER, "fp32", 12800, BUILD) is None and t.choose(WALKER, "fp32", 200, BUILD) is None
 
 
+def test_the_shipped_h100_table_picks_what_was_measured_fastest():
+    """warpmb's table of the H100 (results/bench_learned_h100_2026-12-25: bench.json, bench_tilings.json and
+    bench_stoch.json): walker-walk's network in 8x32x256-register at B = 1 (1.86 ms; the rule's scalar 8x32x256
+    2.90) and 64x64x256-register at B = 16 and 64 (36.44 ms at B = 64; the rule's 64x32x256 58.79); its 3x512
+    Gaussian network, whose 64-row block does not fit, in 32x32x256-register at B = 16 and 64 (61.52 ms at
+    B = 64 against the rule's 16x32x256 144.43). With the scalar GEMM forced it takes the fastest scalar tiling
+    timed."""
+    t = T.load_table("NVIDIA H100 80GB HBM3")
+    assert t is not None and t.device_name == "NVIDIA H100 80GB HBM3"
+    stoch = T.params_key(ensemble_mlp.params_from_torch(paper_ensemble("walker-walk", "cpu", "stoch")))
+    auto = dict(also_register=True)
+    assert t.choose(WALKER, "fp32", 200, BUILD, **auto) == "8x32x256-register"
+    assert t.choose(WALKER, "fp32", 3200, BUILD, **auto) == "64x64x256-register" == t.choose(WALKER, "fp32", 12800, BUILD, **auto)
+    assert t.choose(stoch, "fp32", 200, BUILD, **auto) == "8x32x256-register"
+    assert t.choose(stoch, "fp32", 12800, BUILD, **auto) == "32x32x256-register"
+    assert t.choose(WALKER, "fp32", 12800, BUILD) == "64x32x256"  # the scalar tilings timed: 8x32x256, 32x32x256, 64x32x256
+
+
 def test_auto_tiling_of_the_backend_says_where_its_choice_comes_from(monkeypatch):
     """On the CPU the rule (TileConfig()); where a table holds the network (here one made up for this
     device) its tiling, or the fallback path; a given TileConfig is 'given'."""

@@ -220,6 +220,25 @@ def _time_planning_step(task_name, impl, n_envs, device, repeats, warmup, partic
                 steps_per_s=n_envs / lat, **extra)
 
 
+UNTRACEABLE = {("learned/torch-compile", "stoch"): "torch.compile cannot trace the Gaussian head's seeded "
+                                                    "torch.randn(generator=...)"}
+"""(implementation, model) pairs bench skips, with the reason it prints."""
+
+
+def bench_jobs(tasks: list[str], precisions: list[str], models: list[str], impls: list[str], envs: list[int],
+               tilings: list) -> list[tuple]:
+    """The (task, impl, B, tiling, precision, model) configurations to time, in order: the learned
+    implementations at every precision and model, each Warp one in every tiling, the true model once per
+    task and B; without the UNTRACEABLE pairs (one notice on stderr each)."""
+    for (impl, model), why in UNTRACEABLE.items():
+        if impl in impls and model in models:
+            print(f"warpmb bench: skipping {impl} for the {model} networks: {why}", file=sys.stderr)
+    return [(t, i, b, tl, pr, m) for t in tasks for pr in precisions for m in models for i in impls for b in envs
+            for tl in (tilings if i in WARP_IMPLS else [None])
+            if (i.startswith("learned/") and (i, m) not in UNTRACEABLE) or
+            (i.startswith("true/") and pr == precisions[0] and m == models[0])]
+
+
 def skip_unavailable_peers(impls: list[str], device: torch.device) -> list[str]:
     """``impls`` without true/mjx where jax or mujoco-mjx cannot be imported, or jax cannot use ``device``
     (one notice on stderr)."""
@@ -392,10 +411,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{pr} {header[peak_key(pr)]:.3g}" for pr in PRECISIONS if peak_key(pr) in header) + " TFLOP/s",
         file=sys.stderr)
     records = []
-    models = list(dict.fromkeys(args.models))
-    jobs = [(t, i, b, tl, pr, m) for t in tasks for pr in precisions for m in models for i in impls for b in envs
-            for tl in (tilings if i in WARP_IMPLS else [None])
-            if i.startswith("learned/") or (pr == precisions[0] and m == models[0])]
+    jobs = bench_jobs(tasks, precisions, list(dict.fromkeys(args.models)), impls, envs, tilings)
     for t, impl, b, tl, pr, m in progress_bar(jobs, desc="bench", unit="config"):
         r = time_planning_step(t, impl, b, device, repeats, particles=particles, tiling=tl, precision=pr,
                                threads=threads, model=m)
