@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Reproduces the planning-step benchmarks (docs/performance.md): "learned models" (NVIDIA H200, 2026-12-25 and
-# 2026-12-16; H100, 2026-12-16): the paper's deterministic networks of cartpole-swingup and walker-walk at B = 1,
-# 16, 64 environments, the Warp planner against torch (OUT_DIR/bench), other tilings of the fused rollout and of
-# its register GEMM (bench_tilings; from them python -m warpmb.tiling_table writes the GPU's table),
+# Reproduces the planning-step benchmarks (docs/performance.md): "learned models" (NVIDIA H100 and H200,
+# 2026-12-25; H200 and H100, 2026-12-16): the paper's deterministic networks of cartpole-swingup and walker-walk
+# at B = 1, 16, 64 environments, the Warp planner against torch (OUT_DIR/bench), other tilings of the fused
+# rollout and of its register GEMM (bench_tilings), walker's stochastic network (bench_stoch; from these three
+# python -m warpmb.tiling_table writes the GPU's table),
 # TF32 (bench_tf32) and the A/Bs of its build: cuBLASDx instead of the scalar GEMM for fp32
 # (bench_mathdx), whole-chunk weight staging (bench_stage0), Warp's own CUDA output instead of cubins
 # (bench_auto); and "true model" (NVIDIA H100, 2026-12-13): mujoco-warp on every task at B = 5
@@ -16,10 +17,10 @@
 # bench.md. About 15 minutes on one H100 or H200 before the last two (mixed not timed yet), most of it
 # compiling (torch.compile's shapes, each tiling and build of the fused rollout). Run it on a quiet GPU:
 # nothing else should share it while it times.
-#   bash scripts/bench.sh OUT_DIR [PART ...]     # PART: learned tilings tf32 mathdx stage0 auto true mixed
-#                                                # peers (default: every part, in this order)
+#   bash scripts/bench.sh OUT_DIR [PART ...]     # PART: learned tilings stoch tf32 mathdx stage0 auto true
+#                                                # mixed peers (default: every part, in this order)
 set -euo pipefail
-all=(learned tilings tf32 mathdx stage0 auto true mixed peers)
+all=(learned tilings stoch tf32 mathdx stage0 auto true mixed peers)
 usage="usage: bash scripts/bench.sh OUT_DIR [PART ...]  (PART: ${all[*]})"
 dir=${1:?$usage}
 shift
@@ -37,6 +38,9 @@ for p in "${parts[@]}"; do
                --out "$dir/bench" ;;
     tilings) "${bench[@]}" --tiling 8,32,256 8,32,512 32,32,256 8,32,256,register 16,32,256,register 48,32,256,register \
                64,32,256,register 64,64,256,register --impls learned/warp-graph --out "$dir/bench_tilings" ;;
+    stoch) python -m warpmb.bench --device cuda --tasks walker-walk --envs 1 16 64 --models stoch \
+             --tiling auto 8,32,256,register 16,32,256,register 32,32,256,register 32,16,256,register \
+             --impls learned/warp-graph learned/torch-graph --out "$dir/bench_stoch" ;;
     tf32) "${bench[@]}" --precision tf32 --impls learned/warp-graph learned/torch-compile learned/torch-graph \
             --out "$dir/bench_tf32" ;;
     mathdx) WARPMB_GEMM=mathdx "${bench[@]}" --impls learned/warp-graph --out "$dir/bench_mathdx" ;;

@@ -124,7 +124,7 @@ def test_a_study_script_is_a_plain_command_list(script, capsys):
 
 
 @pytest.mark.parametrize("script, args, message", [
-    ("bench.sh", ["nope"], "part nope is not known; allowed: learned tilings tf32 mathdx stage0 auto true mixed peers"),
+    ("bench.sh", ["nope"], "part nope is not known; allowed: learned tilings stoch tf32 mathdx stage0 auto true mixed peers"),
     ("data-source-small.sh", ["--models", "gauss"], "--models gauss is not allowed; allowed: det, stoch"),
     ("data-source-small.sh", ["--frobnicate"], "unknown option --frobnicate"),
 ])
