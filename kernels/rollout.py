@@ -96,8 +96,8 @@ from .rollout_tiling import (
 __all__ = [
     "AUTO_ROWS", "GEMMS", "LOW_PRECISIONS", "MEMBER_MODES", "PATHS", "PRECISIONS", "SM_REGISTERS", "SM_WARPS", "RolloutWorkspace",
     "TileConfig", "allocate_rollout_workspace", "auto_tiling", "check_rollout_tiled", "compile_rollout_aot",
-    "draw_noise", "ensemble_rollout", "gemm_for", "head_width", "input_chunk", "pick_tiling", "register_cap", "register_head",
-    "rollout_shared_bytes", "stage_rows_for", "storage_dtype", "tilings_that_fit",
+    "draw_noise", "ensemble_rollout", "gemm_for", "head_width", "input_chunk", "pick_tiling", "register_cap",
+    "register_head", "rollout_shared_bytes", "stage_rows_for", "storage_dtype", "tilings_that_fit",
     "warm_up_rollout",
 ]
 # Private names tests and tools reach: _FUSED_KERNELS, _fused_kernel, _fused_kernel_for, _with_gemm (the

@@ -4,9 +4,9 @@ Block (e, k) owns ``rows`` slots of member e and keeps their state in shared mem
 horizon; every step streams the member's weights through one (chunk, H) shared tile (two, double
 buffered, with the register GEMM: kernels/dense_layer.py computes the hidden layers and, where few
 columns are padding (register_head), the head from a copy of its weights padded to head_width columns),
-and one lane per row scores the reward. _fused_kernel builds (and caches in
-_FUSED_KERNELS) one kernel, in its own Warp module, per (task reward function, obs_dim, act_dim,
-width, depth, head, rows, chunk, matmul precision, register cap, weight staging rows, register GEMM);
+and one lane per row scores the reward. _fused_kernel builds (and caches in _FUSED_KERNELS) one
+kernel, in its own Warp module, per (task reward function, obs_dim, act_dim, width, depth, head, rows,
+chunk, matmul precision, register cap, weight staging rows, register GEMM);
 the scalar or cuBLASDx GEMM is an option of that module (_with_gemm). launch_tiled launches it;
 compile_rollout_aot compiles it for a GPU without one.
 
@@ -44,8 +44,8 @@ from .rollout_tiling import (
     check_rollout_tiled,
     gemm_for,
     head_width,
-    register_head,
     input_chunk,
+    register_head,
     stage_rows_for,
     storage_dtype,
 )
@@ -76,8 +76,8 @@ def _fused_kernel(
     time (TileConfig.stage_rows; stage_rows_for makes it divide each chunk), matmuls by
     gemm_for(precision, gemm) (TileConfig.gemm; "register": the hidden layers by dense_layer, its own
     kernel of the cache, and the head too where register_head(O): it then reads weights
-    (E, H, head_width(O)) and biases (E, head_width(O)); else the head by the scalar GEMM). None for stage_rows or gemm: the
-    default a TileConfig made now takes (WARPMB_STAGE_ROWS, WARPMB_GEMM).
+    (E, H, head_width(O)) and biases (E, head_width(O)); else the head by the scalar GEMM). None for
+    stage_rows or gemm: the default a TileConfig made now takes (WARPMB_STAGE_ROWS, WARPMB_GEMM).
 
     Every matmul site calls ``wp.tile_matmul`` itself. A generic ``@wp.func`` wrapper (as before
     2026-12-16) compiles to one C++ template whose cuBLASDx GEMM Warp generates for the first call's

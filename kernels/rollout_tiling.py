@@ -317,10 +317,10 @@ def rollout_shared_bytes(params: EnsembleMLPParams, tiling: TileConfig | None = 
     With the register GEMM: no pre-activations, no input-layer chunk and no hidden biases, but two
     (chunk, H) weight slices; where register_head(O) also no head bias and weight chunk: the head reads a
     view of the slices (or two (chunk, O') slices of its own when O' = head_width(O) > H) into a head
-    accumulator (rows, O'). For the Gaussian head the noise
-    tile and noise keys (rows, D), the noise row tile (rows,) and the column index (D,); views (the
-    reshaped sequence tile, the head's view of the weight slices) and register tiles take none. Matches Warp 1.19's own count byte for
-    byte (tests/test_kernel_rollout.py reads it from the kernel cache).
+    accumulator (rows, O'). For the Gaussian head the noise tile and noise keys (rows, D), the noise row
+    tile (rows,) and the column index (D,); views (the reshaped sequence tile, the head's view of the
+    weight slices) and register tiles take none. Matches Warp 1.20's own count byte for byte
+    (tests/test_kernel_rollout.py reads it from the kernel cache).
     """
     tiling = TileConfig() if tiling is None else tiling
     rows, chunk = tiling.rows, tiling.chunk

@@ -245,12 +245,16 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
             "versions": storage.versions(), "device": str(device), "device_name": device_name(device),
         }
 
+    plotted = [-PLOT_EVERY_S]  # (monotonic time of the last loss figure)
+
     def save(n_done: int) -> None:
         storage.save_torch(out, state(n_done))
         storage.write_json(losses_path(out), {"task": cfg.task, "model_type": cfg.model_type,
                                               "updates_done": n_done, "loss": "mean over members",
                                               "history": history})
-        _plot_losses(out, history)
+        if n_done == end or time.monotonic() - plotted[0] >= PLOT_EVERY_S:
+            _plot_losses(out, history)
+            plotted[0] = time.monotonic()
 
     bar = progress_bar(total=cfg.updates, initial=done, desc=f"train {cfg.task} {cfg.model_type}", unit="upd",
                        enabled=progress, mininterval=1.0)
@@ -309,6 +313,11 @@ def _last_good(out: Path) -> int | None:
         return None
 
 
+PLOT_EVERY_S = 30.0
+"""Between two checkpoints of one training run the loss figure is redrawn at most this often (and at
+the run's end): a figure costs ~0.2 s, more than many short runs' checkpoints apart."""
+
+
 def _plot_losses(out: Path, history: list[dict]) -> None:
     """CKPT.losses.png when matplotlib is importable; nothing otherwise."""
     try:
@@ -323,7 +332,7 @@ def _plot_losses(out: Path, history: list[dict]) -> None:
     ax.set_ylabel("training loss (mean over members)")
     if all(r["loss"] > 0 for r in history):
         ax.set_yscale("log")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.15, right=0.97, bottom=0.12, top=0.96)  # (tight_layout's share of a figure: half)
     storage.atomic_write(out.with_name(out.name + ".losses.png"), lambda f: fig.savefig(f, format="png"))
     plt.close(fig)
 
