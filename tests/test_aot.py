@@ -70,31 +70,31 @@ def test_warmup_aot_usage_errors_exit_2(tmp_path, capsys, argv, message):
 
 
 def test_every_matmul_shape_gets_its_own_gemm():
-    """The 2x32 cartpole network's TF32 rollout multiplies (8x16)(16x32) in the input layer, (8x32)(32x32)
-    in the hidden one and (8x32)(32x5) in the head: three TF32 cuBLASDx GEMMs in the sm_90 source. With
-    the matmul in one generic @wp.func, TF32 got a single GEMM for all three (the H100 crash of
-    2026-12-16). The fp32 cuBLASDx build (TileConfig.gemm "mathdx", not the default) goes through the same
-    code with another dtype; it is checked on a GPU (tests/test_gpu.py), not compiled here: each of
-    these builds costs CI ~55 s."""
+    """The 2x32 cartpole network's TF32 rollout in 16-row weight chunks multiplies (8x16)(16x32) in the input
+    and hidden layers and (8x16)(16x5) in the head: two TF32 cuBLASDx GEMMs in the sm_90 source. With the
+    matmul in one generic @wp.func, TF32 got a single GEMM for all of them (the H100 crash of 2026-12-16:
+    the head's wrote past its tile). The fp32 cuBLASDx build (TileConfig.gemm "mathdx", not the default)
+    goes through the same code with another dtype; it is checked on a GPU (tests/test_gpu.py), not
+    compiled here: each GEMM of these builds costs CI ~15 s."""
     params = _small_cartpole_params()
-    tiling = rollout.TileConfig(8, 32, 128, "tf32", gemm="mathdx")
+    tiling = rollout.TileConfig(8, 16, 128, "tf32", gemm="mathdx")
     cubin = rollout.compile_rollout_aot(params, "cartpole-swingup", tiling, arch=90)[0]
     src = (cubin.parent / f"{cubin.parent.name}.cu").read_text()
     gemms = set(re.findall(r"\bdot_(\d+)_(\d+)_(\d+)_90_128_\d+_\d+_\d+_(\d+)_(\d+)_", src))
     # (M, N, K, A and B precision codes: 4 tf32, 5 fp32 in the symbols Warp 1.19/1.20 generate)
-    assert gemms == {("8", "32", "16", "4", "4"), ("8", "32", "32", "4", "4"), ("8", "5", "32", "4", "4")}
+    assert gemms == {("8", "32", "16", "4", "4"), ("8", "5", "16", "4", "4")}
 
 
 def test_mixed_precision_gemms_take_16_bit_inputs_and_accumulate_in_fp32():
-    """fp16 (TileConfig.precision) with auto's GEMM, cuBLASDx: the same three GEMM shapes, each with fp16 A
+    """fp16 (TileConfig.precision) with auto's GEMM, cuBLASDx: the same two GEMM shapes, each with fp16 A
     and B and an fp32 C in the sm_90 source (precision codes 3 fp16, 2 bf16, 5 fp32 in the symbols Warp
-    1.20 generates); bf16 with the scalar GEMM compiles without one. One cuBLASDx build, ~45 s here."""
+    1.20 generates); bf16 with the scalar GEMM compiles without one. One cuBLASDx build, ~30 s here."""
     params = _small_cartpole_params()
     assert rollout.gemm_for("fp16", "auto") == "mathdx" and rollout.gemm_for("bf16", "scalar") == "scalar"
-    cubin = rollout.compile_rollout_aot(params, "cartpole-swingup", rollout.TileConfig(8, 32, 128, "fp16"), arch=90)[0]
+    cubin = rollout.compile_rollout_aot(params, "cartpole-swingup", rollout.TileConfig(8, 16, 128, "fp16"), arch=90)[0]
     src = (cubin.parent / f"{cubin.parent.name}.cu").read_text()
     gemms = set(re.findall(r"\bdot_(\d+)_(\d+)_(\d+)_90_128_\d+_\d+_\d+_(\d+)_(\d+)_(\d+)_", src))
-    assert gemms == {("8", "32", "16", "3", "3", "5"), ("8", "32", "32", "3", "3", "5"), ("8", "5", "32", "3", "3", "5")}
+    assert gemms == {("8", "32", "16", "3", "3", "5"), ("8", "5", "16", "3", "3", "5")}
     scalar = rollout.compile_rollout_aot(params, "cartpole-swingup",
                                          rollout.TileConfig(8, 32, 128, "bf16", gemm="scalar"), arch=90)[0]
     assert not _has_cublasdx_gemm(scalar) and scalar.stat().st_size > 10_000
