@@ -10,8 +10,9 @@ Implementations: the true model in mujoco-warp, in C MuJoCo's threaded rollout (
 every core) and, opt-in, in MJX (``true/mjx``, MuJoCo's JAX port: one jit-compiled vmap over the worlds of
 a scan over the horizon; it needs ``pip install -e ".[peers]"`` and is skipped with a notice without it);
 the paper's 5-member network per task (``--models``: deterministic by default, ``stoch`` the Gaussian
-one; randomly initialised: timing does not depend on the weights) in Warp (``learned/warp-graph``: the whole planning step as Warp launches, one CUDA graph;
-``learned/warp``: the fused Warp rollout under the torch CEM), and in torch: eager, with the horizon
+one; randomly initialised: timing does not depend on the weights) in Warp (``learned/warp-graph``: the
+whole planning step as Warp launches, one CUDA graph; ``learned/warp``: the fused Warp rollout under the
+torch CEM), and in torch: eager, with the horizon
 under a CUDA graph (``learned/torch-graph``), and with each step fused by torch.compile and the
 horizon under a CUDA graph (``learned/torch-compile``, the strongest torch baseline; its first
 compile per shape takes tens of seconds, outside the timing). Each record's ``warmup_s`` is what came
@@ -134,14 +135,14 @@ def make_impl(impl: str, task_name: str, plan_dt: float, device: torch.device,
     if impl.startswith("true/"):
         dev = device if impl in ON_DEVICE_TRUE else torch.device("cpu")
         return make_true_dynamics(impl.removeprefix("true/"), task, plan_dt, dev, nthread=threads), dev
-    model = paper_ensemble(task_name, device, model)
+    net = paper_ensemble(task_name, device, model)
     if impl in ("learned/warp", "learned/warp-graph"):
         from .backends.learned_warp import WarpEnsembleDynamics
-        return WarpEnsembleDynamics(model, task, tiling=tiling or "auto", precision=precision), device
+        return WarpEnsembleDynamics(net, task, tiling=tiling or "auto", precision=precision), device
     if impl == "learned/torch-compile":
         torch._dynamo.reset()  # a fresh recompile budget per configuration (tasks x batch sizes exceed it)
     if impl in ("learned/torch-eager", "learned/torch-graph", "learned/torch-compile"):
-        return TorchEnsembleDynamics(model, task, cuda_graph=impl != "learned/torch-eager",
+        return TorchEnsembleDynamics(net, task, cuda_graph=impl != "learned/torch-eager",
                                      compile=impl == "learned/torch-compile", precision=precision), device
     raise ValueError(f"unknown implementation {impl!r}; known: {', '.join(IMPLS)}")
 
