@@ -485,10 +485,10 @@ def allocate_rollout_workspace(
         dtype = storage_dtype(tiling.precision)
         low_weights = tuple(wp.zeros(w.shape, dtype=dtype, device=device) for w in params.weights)
     head = None
-    if tiled and tiling.gemm == "register" and register_head(params.weights[-1].shape[2]):
-        o = head_width(params.weights[-1].shape[2])
-        head = (wp.zeros((e, params.weights[-1].shape[1], o), dtype=storage_dtype(tiling.precision), device=device),
-                wp.zeros((e, o), dtype=wp.float32, device=device))
+    _, h_last, out = params.weights[-1].shape
+    if tiled and tiling.gemm == "register" and register_head(out):
+        head = (wp.zeros((e, h_last, head_width(out)), dtype=storage_dtype(tiling.precision), device=device),
+                wp.zeros((e, head_width(out)), dtype=wp.float32, device=device))
     return RolloutWorkspace(
         n_envs=n_envs,
         n_particles=n_particles,

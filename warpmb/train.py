@@ -245,16 +245,17 @@ def train(cfg: TrainConfig, dataset, out: Path | str, *, device: torch.device | 
             "versions": storage.versions(), "device": str(device), "device_name": device_name(device),
         }
 
-    plotted = [-PLOT_EVERY_S]  # (monotonic time of the last loss figure)
+    plotted = -PLOT_EVERY_S  # monotonic time of the last loss figure
 
     def save(n_done: int) -> None:
+        nonlocal plotted
         storage.save_torch(out, state(n_done))
         storage.write_json(losses_path(out), {"task": cfg.task, "model_type": cfg.model_type,
                                               "updates_done": n_done, "loss": "mean over members",
                                               "history": history})
-        if n_done == end or time.monotonic() - plotted[0] >= PLOT_EVERY_S:
+        if n_done == end or time.monotonic() - plotted >= PLOT_EVERY_S:
             _plot_losses(out, history)
-            plotted[0] = time.monotonic()
+            plotted = time.monotonic()
 
     bar = progress_bar(total=cfg.updates, initial=done, desc=f"train {cfg.task} {cfg.model_type}", unit="upd",
                        enabled=progress, mininterval=1.0)
