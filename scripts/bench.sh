@@ -13,7 +13,7 @@
 # GPU peers on walker-walk and humanoid-stand at B = 1, 16, 64: mujoco-warp against MJX (true/mjx; needs
 # pip install -e ".[peers]" "jax[cuda12]", else skipped with a notice) and C MuJoCo on 16 threads
 # (bench_true_peers; NVIDIA H200, 2026-12-24, without MJX: 4.7 min; with MJX walker-walk alone took about
-# 4.5 min on an H100, 2026-12-25, and MJX compiled humanoid-stand for 112 s at B = 1). Each folder holds bench.json and
+# 4.5 min on an H100, 2026-12-25, and humanoid-stand alone 9.3 min there with --repeats 3). Each folder holds bench.json and
 # bench.md. About 15 minutes on one H100 or H200 before the last two (mixed not timed yet), most of it
 # compiling (torch.compile's shapes, each tiling and build of the fused rollout). Run it on a quiet GPU:
 # nothing else should share it while it times.

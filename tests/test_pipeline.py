@@ -218,3 +218,42 @@ def test_plan_disagreement_true_replays_an_evaluation_and_scores_sequences_with_
         with pytest.raises(SystemExit) as e:
             plan_disagreement.main([str(ckpt), str(bare), "--steps", "2", "--true", *extra])
         assert e.value.code == 2 and msg in capsys.readouterr().err
+
+
+def test_the_plan_precision_tool_ranks_the_same_sequences_at_each_precision(checkpoint, capsys):
+    """python -m warpmb.diagnose plan_precision: fp32 against itself moves nothing (the sequences are
+    shared), fp16 and bf16 move the returns a little and keep the ranking (a tiny model: rank
+    correlation > 0.9); the regret is >= 0 and 0 wherever the first-ranked sequence is the same; the
+    Warp rollout gives the same picture; the CLI prints a table and refuses a precision it cannot
+    compare or a level the dataset lacks (exit code 2)."""
+    from warpmb.config import paper_planner
+    from warpmb.data import Dataset
+    from warpmb.diagnose import plan_precision
+    from warpmb.tasks import get_task
+    root, data, ckpt = checkpoint
+    model, info = train.load_checkpoint(ckpt, "cpu")
+    task = get_task("cartpole-swingup")
+    cfg = paper_planner("cartpole").replace(plan_dt=float(info["dt"]), n_particles=32, n_elites=4)
+    ds = Dataset.load(data)
+    obs = plan_precision.draw_states(ds, 6, sorted(ds.levels), seed=1)
+    assert obs.shape == (6, 5) and obs.dtype == np.float32
+    for impl in ("torch", "warp"):
+        r = plan_precision.compare_precisions(model, task, cfg, obs, ["fp32", "fp16", "bf16"], impl=impl, warm=1)
+        assert (r["fp32"]["return_err"] == 0).all() and (r["fp32"]["same_first"] == 1).all()
+        assert (r["fp32"]["state_err"] == 0).all()
+        for p in ("fp16", "bf16"):
+            x = r[p]
+            assert all(v.shape == (6,) for v in x.values())
+            assert (x["return_err"] > 0).all() and (x["return_err"] < 0.5).all(), (impl, p, x["return_err"])
+            assert (x["rank_corr"] > 0.9).all(), (impl, p, x["rank_corr"])
+            assert (x["regret"] >= 0).all() and (x["regret"][x["same_first"] == 1] == 0).all()
+            assert (x["state_err"] > 0).all()
+        assert r["bf16"]["return_err"].mean() > r["fp16"]["return_err"].mean()  # 8 mantissa bits against 11
+    assert plan_precision.main([str(ckpt), str(data), "--states", "4", "--warm", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "| fp16 |" in out and "| bf16 |" in out and "4 states from levels 0, 1" in out
+    for bad, msg in ((["--precisions", "fp32"], "--precisions fp32 not allowed; allowed: fp16, bf16"),
+                     (["--levels", "3"], "--levels [3] not in"), (["--impl", "jax"], "--impl 'jax' is not known")):
+        with pytest.raises(SystemExit) as e:
+            plan_precision.main([str(ckpt), str(data), *bad])
+        assert e.value.code == 2 and msg in capsys.readouterr().err

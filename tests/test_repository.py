@@ -127,6 +127,9 @@ def test_a_study_script_is_a_plain_command_list(script, capsys):
     ("bench.sh", ["nope"], "part nope is not known; allowed: learned tilings stoch tf32 mathdx stage0 auto true mixed peers"),
     ("data-source-small.sh", ["--models", "gauss"], "--models gauss is not allowed; allowed: det, stoch"),
     ("data-source-small.sh", ["--frobnicate"], "unknown option --frobnicate"),
+    ("precision-study.sh", ["--models", "gauss"], "--models gauss is not allowed; allowed: det, stoch"),
+    ("precision-study.sh", ["--workers", "0"], "--workers 0 is not allowed; allowed: a whole number >= 1"),
+    ("precision-study.sh", ["--frobnicate"], "unknown option --frobnicate"),
 ])
 def test_a_study_script_refuses_a_bad_option_before_running_anything(script, args, message, tmp_path):
     """Exit code 2 and a line naming the value and what is allowed; nothing is written (no python runs)."""

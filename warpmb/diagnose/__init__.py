@@ -18,6 +18,8 @@ DIAGNOSTICS: dict[str, str] = {
     "mse_by_dim": "The 0.5 s multi-step MSE of checkpoints split by observation dimension and field.",
     "plan_disagreement": "What a disagreement penalty sees: an ensemble's predicted returns at states "
                          "of a stored episode.",
+    "plan_precision": "How much mixed precision changes what the planner picks: one checkpoint ranking "
+                      "the same sequences at fp32 and at 16 bits.",
     "summarize_runs": "Markdown tables of a run folder: per-level returns, training, planning.",
 }
 """Name -> one-line description (the first line of the module's docstring)."""
