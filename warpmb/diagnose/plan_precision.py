@@ -10,14 +10,14 @@ sequences around that plan and rolls the same sequences out at fp32 and at each 
 (mixed precision: 16-bit weights, inputs and activations, fp32 accumulation and state). The paper's
 planner executes the first-ranked sequence (``execute: argmax``, one CEM iteration), so what decides
 an action is the ranking's top. Per precision, over the states (median, and the 10th or 90th
-percentile in brackets):
+percentile in brackets, unless said otherwise):
 
 - return error: |16-bit - fp32| predicted return of a sequence, as a fraction of the std of the fp32
   returns over the samples (how far the ranking's scores move against how far apart they are);
 - rank corr.: Spearman correlation of the 16-bit and fp32 returns over the samples;
 - same first: the share of states where both rank the same sequence first;
 - regret: the fp32 return of the fp32 first-ranked sequence minus that of the 16-bit one, in the same
-  std units (0 where they agree);
+  std units (0 where they agree), its mean and largest value over the states;
 - state error: the RMS over dimensions of the 16-bit minus fp32 predicted last observation, in units
   of the dataset's observation std (the model's own error is its multi-step MSE, in the same units
   squared).
@@ -109,16 +109,22 @@ def compare_precisions(model, task, cfg, obs: np.ndarray, precisions: list[str],
 
 def summary_table(results: dict[str, dict]) -> str:
     """Markdown: one row per precision, medians over the states with the 10th (rank corr.) or 90th
-    percentile (the errors) in brackets, and the share of states with the same first-ranked sequence."""
-    lines = ["| precision | return error [std] | rank corr. | same first | regret [std] | state error [obs std] |",
+    percentile (the errors) in brackets, the share of states with the same first-ranked sequence and
+    the regret's mean (largest)."""
+    lines = ["| precision | return error [std] | rank corr. | same first | regret [std], mean (max) | "
+             "state error [obs std] |",
              "|---|---:|---:|---:|---:|---:|"]
 
     def q(x, hi=True):
         x = x[np.isfinite(x)]
         return f"{np.median(x):.3g} ({np.percentile(x, 90 if hi else 10):.3g})" if x.size else "-"
+
+    def mean_max(x):
+        x = x[np.isfinite(x)]
+        return f"{x.mean():.3g} ({x.max():.3g})" if x.size else "-"
     for p, r in results.items():
         lines.append(f"| {p} | {q(r['return_err'])} | {q(r['rank_corr'], hi=False)} | "
-                     f"{100 * r['same_first'].mean():.0f}% | {q(r['regret'])} | {q(r['state_err'])} |")
+                     f"{100 * r['same_first'].mean():.0f}% | {mean_max(r['regret'])} | {q(r['state_err'])} |")
     return "\n".join(lines)
 
 
