@@ -237,6 +237,9 @@ def test_the_plan_precision_tool_ranks_the_same_sequences_at_each_precision(chec
     ds = Dataset.load(data)
     obs = plan_precision.draw_states(ds, 6, sorted(ds.levels), seed=1)
     assert obs.shape == (6, 5) and obs.dtype == np.float32
+    one = Dataset(ds.task, ds.base_dt, {0: ds.levels[0].select([0]), 1: ds.levels[1]})
+    with pytest.raises(ValueError, match="level 0 has no test episodes"):
+        plan_precision.draw_states(one, 4, [0, 1], seed=1)
     for impl in ("torch", "warp"):
         r = plan_precision.compare_precisions(model, task, cfg, obs, ["fp32", "fp16", "bf16"], impl=impl, warm=1)
         assert (r["fp32"]["return_err"] == 0).all() and (r["fp32"]["same_first"] == 1).all()

@@ -44,13 +44,17 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def draw_states(dataset, n: int, levels: list[int], seed: int) -> np.ndarray:
-    """(n, obs_dim) observations of the test split, as evenly over ``levels`` as n allows, seeded."""
+    """(n, obs_dim) observations of the test split, as evenly over ``levels`` as n allows, seeded;
+    ValueError for a level without test episodes (a level of one episode)."""
     rng = np.random.default_rng(seed)
     per = [n // len(levels) + (i < n % len(levels)) for i in range(len(levels))]
     out = []
     for lv, k in zip(levels, per):
         obs = dataset.split("test", [lv]).obs  # (N, K+1, D)
         flat = obs.reshape(-1, obs.shape[-1])
+        if k and not len(flat):
+            raise ValueError(f"level {lv} has no test episodes (it holds {dataset.levels[lv].n_episodes}); "
+                             "pass --levels without it")
         out.append(flat[rng.choice(len(flat), size=k, replace=len(flat) < k)])
     return np.concatenate(out).astype(np.float32)
 
@@ -168,7 +172,10 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--levels {missing} not in {args.data}; it has levels {sorted(dataset.levels)}")
     task = get_task(info["task"])
     cfg = paper_planner(task.domain).replace(plan_dt=float(info["dt"]))
-    obs = draw_states(dataset, args.states, levels, args.seed)
+    try:
+        obs = draw_states(dataset, args.states, levels, args.seed)
+    except ValueError as e:
+        p.error(str(e))
     obs_std = dataset.split("train").obs.reshape(-1, obs.shape[1]).std(0)
     results = compare_precisions(model, task, cfg, obs, args.precisions, impl=args.impl, warm=args.warm,
                                  seed=args.seed, obs_std=np.where(obs_std > 0, obs_std, 1.0))
