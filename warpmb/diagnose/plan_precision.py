@@ -33,14 +33,15 @@ from pathlib import Path
 import numpy as np
 
 from . import prog
+from .plan_disagreement import _corr
 
 LOW_PRECISIONS = ("fp16", "bf16")
 
 
 def _spearman(a: np.ndarray, b: np.ndarray) -> float:
-    """Spearman correlation of two (P,) arrays (ranks by argsort; ties are rare in float returns)."""
-    ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
-    return float(np.corrcoef(ra, rb)[0, 1]) if ra.std() > 0 else float("nan")
+    """Spearman correlation of two (P,) arrays: plan_disagreement's correlation of their ranks (ranks by
+    argsort; ties are rare in float returns)."""
+    return _corr(np.argsort(np.argsort(a)), np.argsort(np.argsort(b)))
 
 
 def draw_states(dataset, n: int, levels: list[int], seed: int) -> np.ndarray:
